@@ -1,0 +1,1 @@
+"""uavscan perception package."""

@@ -1,0 +1,1 @@
+"""uavscan planner package."""

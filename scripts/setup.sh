@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Sets up everything on a fresh machine: system libraries, .venv/ at the repo root, torch from the
+# local wheel store, and the project in editable mode with its dev tools. Safe to run again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_apt=()
+dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt+=(libusb-1.0-0)
+dpkg -s libgomp1 >/dev/null 2>&1 || need_apt+=(libgomp1)
+if ((${#need_apt[@]})); then
+  echo "[setup] apt-get install ${need_apt[*]}"
+  SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
+fi
+
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null || PY=python3
+if [[ ! -x .venv/bin/python ]]; then
+  echo "[setup] creating .venv with $PY"
+  "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+# Pinned first and on their own: an unpinned torch pulls a multi-GB download.
+if ! .venv/bin/python -c "import torch, torchvision; assert torch.__version__.startswith('2.14.1')" 2>/dev/null; then
+  echo "[setup] installing torch==2.14.1 torchvision==0.29.1"
+  .venv/bin/python -m pip install -q torch==2.14.1 torchvision==0.29.1
+fi
+echo "[setup] installing uavscan"
+.venv/bin/python -m pip install -q -e ".[dev]"
+echo "[setup] done: .venv/bin/uavscan --help"

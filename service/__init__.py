@@ -1,0 +1,1 @@
+"""uavscan service package."""

@@ -1,0 +1,60 @@
+"""The `uavscan` command line. Each command lives in its own module under service/commands/ and
+registers itself; heavy libraries are imported inside the commands so `--help` stays fast."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+
+import typer
+
+app = typer.Typer(
+    name="uavscan",
+    help=(
+        "uavscan: plan and fly UAV image acquisition for 3D reconstruction.\n\n"
+        "Simulate a drone (JSBSim F450 behind a MAVSDK autopilot), complete depth, choose the next best view "
+        "with Bag-of-Views, fuse a TSDF mesh, and serve it all over a REST API."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+)
+
+GROUPS: dict[str, typer.Typer] = {
+    "sim": typer.Typer(help="The simulated world: standalone vehicle, survey datasets.", no_args_is_help=True),
+    "train": typer.Typer(help="Train the learned models (reproducible from a seed; checkpoint and resume).",
+                         no_args_is_help=True),
+    "perception": typer.Typer(help="Inspect depth completion and detection.", no_args_is_help=True),
+    "keys": typer.Typer(help="Manage the service's API keys.", no_args_is_help=True),
+}
+for _name, _group in GROUPS.items():
+    app.add_typer(_group, name=_name)
+
+# One module per command; a module registers its commands on `app` or on one of GROUPS.
+COMMAND_MODULES = [
+    "bench", "survey", "vehicle", "reconstruct", "refine", "train_perception", "perception_show",
+    "train_policy", "train_voxel", "serve", "keys", "demo",
+]
+
+
+def _register_all() -> None:
+    for name in COMMAND_MODULES:
+        mod_name = f"service.commands.{name}"
+        if importlib.util.find_spec(mod_name) is None:
+            continue  # that part of the product has not landed yet
+        importlib.import_module(mod_name).register(app, GROUPS)
+
+
+@app.callback()
+def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages.")) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+_register_all()
+
+
+def main() -> None:
+    app()

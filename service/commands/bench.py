@@ -1,0 +1,75 @@
+"""`uavscan bench NAME`: runs one benchmark; the last printed line is one JSON object (DESIGN.md contract)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import time
+from pathlib import Path
+
+import typer
+
+# name → "module:function"; a function takes (quick, meshes, out_dir, options) and returns the result dict.
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "render": ("flightsim.benchmarks.render:run", "camera rendering speed and SIFT keypoints per scene"),
+    "flight": ("flightsim.benchmarks.flight:run", "JSBSim F450 hover and 8-waypoint orbit tracking"),
+    "link": ("flightsim.benchmarks.link:run", "MAVSDK mission upload, pymavlink download, camera frames"),
+    "perception": ("perception.benchmarks.perception:run", "depth completion + detection vs baselines"),
+    "fusion": ("perception.benchmarks.fusion:run", "TSDF integration speed and full-scan metrics"),
+    "refine": ("planner.benchmarks.refine:run", "Algorithm 1 dataset refinement vs full and random sets"),
+    "planner": ("planner.benchmarks.planner:run", "next-best-view planners at a 15-view budget"),
+    "service": ("service.benchmarks.service:run", "concurrent missions through the REST API"),
+    "voxel": ("planner.benchmarks.voxel:run", "VAE voxel reconstruction from selective vs random views"),
+}
+
+
+def _available() -> list[str]:
+    import importlib.util
+
+    return [n for n, (t, _) in BENCHMARKS.items() if importlib.util.find_spec(t.split(":")[0]) is not None]
+
+
+def bench(
+    name: str = typer.Argument(..., help="Benchmark name: " + ", ".join(BENCHMARKS)),
+    quick: bool = typer.Option(False, "--quick", help="Small version (tests; under a minute)."),
+    out: Path | None = typer.Option(None, "--out", help="Also write the JSON result to this file."),
+    mesh: list[Path] = typer.Option([], "--mesh", help="Run on this mesh file instead of the built-in scenes "
+                                    "(repeatable; planner/fusion/render benchmarks)."),
+    artifacts: Path = typer.Option(Path("out/bench"), "--artifacts", help="Directory for plots and meshes."),
+    option: list[str] = typer.Option([], "--set", help="Benchmark-specific option KEY=VALUE (repeatable), "
+                                     "e.g. --set depth=completed for the planner benchmark."),
+) -> None:
+    """Run benchmark NAME and print its JSON result as the last line."""
+    if name not in BENCHMARKS:
+        raise typer.BadParameter(f"unknown benchmark {name!r}; known: {', '.join(BENCHMARKS)}", param_hint="NAME")
+    target, _ = BENCHMARKS[name]
+    mod_name, fn_name = target.split(":")
+    if importlib.util.find_spec(mod_name) is None:
+        raise typer.BadParameter(f"benchmark {name!r} is not available in this build; available: "
+                                 f"{', '.join(_available())}", param_hint="NAME")
+    for m in mesh:
+        if not m.is_file():
+            raise typer.BadParameter(f"mesh file not found: {m}", param_hint="--mesh")
+    options: dict[str, str] = {}
+    for kv in option:
+        if "=" not in kv:
+            raise typer.BadParameter(f"expected KEY=VALUE, got {kv!r}", param_hint="--set")
+        k, v = kv.split("=", 1)
+        options[k.strip()] = v.strip()
+    fn = getattr(importlib.import_module(mod_name), fn_name)
+    out_dir = artifacts / name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = fn(quick=quick, meshes=list(mesh), out_dir=out_dir, options=options)
+    result.setdefault("bench", name)
+    result.setdefault("quick", quick)
+    result.setdefault("wall_s", round(time.perf_counter() - t0, 2))
+    line = json.dumps(result, default=float)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(line + "\n")
+    typer.echo(line)
+
+
+def register(app: typer.Typer, groups: dict[str, typer.Typer]) -> None:
+    app.command("bench", help="Run one benchmark (" + ", ".join(BENCHMARKS) + ").")(bench)

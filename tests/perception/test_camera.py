@@ -1,0 +1,49 @@
+import math
+
+import numpy as np
+import pytest
+
+from perception.camera import (
+    Intrinsics,
+    Viewpoint,
+    backproject,
+    look_at_pose,
+    position_to_viewpoint,
+    project,
+    viewpoint_pose,
+    viewpoint_position,
+)
+
+
+def test_default_intrinsics_match_design():
+    intr = Intrinsics.from_hfov()
+    assert (intr.width, intr.height) == (320, 240)
+    assert math.isclose(math.degrees(intr.hfov), 70.0, rel_tol=1e-9)
+
+
+def test_viewpoint_roundtrip_and_convention():
+    c = np.array([1.0, 2.0, 3.0])
+    p = viewpoint_position(c, Viewpoint(10.0, math.pi / 2, 0.0))
+    np.testing.assert_allclose(p, [1.0, 12.0, 3.0], atol=1e-12)  # azimuth 90° is north (+y)
+    vp = position_to_viewpoint(c, viewpoint_position(c, Viewpoint(7.0, 5.0, 0.3)))
+    assert math.isclose(vp.r, 7.0) and math.isclose(vp.azimuth, 5.0) and math.isclose(vp.elevation, 0.3)
+    with pytest.raises(ValueError, match="centre"):
+        position_to_viewpoint(c, c)
+
+
+def test_look_at_axes_are_opencv():
+    T = look_at_pose(np.array([10.0, 0, 0]), np.zeros(3))
+    np.testing.assert_allclose(T[:3, 2], [-1, 0, 0], atol=1e-12)  # z forward, towards the target
+    np.testing.assert_allclose(T[:3, 1], [0, 0, -1], atol=1e-12)  # y down
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+def test_project_backproject_roundtrip():
+    intr = Intrinsics.from_hfov()
+    pose = viewpoint_pose(np.zeros(3), Viewpoint(20.0, 1.0, 0.4))
+    depth = np.zeros((intr.height, intr.width), np.float32)
+    depth[100, 200] = 12.5
+    pts = backproject(depth, intr, pose)
+    uv, z = project(pts, intr, pose)
+    np.testing.assert_allclose(uv[0], [200, 100], atol=1e-6)
+    assert math.isclose(z[0], 12.5, rel_tol=1e-6)
