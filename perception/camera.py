@@ -138,3 +138,10 @@ def project(points_world: np.ndarray, intr: Intrinsics, pose: np.ndarray) -> tup
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = np.stack([intr.fx * pc[:, 0] / z + intr.cx, intr.fy * pc[:, 1] / z + intr.cy], axis=1)
     return uv, z
+
+
+def gimbal_camera_pose(position: np.ndarray, yaw: float, pitch: float) -> np.ndarray:
+    """world_from_camera of a stabilised gimbal camera: heading ``yaw`` (ENU, CCW from east) and ``pitch``
+    (rad, negative looks down; a viewpoint at elevation el uses pitch = −el)."""
+    fwd = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
+    return look_at_pose(np.asarray(position, dtype=np.float64), np.asarray(position, dtype=np.float64) + fwd)

@@ -47,3 +47,13 @@ def test_project_backproject_roundtrip():
     uv, z = project(pts, intr, pose)
     np.testing.assert_allclose(uv[0], [200, 100], atol=1e-6)
     assert math.isclose(z[0], 12.5, rel_tol=1e-6)
+
+
+def test_gimbal_pose_matches_look_at_for_viewpoints():
+    from perception.camera import gimbal_camera_pose, yaw_towards
+
+    c = np.array([0.0, 0.0, 5.0])
+    vp = Viewpoint(25.0, 2.0, 0.5)
+    p = viewpoint_position(c, vp)
+    np.testing.assert_allclose(gimbal_camera_pose(p, yaw_towards(p, c), -vp.elevation), viewpoint_pose(c, vp),
+                               atol=1e-9)
