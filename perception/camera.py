@@ -145,3 +145,19 @@ def gimbal_camera_pose(position: np.ndarray, yaw: float, pitch: float) -> np.nda
     (rad, negative looks down; a viewpoint at elevation el uses pitch = −el)."""
     fwd = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
     return look_at_pose(np.asarray(position, dtype=np.float64), np.asarray(position, dtype=np.float64) + fwd)
+
+
+def shell_radius_range(
+    bbox: np.ndarray, intr: Intrinsics | None = None, fill_max: float = 0.9, fill_min: float = 0.4
+) -> tuple[float, float]:
+    """Allowed viewpoint radii about a target bbox (2×3): near enough that the target fills at least
+    ``fill_min`` of the narrower FOV, far enough that it fits within ``fill_max`` of it."""
+    intr = intr or Intrinsics.from_hfov()
+    b = np.asarray(bbox, dtype=np.float64)
+    radius = 0.5 * float(np.linalg.norm(b[1] - b[0]))  # bounding-sphere radius: fits from any direction
+    if radius <= 0:
+        raise ValueError("target bbox is empty")
+    half_fov = 0.5 * min(intr.hfov, intr.vfov)
+    r_near = radius / math.sin(half_fov * fill_max)
+    r_far = radius / math.sin(half_fov * fill_min)
+    return r_near, r_far

@@ -57,3 +57,13 @@ def test_gimbal_pose_matches_look_at_for_viewpoints():
     p = viewpoint_position(c, vp)
     np.testing.assert_allclose(gimbal_camera_pose(p, yaw_towards(p, c), -vp.elevation), viewpoint_pose(c, vp),
                                atol=1e-9)
+
+
+def test_shell_radius_range_grows_with_target():
+    from perception.camera import shell_radius_range
+
+    small = shell_radius_range(np.array([[-1, -1, 0], [1, 1, 2.0]]))
+    big = shell_radius_range(np.array([[-10, -10, 0], [10, 10, 20.0]]))
+    assert small[0] < small[1] and math.isclose(big[0], 10 * small[0])
+    with pytest.raises(ValueError):
+        shell_radius_range(np.zeros((2, 3)))
