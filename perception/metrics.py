@@ -1,0 +1,158 @@
+"""Reconstruction metrics, defined once (DESIGN.md §Conventions) so results compare across versions.
+
+Points: ``n_points`` (20 000) sampled uniformly by area on the reference surface (cropped to the target's box
+when one is given; faces that no camera of ``visible_only_poses`` could see excluded). The reconstruction is
+taken densely: a mesh gives all its vertices (voxel-spaced, from TSDF) plus ``n_points`` area samples, a point
+cloud all its points (at most 10 × ``n_points``). Why: 20 000 random points on a building-sized surface lie about
+one τ apart, so a perfect reconstruction sampled that sparsely would score coverage ≈ 0.96, not 1.
+Chamfer = mean of the two one-sided mean nearest-neighbour distances (eq. 2.8, not squared); Hausdorff = max of
+the two one-sided maxima (eq. 2.9); coverage = fraction of reference points with a reconstructed point within
+τ = 2 × voxel; precision = fraction of reconstructed points within τ of the reference; F-score = their harmonic
+mean. Each distance is also reported ÷ the reference's bounding-box diagonal (``*_rel``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from perception.camera import Intrinsics
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+N_POINTS = 20000
+
+
+def sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Area-weighted uniform samples on a triangle mesh (by hand: Open3D's sampler ignores our seed)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64)
+    if len(t) == 0 or n <= 0:
+        return np.zeros((0, 3))
+    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if area.sum() <= 0:
+        return np.zeros((0, 3))
+    tri = rng.choice(len(t), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    w0, w1, w2 = 1 - s, s * (1 - r2), s * r2
+    return w0[:, None] * a[tri] + w1[:, None] * b[tri] + w2[:, None] * c[tri]
+
+
+def visible_triangles(mesh: o3d.geometry.TriangleMesh, poses: Sequence[np.ndarray],
+                      intrinsics: Intrinsics | None = None) -> np.ndarray:
+    """Boolean mask of the triangles hit by at least one camera ray of ``poses`` (self-occlusion respected)."""
+    import open3d as o3d
+
+    intr = intrinsics or Intrinsics.from_hfov()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    seen = np.zeros(len(mesh.triangles), dtype=bool)
+    K = o3d.core.Tensor(intr.K)
+    for pose in poses:
+        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            K, o3d.core.Tensor(np.linalg.inv(np.asarray(pose, dtype=np.float64))), intr.width, intr.height)
+        ids = scene.cast_rays(rays)["primitive_ids"].numpy().ravel()
+        ids = ids[ids != o3d.t.geometry.RaycastingScene.INVALID_ID]
+        seen[ids.astype(np.int64)] = True
+    return seen
+
+
+def _crop(points: np.ndarray, bbox: np.ndarray | None, margin: float) -> np.ndarray:
+    if bbox is None or len(points) == 0:
+        return points
+    lo, hi = np.asarray(bbox)[0] - margin, np.asarray(bbox)[1] + margin
+    return points[np.all((points >= lo) & (points <= hi), axis=1)]
+
+
+def _geometry_points(geom, n: int, rng: np.random.Generator, bbox, margin, keep_tris=None,
+                     dense: bool = False) -> np.ndarray:
+    import open3d as o3d
+
+    if isinstance(geom, o3d.geometry.TriangleMesh) and len(geom.triangles):
+        tris = np.asarray(geom.triangles)
+        verts = np.asarray(geom.vertices)
+        if keep_tris is not None:
+            tris = tris[keep_tris]
+        if bbox is not None:  # keep triangles with their centroid in the box (the target, not the ground)
+            cen = verts[tris].mean(axis=1)
+            lo, hi = np.asarray(bbox)[0] - margin, np.asarray(bbox)[1] + margin
+            tris = tris[np.all((cen >= lo) & (cen <= hi), axis=1)]
+        pts = sample_mesh(verts, tris, n, rng)
+        if dense and len(tris):
+            pts = np.concatenate([pts, verts[np.unique(tris)]], axis=0)
+        return pts
+    pts = np.asarray(geom.points if hasattr(geom, "points") else geom.vertices, dtype=np.float64)
+    pts = _crop(pts, bbox, margin)
+    cap = 10 * n if dense else n
+    if len(pts) > cap:
+        pts = pts[rng.choice(len(pts), size=cap, replace=False)]
+    return pts
+
+
+def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    pa = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a))
+    pb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b))
+    return np.asarray(pa.compute_point_cloud_distance(pb))
+
+
+def reconstruction_metrics(
+    recon,
+    reference,
+    voxel_size: float,
+    n_points: int = N_POINTS,
+    visible_only_poses: Sequence[np.ndarray] | None = None,
+    seed: int = 0,
+    intrinsics: Intrinsics | None = None,
+    target_bbox: np.ndarray | None = None,
+    tau: float | None = None,
+) -> dict:
+    """Metrics of ``recon`` (mesh or point cloud) against ``reference`` (reference mesh, or another
+    reconstruction). Distances in metres; an empty reconstruction gets coverage 0 and distances ``None``."""
+    import open3d as o3d
+
+    if voxel_size <= 0:
+        raise ValueError("voxel_size must be positive")
+    rng = np.random.default_rng(seed)
+    tau = float(tau) if tau else 2.0 * float(voxel_size)
+    margin = 2.0 * float(voxel_size)
+    keep = None
+    if visible_only_poses is not None and isinstance(reference, o3d.geometry.TriangleMesh):
+        keep = visible_triangles(reference, visible_only_poses, intrinsics)
+    ref_pts = _geometry_points(reference, n_points, rng, target_bbox, margin, keep)
+    if len(ref_pts) == 0:
+        raise ValueError("the reference has no surface to sample (empty, or nothing visible / inside the box)")
+    rec_pts = _geometry_points(recon, n_points, rng, target_bbox, margin, dense=True)
+    diag = float(np.linalg.norm(ref_pts.max(axis=0) - ref_pts.min(axis=0)))
+    out: dict = {"n_reference_points": int(len(ref_pts)), "n_recon_points": int(len(rec_pts)), "tau_m": tau,
+                 "bbox_diagonal_m": diag}
+    if len(rec_pts) == 0:
+        out.update(chamfer_m=None, hausdorff_m=None, accuracy_m=None, completeness_m=None, coverage=0.0,
+                   precision=0.0, fscore=0.0, chamfer_rel=None, hausdorff_rel=None)
+        return out
+    d_rp = _nn(rec_pts, ref_pts)  # accuracy: reconstruction → reference
+    d_pr = _nn(ref_pts, rec_pts)  # completeness: reference → reconstruction
+    chamfer = 0.5 * (float(d_rp.mean()) + float(d_pr.mean()))
+    hausdorff = max(float(d_rp.max()), float(d_pr.max()))
+    coverage = float(np.mean(d_pr < tau))
+    precision = float(np.mean(d_rp < tau))
+    f = 0.0 if coverage + precision == 0 else 2 * coverage * precision / (coverage + precision)
+    out.update(chamfer_m=chamfer, hausdorff_m=hausdorff, accuracy_m=float(d_rp.mean()),
+               completeness_m=float(d_pr.mean()), coverage=coverage, precision=precision, fscore=f,
+               chamfer_rel=chamfer / diag, hausdorff_rel=hausdorff / diag)
+    return out
+
+
+def point_to_surface_distance(points: np.ndarray, reference: o3d.geometry.TriangleMesh) -> np.ndarray:
+    """Unsigned distance of each point to the reference surface (for distance-coloured meshes)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(reference))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy().astype(np.float64)

@@ -1,0 +1,175 @@
+"""TSDF fusion of depth frames into a mesh / point cloud of the target (Open3D).
+
+Defaults follow the target's size: voxel = bbox diagonal / 200, truncation = 4 voxels. Depth is cropped to the
+target before integration (pixels whose back-projected point lies outside the target's box grown by a margin
+are dropped), because integration cost follows the number of touched voxels, not the image size (FACTS.md).
+
+Backend: Open3D's tensor ``VoxelBlockGrid`` on the CPU. The legacy ``ScalableTSDFVolume`` of open3d 0.20 as
+installed here extracts nothing (0 points / 0 triangles after integrating frames that ``UniformTSDFVolume`` and
+the tensor grid fuse fine), so it is not offered. Frames without depth (``None``, empty, or no valid pixel on the
+target) are skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from perception.camera import Intrinsics
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from perception.frames import Dataset
+
+VOXELS_PER_DIAGONAL = 200.0
+TRUNC_VOXELS = 4.0
+
+
+class TSDFFusion:
+    def __init__(
+        self,
+        target_bbox: np.ndarray,
+        voxel_size: float | None = None,
+        trunc: float | None = None,
+        depth_max: float | None = None,
+        margin: float | None = None,
+        weight_threshold: float = 1.0,
+    ):
+        import open3d as o3d
+
+        bbox = np.asarray(target_bbox, dtype=np.float64).reshape(2, 3)
+        if not np.all(np.isfinite(bbox)) or np.any(bbox[1] <= bbox[0]):
+            raise ValueError(f"target_bbox must be [[min xyz], [max xyz]] with max > min, got {bbox.tolist()}")
+        self.bbox = bbox
+        self.diagonal = float(np.linalg.norm(bbox[1] - bbox[0]))
+        self.voxel_size = float(voxel_size) if voxel_size else self.diagonal / VOXELS_PER_DIAGONAL
+        if self.voxel_size <= 0:
+            raise ValueError("voxel_size must be positive")
+        self.trunc = float(trunc) if trunc else TRUNC_VOXELS * self.voxel_size
+        self.depth_max = float(depth_max) if depth_max else None
+        self.margin = float(margin) if margin is not None else self.trunc + 2.0 * self.voxel_size
+        self.weight_threshold = float(weight_threshold)
+        self.frames_integrated = 0
+        self.frames_skipped = 0
+        self._vbg = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3d.core.float32,) * 3,
+            attr_channels=((1), (1), (3)), voxel_size=self.voxel_size, block_resolution=8,
+            block_count=2000, device=o3d.core.Device("CPU:0"))  # start small: the CPU hash map grows by itself
+
+    # ---- integration ----------------------------------------------------------------------------------------
+    def crop_depth(self, depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+        """Depth with every pixel whose point falls outside the target box (+ margin) set to 0."""
+        d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        h, w = d.shape
+        v, u = np.mgrid[0:h, 0:w]
+        x = (u - intrinsics.cx) / intrinsics.fx * d
+        y = (v - intrinsics.cy) / intrinsics.fy * d
+        R, t = pose[:3, :3], pose[:3, 3]
+        pw = np.stack([x, y, d], axis=-1) @ R.T.astype(np.float32) + t.astype(np.float32)
+        lo, hi = self.bbox[0] - self.margin, self.bbox[1] + self.margin
+        inside = np.all((pw >= lo) & (pw <= hi), axis=-1) & (d > 0)
+        if self.depth_max is not None:
+            inside &= d <= self.depth_max
+        return np.where(inside, d, 0.0).astype(np.float32)
+
+    def integrate(self, depth: np.ndarray | None, pose: np.ndarray, intrinsics: Intrinsics,
+                  rgb: np.ndarray | None = None) -> bool:
+        """Fuses one frame (depth float32 metres, 0 = none; pose world_from_camera). Returns False when the
+        frame was skipped for having no usable depth."""
+        if depth is None or np.asarray(depth).size == 0:
+            self.frames_skipped += 1
+            return False
+        depth = np.asarray(depth)
+        if depth.shape != (intrinsics.height, intrinsics.width):
+            raise ValueError(f"depth is {depth.shape}, intrinsics say {(intrinsics.height, intrinsics.width)}")
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError("pose must be a finite 4x4 world_from_camera matrix")
+        d = self.crop_depth(depth, pose, intrinsics)
+        valid = d > 0
+        if not valid.any():
+            self.frames_skipped += 1
+            return False
+        d_max = float(d[valid].max()) + self.trunc + self.voxel_size
+        color = np.zeros((*d.shape, 3), np.uint8) if rgb is None else np.ascontiguousarray(rgb[..., :3], np.uint8)
+        self._integrate(d, color, np.linalg.inv(pose), intrinsics, d_max)
+        self.frames_integrated += 1
+        return True
+
+    def _integrate(self, d, color, extrinsic, intr: Intrinsics, d_max: float) -> None:
+        import open3d as o3d
+
+        K = o3d.core.Tensor(intr.K, o3d.core.float64)
+        E = o3d.core.Tensor(extrinsic, o3d.core.float64)
+        depth_t = o3d.t.geometry.Image(o3d.core.Tensor(d))
+        color_t = o3d.t.geometry.Image(o3d.core.Tensor(color.astype(np.float32) / 255.0))
+        blocks = self._vbg.compute_unique_block_coordinates(depth_t, K, E, 1.0, d_max, self.trunc / self.voxel_size)
+        self._vbg.integrate(blocks, depth_t, color_t, K, K, E, 1.0, d_max, self.trunc / self.voxel_size)
+
+    # ---- extraction -----------------------------------------------------------------------------------------
+    def _crop_box(self):
+        import open3d as o3d
+
+        return o3d.geometry.AxisAlignedBoundingBox(self.bbox[0] - self.margin, self.bbox[1] + self.margin)
+
+    def mesh(self, crop: bool = True) -> o3d.geometry.TriangleMesh:
+        import open3d as o3d
+
+        if self.frames_integrated == 0:
+            return o3d.geometry.TriangleMesh()
+        m = self._vbg.extract_triangle_mesh(weight_threshold=self.weight_threshold).to_legacy()
+        if crop and len(m.vertices):
+            m = m.crop(self._crop_box())
+        m.compute_vertex_normals()
+        return m
+
+    def point_cloud(self, crop: bool = True) -> o3d.geometry.PointCloud:
+        import open3d as o3d
+
+        if self.frames_integrated == 0:
+            return o3d.geometry.PointCloud()
+        pc = self._vbg.extract_point_cloud(weight_threshold=self.weight_threshold).to_legacy()
+        if crop and len(pc.points):
+            pc = pc.crop(self._crop_box())
+        return pc
+
+
+def target_bbox_of(ds: Dataset) -> np.ndarray:
+    """The target's box from a dataset's meta.json (``target.bbox``), else the reference mesh's bounds."""
+    t = ds.target or {}
+    if t.get("bbox") is not None:
+        return np.asarray(t["bbox"], dtype=np.float64).reshape(2, 3)
+    if ds.reference_path is not None:
+        import open3d as o3d
+
+        m = o3d.io.read_triangle_mesh(str(ds.reference_path))
+        return np.stack([m.get_min_bound(), m.get_max_bound()])
+    raise ValueError(f"{ds.root}: meta.json has no target.bbox and there is no reference.ply")
+
+
+def fuse_dataset(ds: Dataset, indices: Sequence[int] | None = None, use: str = "depth",
+                 voxel_size: float | None = None, trunc: float | None = None, depth_max: float | None = None,
+                 progress=None, target_bbox: np.ndarray | None = None) -> TSDFFusion:
+    """Fuses the chosen frames of a dataset (``use``: 'depth' = dense depth, 'sparse' = sensor samples).
+    ``progress`` is an optional callable taking the number of frames done."""
+    if use not in ("depth", "sparse"):
+        raise ValueError(f"use must be 'depth' or 'sparse', got {use!r}")
+    bbox = target_bbox if target_bbox is not None else target_bbox_of(ds)
+    fusion = TSDFFusion(bbox, voxel_size=voxel_size, trunc=trunc, depth_max=depth_max)
+    idx = range(len(ds)) if indices is None else indices
+    for k, i in enumerate(idx):
+        f = ds[int(i)]
+        depth = f.depth if use == "depth" else f.sparse_depth
+        fusion.integrate(depth, f.pose, f.intrinsics, f.rgb)
+        if progress is not None:
+            progress(k + 1)
+    return fusion
+
+
+def default_voxel(target_bbox: np.ndarray) -> float:
+    b = np.asarray(target_bbox, dtype=np.float64).reshape(2, 3)
+    return float(np.linalg.norm(b[1] - b[0])) / VOXELS_PER_DIAGONAL if math.isfinite(b.sum()) else math.nan
