@@ -1,0 +1,326 @@
+"""The planner interface every next-best-view planner implements, and the registry the service selects from.
+
+A mission drives a planner like this::
+
+    p = make_planner("sac", ctx, seed=0)
+    for vp in p.initial_views():            # flown before the loop (BoV initialisation), may be empty
+        p.observe(capture(vp))
+    while (vp := p.next_view()) is not None:
+        p.observe(capture(vp))
+
+The budget (``ctx.budget_views``) counts every view a planner makes the vehicle fly, initial views included;
+``next_view`` returns ``None`` once it is spent, when the planner's own termination holds (a full pass, a
+finished pattern), or when flying the next view would exceed ``ctx.max_path_m``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import io
+import json
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from perception.camera import (
+    Intrinsics,
+    Viewpoint,
+    position_to_viewpoint,
+    shell_radius_range,
+    viewpoint_position,
+)
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass
+class PlanContext:
+    """Where a planner may fly: a shell about the target centre (ENU) plus the mission budget."""
+
+    center: np.ndarray
+    target_bbox: np.ndarray
+    r_min: float
+    r_max: float
+    el_min: float = math.radians(5.0)
+    el_max: float = math.radians(80.0)
+    budget_views: int = 15
+    max_path_m: float = math.inf
+    start_position: np.ndarray | None = None
+    intrinsics: Intrinsics = field(default_factory=Intrinsics.from_hfov)
+
+    def __post_init__(self) -> None:
+        self.center = np.asarray(self.center, dtype=np.float64).reshape(3)
+        self.target_bbox = np.asarray(self.target_bbox, dtype=np.float64).reshape(2, 3)
+        if self.start_position is not None:
+            self.start_position = np.asarray(self.start_position, dtype=np.float64).reshape(3)
+        if not 0 < self.r_min <= self.r_max:
+            raise ValueError(f"need 0 < r_min <= r_max, got {self.r_min}, {self.r_max}")
+        if not self.el_min <= self.el_max:
+            raise ValueError(f"need el_min <= el_max, got {self.el_min}, {self.el_max}")
+        if self.budget_views < 1:
+            raise ValueError(f"budget_views must be >= 1, got {self.budget_views}")
+
+    @classmethod
+    def from_bbox(cls, target_bbox: np.ndarray, intrinsics: Intrinsics | None = None,
+                  center: np.ndarray | None = None, **kw: Any) -> PlanContext:
+        """Shell from the target's size (``shell_radius_range``), centred on the bbox centre unless given."""
+        intr = intrinsics or Intrinsics.from_hfov()
+        bbox = np.asarray(target_bbox, dtype=np.float64).reshape(2, 3)
+        r_min, r_max = shell_radius_range(bbox, intr)
+        c = bbox.mean(axis=0) if center is None else center
+        return cls(center=c, target_bbox=bbox, r_min=r_min, r_max=r_max, intrinsics=intr, **kw)
+
+    def clamp(self, vp: Viewpoint) -> Viewpoint:
+        """The nearest allowed viewpoint: radius and elevation clipped, azimuth wrapped to [0, 2π)."""
+        return Viewpoint(
+            float(np.clip(vp.r, self.r_min, self.r_max)),
+            float(vp.azimuth % TWO_PI),
+            float(np.clip(vp.elevation, self.el_min, self.el_max)),
+        )
+
+    def contains(self, vp: Viewpoint, tol: float = 1e-6) -> bool:
+        return (self.r_min - tol <= vp.r <= self.r_max + tol
+                and self.el_min - tol <= vp.elevation <= self.el_max + tol)
+
+    def position(self, vp: Viewpoint) -> np.ndarray:
+        return viewpoint_position(self.center, vp)
+
+    def viewpoint_of(self, position: np.ndarray) -> Viewpoint:
+        return position_to_viewpoint(self.center, position)
+
+    def to_dict(self) -> dict:
+        return {
+            "center": self.center.tolist(), "target_bbox": self.target_bbox.tolist(),
+            "r_min": self.r_min, "r_max": self.r_max, "el_min": self.el_min, "el_max": self.el_max,
+            "budget_views": self.budget_views,
+            "max_path_m": None if math.isinf(self.max_path_m) else self.max_path_m,
+            "start_position": None if self.start_position is None else self.start_position.tolist(),
+            "intrinsics": self.intrinsics.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PlanContext:
+        return cls(
+            center=np.asarray(d["center"]), target_bbox=np.asarray(d["target_bbox"]),
+            r_min=float(d["r_min"]), r_max=float(d["r_max"]),
+            el_min=float(d.get("el_min", math.radians(5))), el_max=float(d.get("el_max", math.radians(80))),
+            budget_views=int(d.get("budget_views", 15)),
+            max_path_m=math.inf if d.get("max_path_m") is None else float(d["max_path_m"]),
+            start_position=None if d.get("start_position") is None else np.asarray(d["start_position"]),
+            intrinsics=Intrinsics.from_dict(d["intrinsics"]) if "intrinsics" in d else Intrinsics.from_hfov(),
+        )
+
+
+@dataclass
+class Observation:
+    """One captured frame as a planner sees it (``pose`` is world_from_camera)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    pose: np.ndarray
+    viewpoint: Viewpoint
+    bov: Any | None = None  # planner.bov.BoVUpdate of this frame, when the caller keeps a BoV
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (−π, π]."""
+    return float(math.atan2(math.sin(a), math.cos(a)))
+
+
+def travel_m(center: np.ndarray, a: Viewpoint, b: Viewpoint) -> float:
+    """Flight distance between two viewpoints, flying around the target on the shell rather than through it:
+    great-circle arc at the mean radius combined with the radial change (≥ the straight chord)."""
+    da = np.array([math.cos(a.elevation) * math.cos(a.azimuth), math.cos(a.elevation) * math.sin(a.azimuth),
+                   math.sin(a.elevation)])
+    db = np.array([math.cos(b.elevation) * math.cos(b.azimuth), math.cos(b.elevation) * math.sin(b.azimuth),
+                   math.sin(b.elevation)])
+    ang = math.acos(float(np.clip(da @ db, -1.0, 1.0)))
+    return math.hypot(0.5 * (a.r + b.r) * ang, a.r - b.r)
+
+
+def path_length_m(ctx: PlanContext, views: list[Viewpoint]) -> float:
+    """Total flight distance through ``views`` in order, from ``ctx.start_position`` when it is set."""
+    total = 0.0
+    if ctx.start_position is not None and views:
+        total += float(np.linalg.norm(ctx.position(views[0]) - ctx.start_position))
+    for a, b in zip(views[:-1], views[1:], strict=True):
+        total += travel_m(ctx.center, a, b)
+    return total
+
+
+def bov_initial_views(ctx: PlanContext, rng: np.random.Generator, n: int = 5,
+                      d_az: float = math.radians(5.0), d_el: float = math.radians(2.0)) -> list[Viewpoint]:
+    """Thesis §4.4.2: the BoV is initialised from ``n`` views ``d_az`` apart in azimuth and ``d_el`` in elevation,
+    starting at a random place on the shell (facing the start position when the mission gives one)."""
+    span_el = (n - 1) * d_el
+    if ctx.start_position is not None:
+        az0 = ctx.viewpoint_of(ctx.start_position + np.array([0, 0, 1e-3])).azimuth
+    else:
+        az0 = float(rng.uniform(0.0, TWO_PI))
+    el0 = float(rng.uniform(ctx.el_min, max(ctx.el_min, ctx.el_max - span_el)))
+    r0 = float(rng.uniform(ctx.r_min, ctx.r_max))
+    return [ctx.clamp(Viewpoint(r0, az0 + i * d_az, el0 + i * d_el)) for i in range(n)]
+
+
+class Planner(ABC):
+    """Base of every planner: budget, path-length limit, view history and persistence are handled here;
+    a subclass supplies ``_initial_views``, ``_propose`` and optionally ``_observe`` / ``_extra_state``."""
+
+    name: ClassVar[str]
+
+    def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
+        self.ctx = ctx
+        self.seed = int(seed)
+        self.options = dict(options)
+        self.rng = np.random.default_rng(self.seed)
+        self._initial: list[Viewpoint] | None = None
+        self.issued: list[Viewpoint] = []       # every view handed out, initial ones first
+        self.observed: list[Viewpoint] = []     # viewpoints of the frames received
+        self.path_m = 0.0
+        self.done = False
+
+    # ---- subclass hooks -------------------------------------------------------------------------------
+    def _initial_views(self) -> list[Viewpoint]:
+        return []
+
+    @abstractmethod
+    def _propose(self) -> Viewpoint | None:
+        """The next viewpoint (clamped to the shell by the caller), or None when the planner is finished."""
+
+    def _observe(self, obs: Observation) -> None:  # noqa: B027 - optional hook
+        pass
+
+    def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        return {}, {}
+
+    def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:  # noqa: B027
+        pass
+
+    @property
+    def budget(self) -> int:
+        return self.ctx.budget_views
+
+    # ---- public API -----------------------------------------------------------------------------------
+    def initial_views(self) -> list[Viewpoint]:
+        """Views to fly before the loop; computed once (repeat calls return the same list), within budget."""
+        if self._initial is None:
+            init = [self.ctx.clamp(v) for v in self._initial_views()][: self.budget]
+            self._initial = init
+            for v in init:
+                self._issue(v)
+        return list(self._initial)
+
+    def observe(self, obs: Observation) -> None:
+        self.observed.append(obs.viewpoint)
+        self._observe(obs)
+
+    def next_view(self) -> Viewpoint | None:
+        if self._initial is None:
+            self.initial_views()
+        if self.done or len(self.issued) >= self.budget:
+            self.done = True
+            return None
+        vp = self._propose()
+        if vp is None:
+            self.done = True
+            return None
+        vp = self.ctx.clamp(vp)
+        step = self._leg_m(vp)
+        if self.path_m + step > self.ctx.max_path_m:
+            self.done = True
+            return None
+        self._issue(vp)
+        return vp
+
+    def _leg_m(self, vp: Viewpoint) -> float:
+        if self.issued:
+            return travel_m(self.ctx.center, self.issued[-1], vp)
+        if self.ctx.start_position is not None:
+            return float(np.linalg.norm(self.ctx.position(vp) - self.ctx.start_position))
+        return 0.0
+
+    def _issue(self, vp: Viewpoint) -> None:
+        self.path_m += self._leg_m(vp)
+        self.issued.append(vp)
+
+    # ---- persistence ----------------------------------------------------------------------------------
+    def state_bytes(self) -> bytes:
+        """Everything needed to resume after a restart: JSON metadata + numpy arrays in one npz (no pickle)."""
+        extra_meta, extra_arrays = self._extra_state()
+        meta = {
+            "name": self.name, "seed": self.seed, "ctx": self.ctx.to_dict(), "options": _jsonable(self.options),
+            "initial": None if self._initial is None else [v.as_array().tolist() for v in self._initial],
+            "issued": [v.as_array().tolist() for v in self.issued],
+            "observed": [v.as_array().tolist() for v in self.observed],
+            "path_m": self.path_m, "done": self.done,
+            "rng": self.rng.bit_generator.state, "extra": extra_meta,
+        }
+        buf = io.BytesIO()
+        arrays = {f"x_{k}": v for k, v in extra_arrays.items()}
+        np.savez_compressed(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+        return buf.getvalue()
+
+    def load_state(self, b: bytes) -> None:
+        with np.load(io.BytesIO(b), allow_pickle=False) as z:
+            meta = json.loads(bytes(z["__meta__"]).decode())
+            arrays = {k[2:]: z[k] for k in z.files if k.startswith("x_")}
+        if meta["name"] != self.name:
+            raise ValueError(f"state belongs to planner {meta['name']!r}, not {self.name!r}")
+        self.seed = int(meta["seed"])
+        self.ctx = PlanContext.from_dict(meta["ctx"])
+        self._initial = None if meta["initial"] is None else [Viewpoint(*v) for v in meta["initial"]]
+        self.issued = [Viewpoint(*v) for v in meta["issued"]]
+        self.observed = [Viewpoint(*v) for v in meta["observed"]]
+        self.path_m = float(meta["path_m"])
+        self.done = bool(meta["done"])
+        self.rng.bit_generator.state = meta["rng"]
+        self._load_extra_state(meta["extra"], arrays)
+
+    @classmethod
+    def from_state(cls, b: bytes, **options: Any) -> Planner:
+        """Rebuild a planner from ``state_bytes`` alone (the service after a restart)."""
+        with np.load(io.BytesIO(b), allow_pickle=False) as z:
+            meta = json.loads(bytes(z["__meta__"]).decode())
+        opts = {**meta.get("options", {}), **options}
+        p = make_planner(meta["name"], PlanContext.from_dict(meta["ctx"]), seed=meta["seed"], **opts)
+        p.load_state(b)
+        return p
+
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        try:
+            json.dumps(v)
+            out[k] = v
+        except TypeError:
+            out[k] = str(v)
+    return out
+
+
+PLANNER_NAMES: tuple[str, ...] = ("sac", "orbit", "structure_scan", "random", "ig", "full")
+
+# name → "module:Class", imported on demand so the sac planner's torch import is paid only when used.
+_REGISTRY: dict[str, str] = {
+    "sac": "planner.planners.sac:SACPlanner",
+    "orbit": "planner.planners.orbit:OrbitPlanner",
+    "structure_scan": "planner.planners.structure_scan:StructureScanPlanner",
+    "random": "planner.planners.random_shell:RandomShellPlanner",
+    "ig": "planner.planners.ig:IGPlanner",
+    "full": "planner.planners.full:FullPlanner",
+}
+
+
+def planner_class(name: str) -> type[Planner]:
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown planner {name!r}; known planners: {', '.join(PLANNER_NAMES)}")
+    mod, cls = _REGISTRY[name].split(":")
+    return getattr(importlib.import_module(mod), cls)
+
+
+def make_planner(name: str, ctx: PlanContext, seed: int = 0, **options: Any) -> Planner:
+    """The planner called ``name`` (one of PLANNER_NAMES) for this mission context."""
+    return planner_class(name)(ctx, seed=seed, **options)
