@@ -130,7 +130,8 @@ class BagOfViews:
         if r <= 1e-6:
             raise ValueError("viewpoint is at the target centre (r ≈ 0): it has no viewing direction")
         az = az % (2.0 * math.pi)
-        a = min(int(az // (2.0 * math.pi / self.n_ranges)), self.n_ranges - 1)
+        # the epsilon puts views placed exactly on a range boundary (az = 2πk/N) in range k despite rounding
+        a = min(int(math.floor(az / (2.0 * math.pi / self.n_ranges) + 1e-9)), self.n_ranges - 1)
         if self.elevation_bins == 1:
             return a
         frac = min(max(el / self.max_elevation, 0.0), 1.0)
