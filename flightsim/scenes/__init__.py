@@ -1,0 +1,35 @@
+"""Scenes: six seeded procedural structures on textured ground among clutter, or any mesh file.
+
+>>> scene = load_scene("tavern", seed=3)          # doctest: +SKIP
+>>> scene = load_scene("model.glb", up="y")       # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flightsim.scenes.scene import Scene, SceneObject
+
+SCENE_NAMES: tuple[str, ...] = ("tavern", "chalet", "temple", "ruin", "bridge", "tower")
+
+__all__ = ["SCENE_NAMES", "Scene", "SceneObject", "load_scene"]
+
+
+def load_scene(name_or_path: str | Path, seed: int = 0, up: str = "z", clutter: bool = True,
+               scale: float | None = None) -> Scene:
+    """A built-in scene by name, or a mesh file (OBJ, PLY, STL, GLB, …) by path.
+
+    Unknown names raise ValueError listing the known scenes; a missing mesh file raises FileNotFoundError and an
+    unreadable one ValueError, both naming the file. ``up`` is the file's up axis; ``scale`` overrides the unit
+    guess (see flightsim.scenes.loader).
+    """
+    from flightsim.scenes.loader import MESH_SUFFIXES, load_mesh_scene
+    from flightsim.scenes.procedural import make_scene
+
+    if isinstance(name_or_path, str) and name_or_path in SCENE_NAMES:
+        return make_scene(name_or_path, seed=int(seed), clutter_on=clutter)
+    p = Path(name_or_path)
+    if p.suffix.lower() in MESH_SUFFIXES or p.exists() or isinstance(name_or_path, Path):
+        return load_mesh_scene(p, seed=int(seed), up=up, clutter_on=clutter, scale=scale)
+    raise ValueError(f"unknown scene {str(name_or_path)!r}; known scenes: {', '.join(SCENE_NAMES)} "
+                     f"(or the path of a mesh file: {', '.join(MESH_SUFFIXES)})")
