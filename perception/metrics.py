@@ -1,14 +1,17 @@
 """Reconstruction metrics, defined once (DESIGN.md §Conventions) so results compare across versions.
 
 Points: ``n_points`` (20 000) sampled uniformly by area on the reference surface (cropped to the target's box
-when one is given; faces that no camera of ``visible_only_poses`` could see excluded). The reconstruction is
+when one is given; with ``visible_only_poses``, surface no camera could see is excluded — tested per sample
+point, not per face, because one large face glimpsed through a window would otherwise count whole). The reconstruction is
 taken densely: a mesh gives all its vertices (voxel-spaced, from TSDF) plus ``n_points`` area samples, a point
 cloud all its points (at most 10 × ``n_points``). Why: 20 000 random points on a building-sized surface lie about
 one τ apart, so a perfect reconstruction sampled that sparsely would score coverage ≈ 0.96, not 1.
 Chamfer = mean of the two one-sided mean nearest-neighbour distances (eq. 2.8, not squared); Hausdorff = max of
 the two one-sided maxima (eq. 2.9); coverage = fraction of reference points with a reconstructed point within
 τ = 2 × voxel; precision = fraction of reconstructed points within τ of the reference; F-score = their harmonic
-mean. Each distance is also reported ÷ the reference's bounding-box diagonal (``*_rel``).
+mean. Each distance is also reported ÷ the reference's bounding-box diagonal (``*_rel``). With ``target_bbox`` the
+reference and the reconstruction are cropped to the box grown by 2 voxels, except at the bottom, where
+everything below one voxel above the box's floor (the ground the target stands on) is cut away from both.
 """
 
 from __future__ import annotations
@@ -43,34 +46,49 @@ def sample_mesh(vertices: np.ndarray, triangles: np.ndarray, n: int, rng: np.ran
     return w0[:, None] * a[tri] + w1[:, None] * b[tri] + w2[:, None] * c[tri]
 
 
-def visible_triangles(mesh: o3d.geometry.TriangleMesh, poses: Sequence[np.ndarray],
-                      intrinsics: Intrinsics | None = None) -> np.ndarray:
-    """Boolean mask of the triangles hit by at least one camera ray of ``poses`` (self-occlusion respected)."""
+def visible_points(points: np.ndarray, mesh: o3d.geometry.TriangleMesh, poses: Sequence[np.ndarray],
+                   intrinsics: Intrinsics | None = None, tol: float = 0.05) -> np.ndarray:
+    """Boolean mask of the points on ``mesh`` that some camera of ``poses`` sees: inside its image, in front,
+    and within ``tol`` of the depth ray-cast against the mesh at that pixel (self-occlusion respected)."""
     import open3d as o3d
+
+    from perception.camera import project
 
     intr = intrinsics or Intrinsics.from_hfov()
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    seen = np.zeros(len(mesh.triangles), dtype=bool)
     K = o3d.core.Tensor(intr.K)
+    seen = np.zeros(len(points), dtype=bool)
     for pose in poses:
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            K, o3d.core.Tensor(np.linalg.inv(np.asarray(pose, dtype=np.float64))), intr.width, intr.height)
-        ids = scene.cast_rays(rays)["primitive_ids"].numpy().ravel()
-        ids = ids[ids != o3d.t.geometry.RaycastingScene.INVALID_ID]
-        seen[ids.astype(np.int64)] = True
+        pose = np.asarray(pose, dtype=np.float64)
+        rays = scene.create_rays_pinhole(K, o3d.core.Tensor(np.linalg.inv(pose)), intr.width, intr.height)
+        depth = scene.cast_rays(rays)["t_hit"].numpy()
+        todo = ~seen
+        uv, z = project(points[todo], intr, pose)
+        u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        ok = (z > 0) & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        hit = np.zeros(len(z), dtype=bool)
+        hit[ok] = np.abs(depth[v[ok], u[ok]] - z[ok]) <= tol
+        seen[np.nonzero(todo)[0][hit]] = True
     return seen
 
 
-def _crop(points: np.ndarray, bbox: np.ndarray | None, margin: float) -> np.ndarray:
+def _box(bbox: np.ndarray, margin: float, floor: float | None) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(bbox, dtype=np.float64)[0] - margin, np.asarray(bbox, dtype=np.float64)[1] + margin
+    if floor is not None:  # the target stands on the ground at the box's bottom: crop the ground away
+        lo[2] = float(np.asarray(bbox)[0][2]) + floor
+    return lo, hi
+
+
+def _crop(points: np.ndarray, bbox: np.ndarray | None, margin: float, floor: float | None) -> np.ndarray:
     if bbox is None or len(points) == 0:
         return points
-    lo, hi = np.asarray(bbox)[0] - margin, np.asarray(bbox)[1] + margin
+    lo, hi = _box(bbox, margin, floor)
     return points[np.all((points >= lo) & (points <= hi), axis=1)]
 
 
 def _geometry_points(geom, n: int, rng: np.random.Generator, bbox, margin, keep_tris=None,
-                     dense: bool = False) -> np.ndarray:
+                     dense: bool = False, floor: float | None = None) -> np.ndarray:
     import open3d as o3d
 
     if isinstance(geom, o3d.geometry.TriangleMesh) and len(geom.triangles):
@@ -80,14 +98,14 @@ def _geometry_points(geom, n: int, rng: np.random.Generator, bbox, margin, keep_
             tris = tris[keep_tris]
         if bbox is not None:  # keep triangles with their centroid in the box (the target, not the ground)
             cen = verts[tris].mean(axis=1)
-            lo, hi = np.asarray(bbox)[0] - margin, np.asarray(bbox)[1] + margin
+            lo, hi = _box(bbox, margin, floor)
             tris = tris[np.all((cen >= lo) & (cen <= hi), axis=1)]
         pts = sample_mesh(verts, tris, n, rng)
         if dense and len(tris):
             pts = np.concatenate([pts, verts[np.unique(tris)]], axis=0)
         return pts
     pts = np.asarray(geom.points if hasattr(geom, "points") else geom.vertices, dtype=np.float64)
-    pts = _crop(pts, bbox, margin)
+    pts = _crop(pts, bbox, margin, floor)
     cap = 10 * n if dense else n
     if len(pts) > cap:
         pts = pts[rng.choice(len(pts), size=cap, replace=False)]
@@ -122,13 +140,15 @@ def reconstruction_metrics(
     rng = np.random.default_rng(seed)
     tau = float(tau) if tau else 2.0 * float(voxel_size)
     margin = 2.0 * float(voxel_size)
-    keep = None
     if visible_only_poses is not None and isinstance(reference, o3d.geometry.TriangleMesh):
-        keep = visible_triangles(reference, visible_only_poses, intrinsics)
-    ref_pts = _geometry_points(reference, n_points, rng, target_bbox, margin, keep)
+        cand = _geometry_points(reference, 4 * n_points, rng, target_bbox, margin, floor=float(voxel_size))
+        vis = visible_points(cand, reference, visible_only_poses, intrinsics, tol=tau)
+        ref_pts = cand[vis][:n_points]
+    else:
+        ref_pts = _geometry_points(reference, n_points, rng, target_bbox, margin, floor=float(voxel_size))
     if len(ref_pts) == 0:
         raise ValueError("the reference has no surface to sample (empty, or nothing visible / inside the box)")
-    rec_pts = _geometry_points(recon, n_points, rng, target_bbox, margin, dense=True)
+    rec_pts = _geometry_points(recon, n_points, rng, target_bbox, margin, dense=True, floor=float(voxel_size))
     diag = float(np.linalg.norm(ref_pts.max(axis=0) - ref_pts.min(axis=0)))
     out: dict = {"n_reference_points": int(len(ref_pts)), "n_recon_points": int(len(rec_pts)), "tau_m": tau,
                  "bbox_diagonal_m": diag}

@@ -38,6 +38,7 @@ class TSDFFusion:
         depth_max: float | None = None,
         margin: float | None = None,
         weight_threshold: float = 1.0,
+        ground_clearance: float | None = None,
     ):
         import open3d as o3d
 
@@ -53,6 +54,8 @@ class TSDFFusion:
         self.depth_max = float(depth_max) if depth_max else None
         self.margin = float(margin) if margin is not None else self.trunc + 2.0 * self.voxel_size
         self.weight_threshold = float(weight_threshold)
+        # extraction cuts everything below the box's floor + this (the ground the target stands on)
+        self.ground_clearance = float(ground_clearance) if ground_clearance is not None else self.voxel_size
         self.frames_integrated = 0
         self.frames_skipped = 0
         self._vbg = o3d.t.geometry.VoxelBlockGrid(
@@ -114,7 +117,9 @@ class TSDFFusion:
     def _crop_box(self):
         import open3d as o3d
 
-        return o3d.geometry.AxisAlignedBoundingBox(self.bbox[0] - self.margin, self.bbox[1] + self.margin)
+        lo = self.bbox[0] - self.margin
+        lo[2] = self.bbox[0][2] + self.ground_clearance
+        return o3d.geometry.AxisAlignedBoundingBox(lo, self.bbox[1] + self.margin)
 
     def mesh(self, crop: bool = True) -> o3d.geometry.TriangleMesh:
         import open3d as o3d

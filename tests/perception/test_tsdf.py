@@ -55,7 +55,7 @@ def test_fusion_reconstructs_box_and_crops_ground():
     mesh = f.mesh()
     assert len(mesh.triangles) > 1000
     lo, hi = mesh.get_min_bound(), mesh.get_max_bound()
-    assert np.all(lo >= BBOX[0] - f.margin - 1e-6) and np.all(hi <= BBOX[1] + f.margin + 1e-6)
+    assert lo[2] >= BBOX[0][2] + f.voxel_size - 1e-6 and np.all(lo >= BBOX[0] - f.margin - 1e-6) and np.all(hi <= BBOX[1] + f.margin + 1e-6)
     m = reconstruction_metrics(mesh, box, voxel_size=0.05, n_points=5000, visible_only_poses=ring_poses(),
                                intrinsics=INTR, target_bbox=BBOX)
     assert m["chamfer_m"] < 0.05 and m["coverage"] > 0.9
