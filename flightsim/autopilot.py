@@ -348,8 +348,9 @@ class Autopilot:
                                                              f"mission_type {mtype} (fence/rally) not supported"), mtype)
                 return
             if count == 0:
-                await self._ack(peer, MAV_MISSION_ACCEPTED)
                 self._adopt([])
+                await self._update_gates()
+                await self._ack(peer, MAV_MISSION_ACCEPTED)
                 return
             if count > MAX_ITEMS:
                 await self._reject(peer, MissionRejected(MAV_MISSION_NO_SPACE, f"{count} items, at most {MAX_ITEMS}"))
@@ -377,8 +378,9 @@ class Autopilot:
                 await self._request_item(len(up.items))
             else:
                 self._upload = None
-                await self._ack(peer, MAV_MISSION_ACCEPTED)
                 self._adopt(up.items)
+                await self._update_gates()  # before the ACK: a ground station may start the mission at once
+                await self._ack(peer, MAV_MISSION_ACCEPTED)
         elif name == "MISSION_REQUEST_LIST":
             items = self.mission if mtype == 0 else []
             await self._send("MISSION_COUNT", {"target_system": peer[0], "target_component": peer[1],
@@ -403,9 +405,10 @@ class Autopilot:
             else:
                 await self.statustext(f"no mission item {seq}", MAV_SEVERITY_ERROR)
         elif name == "MISSION_CLEAR_ALL":
-            await self._ack(peer, MAV_MISSION_ACCEPTED, mtype)
             if mtype in (0, 255):
                 self._adopt([])
+                await self._update_gates()
+            await self._ack(peer, MAV_MISSION_ACCEPTED, mtype)
 
     async def _request_item(self, seq: int) -> None:
         up = self._upload
@@ -812,3 +815,14 @@ class Autopilot:
         up.retries += 1
         up.last_activity = time.monotonic()
         asyncio.ensure_future(self._request_item(len(up.items)))
+
+
+def scene_render_fn(scene: str, seed: int = 0, sparse_fraction: float = 0.007) -> RenderFn:
+    """render_fn for a built-in scene name or mesh path: flightsim.render's camera + the sparse depth sensor."""
+    from flightsim.render import Renderer
+    from flightsim.scenes import load_scene
+    from flightsim.sensors import SparseDepthSensor
+
+    renderer = Renderer(load_scene(scene, seed=seed))
+    sensor = SparseDepthSensor(fraction=sparse_fraction, seed=seed)
+    return lambda pose: renderer.frame(pose, sensor)

@@ -8,6 +8,7 @@ autopilot maps ENU to geodetic about its configurable home in flightsim/geo.py).
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import os
 import sys
@@ -40,16 +41,22 @@ class VehicleState:
 
 @contextlib.contextmanager
 def _quiet_stdout() -> Iterator[None]:
-    """JSBSim prints its model report from C++ straight to fd 1: only an fd-level redirect silences it."""
+    """JSBSim prints its model report from C++ straight to fds 1 and 2: only an fd-level redirect silences it."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
         yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        with contextlib.suppress(Exception):  # C++ iostreams go through C stdio: flush it before restoring
+            ctypes.CDLL(None).fflush(None)
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
         os.close(devnull)
 
 

@@ -1,0 +1,1 @@
+"""flightsim benchmarks (`uavscan bench render|flight|link`)."""

@@ -1,0 +1,188 @@
+"""`uavscan bench link`: a MAVSDK ground station flies a 10-item camera mission on the simulated vehicle over
+UDP loopback; pymavlink, as an independent MAVLink peer on a second link, downloads the same mission."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flightsim.geo import DEFAULT_HOME, GeoPoint, LocalFrame
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct free UDP ports (bound together so they differ), so benchmarks and tests run in parallel."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def synthetic_render(pose: np.ndarray):
+    """Stand-in camera for when no scene renderer is wanted: a gradient image, sparse depth of a flat ground."""
+    from perception.camera import Intrinsics
+    from perception.frames import Frame
+
+    intr = Intrinsics.from_hfov(320, 240, 70)
+    rgb = np.zeros((240, 320, 3), np.uint8)
+    rgb[..., 0] = np.linspace(0, 255, 320, dtype=np.uint8)[None, :]
+    rgb[..., 1] = int(abs(pose[0, 3]) * 10) % 256
+    sparse = np.zeros((240, 320), np.float32)
+    sparse[::12, ::12] = max(0.5, float(pose[2, 3]))
+    return Frame(rgb=rgb, depth=None, sparse_depth=sparse, pose=pose, intrinsics=intr)
+
+
+def orbit_mission(n: int = 10, radius: float = 20.0, alt: float = 10.0, home: GeoPoint | None = None,
+                  speed: float = 5.0, gimbal_pitch_deg: float = -15.0) -> list:
+    """MAVSDK MissionItems on a circle about home, each facing the centre and taking a photo."""
+    from mavsdk.plugins.mission import MissionItem
+
+    home = home or GeoPoint(*DEFAULT_HOME)
+    local = LocalFrame(home)
+    items = []
+    for k in range(n):
+        az = 2 * math.pi * k / n
+        g = local.to_geodetic((radius * math.cos(az), radius * math.sin(az), alt))
+        heading = (90.0 - math.degrees(az + math.pi)) % 360.0
+        items.append(MissionItem(g.lat_deg, g.lon_deg, alt, speed, False, gimbal_pitch_deg, math.nan,
+                                 MissionItem.CameraAction.TAKE_PHOTO, math.nan, math.nan, 1.0, heading, math.nan,
+                                 MissionItem.VehicleAction.NONE))
+    return items
+
+
+def pymavlink_download(port: int, timeout_s: float = 10.0, sysid: int = 201) -> list:
+    """Independent peer: MISSION_REQUEST_LIST → COUNT → REQUEST_INT per item → ITEM_INT → ACK (MAVLink 2)."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=190,
+                                      dialect="common")
+    try:
+        hb = conn.wait_heartbeat(timeout=timeout_s)
+        if hb is None:
+            raise TimeoutError("no heartbeat from the vehicle on the second link")
+        tgt_sys, tgt_comp = conn.target_system, conn.target_component or 1
+        t_end = time.monotonic() + timeout_s
+
+        def recv(kind: str):
+            while time.monotonic() < t_end:
+                m = conn.recv_match(type=kind, blocking=True, timeout=0.5)
+                if m is not None and getattr(m, "target_system", sysid) in (sysid, 0):
+                    return m
+            raise TimeoutError(f"no {kind} from the vehicle")
+
+        conn.mav.mission_request_list_send(tgt_sys, tgt_comp, 0)
+        count = recv("MISSION_COUNT").count
+        items = []
+        for seq in range(count):
+            for _ in range(3):
+                conn.mav.mission_request_int_send(tgt_sys, tgt_comp, seq, 0)
+                try:
+                    m = recv("MISSION_ITEM_INT")
+                except TimeoutError:
+                    continue
+                if m.seq == seq:
+                    items.append(m)
+                    break
+            else:
+                raise TimeoutError(f"item {seq} never arrived")
+        conn.mav.mission_ack_send(tgt_sys, tgt_comp, 0, 0)
+        return items
+    finally:
+        conn.close()
+
+
+def items_match(uploaded: list, downloaded: list) -> tuple[bool, str]:
+    """Compares MAVSDK MissionItems with raw MISSION_ITEM_INTs: one waypoint per item at the same lat/lon/alt and
+    yaw, and one photo trigger after each."""
+    wps = [m for m in downloaded if m.command == 16]
+    photos = [m for m in downloaded if m.command in (2000, 203)]
+    if len(wps) != len(uploaded):
+        return False, f"{len(wps)} waypoints downloaded, {len(uploaded)} uploaded"
+    if len(photos) != sum(1 for u in uploaded if int(u.camera_action) == 1):
+        return False, f"{len(photos)} photo triggers downloaded"
+    for i, (u, m) in enumerate(zip(uploaded, wps, strict=True)):
+        if abs(m.x - round(u.latitude_deg * 1e7)) > 1 or abs(m.y - round(u.longitude_deg * 1e7)) > 1:
+            return False, f"waypoint {i}: position differs"
+        if abs(m.z - u.relative_altitude_m) > 1e-3 or abs(m.param4 - u.yaw_deg) > 1e-3:
+            return False, f"waypoint {i}: altitude or yaw differs"
+    return True, "ok"
+
+
+async def fly_link_mission(n_items: int = 10, speedup: float = 20.0, render_fn=None, sink=None,
+                           timeout_s: float = 120.0) -> dict:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.plugins.mission import MissionPlan
+
+    from flightsim.autopilot import Autopilot
+
+    gcs_port, peer_port = free_udp_ports(2)
+    ap = Autopilot(f"udpout://127.0.0.1:{gcs_port}", extra_connections=(f"udpout://127.0.0.1:{peer_port}",),
+                   render_fn=render_fn or synthetic_render, sink=sink, speedup=speedup)
+    gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    res: dict = {"upload_ok": False, "items": n_items, "independent_download_ok": False, "mission_completed": False}
+    await ap.start()
+    try:
+        await gcs.add_any_connection(f"udpin://0.0.0.0:{gcs_port}")
+        drone = await gcs.first_autopilot(timeout_s=15)
+        if drone is None:
+            raise TimeoutError("ground station saw no autopilot")
+        mission, action = MissionAsync(drone), ActionAsync(drone)
+        items = orbit_mission(n_items, home=ap.home)
+        t0 = time.perf_counter()
+        await mission.upload_mission(MissionPlan(items))
+        res["upload_ok"] = True
+        res["raw_items"] = len(ap.mission)
+        downloaded = await asyncio.to_thread(pymavlink_download, peer_port)
+        ok, why = items_match(items, downloaded)
+        res["independent_download_ok"], res["download_check"] = ok, why
+        await action.arm()
+        await mission.start_mission()
+        while time.perf_counter() - t0 < timeout_s:
+            if await mission.is_mission_finished():
+                res["mission_completed"] = True
+                break
+            await asyncio.sleep(0.2)
+        res["seconds"] = round(time.perf_counter() - t0, 2)
+        res["sim_seconds"] = round(ap.vehicle.state.time_s, 1)
+        res["frames_rendered"] = ap.frames_sent
+        res["rejections"] = list(ap.rejections)
+    finally:
+        gcs.destroy()
+        await ap.stop()
+    return res
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from flightsim.frame_sink import DatasetSink
+    from perception.frames import Dataset
+
+    speedup = float(options.get("speedup", 40.0 if quick else 10.0))
+    render_fn = None
+    scene = options.get("scene", "" if quick else "tavern")
+    if meshes:
+        scene = str(meshes[0])
+    if scene:
+        from flightsim.autopilot import scene_render_fn
+
+        render_fn = scene_render_fn(scene)
+    frames_dir = out_dir / "frames"
+    sink = DatasetSink(frames_dir, scene={"name": scene or "synthetic"})
+    res = asyncio.run(fly_link_mission(int(options.get("items", 10)), speedup, render_fn, sink))
+    res["frames"] = len(Dataset(frames_dir)) if (frames_dir / "meta.json").is_file() else 0
+    res["renderer"] = scene or "synthetic"
+    res["speedup"] = speedup
+    return res

@@ -1,0 +1,214 @@
+"""The MAVLink vehicle end to end over UDP loopback: a MAVSDK ground station on one side (free ports, so tests
+run in parallel), our Autopilot on the other."""
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mavsdk")
+
+from flightsim.autopilot import Autopilot, MissionRejected, MissionValidator, RawItem  # noqa: E402
+from flightsim.benchmarks.link import free_udp_ports, orbit_mission  # noqa: E402
+from flightsim.geo import DEFAULT_HOME, GeoPoint, LocalFrame  # noqa: E402
+from perception.camera import Intrinsics  # noqa: E402
+from perception.frames import Frame  # noqa: E402
+
+
+def fake_render(pose):
+    """Mock camera (the scene renderer is tested on its own): a tiny frame at the requested pose."""
+    return Frame(rgb=np.full((24, 32, 3), 7, np.uint8), depth=None, pose=pose, intrinsics=Intrinsics.from_hfov(32, 24))
+
+
+HOME = GeoPoint(*DEFAULT_HOME)
+
+
+async def _connect(port):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    await gcs.add_any_connection(f"udpin://0.0.0.0:{port}")
+    drone = await gcs.first_autopilot(timeout_s=15)
+    assert drone is not None
+    return gcs, ActionAsync(drone), MissionAsync(drone), MissionRawAsync(drone), TelemetryAsync(drone)
+
+
+async def _wait(cond, timeout_s=30.0):
+    t_end = asyncio.get_running_loop().time() + timeout_s
+    while asyncio.get_running_loop().time() < t_end:
+        if await cond():
+            return True
+        await asyncio.sleep(0.1)
+    return False
+
+
+def _raw(seq, command, frame=6, x=0, y=0, z=10.0, **params):
+    from mavsdk.plugins.mission_raw import MissionItem
+
+    p = [params.get(f"p{i}", math.nan) for i in range(1, 5)]
+    return MissionItem(seq, frame, command, 1 if seq == 0 else 0, 1, p[0], p[1], p[2], p[3], x, y, z, 0)
+
+
+def _latlon(e, n):
+    g = LocalFrame(HOME).to_geodetic((e, n, 0.0))
+    return int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7))
+
+
+def test_round_trip_upload_download_fly_and_frames():
+    frames = []
+
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render,
+                             sink=lambda f, m: frames.append((f, m)), speedup=40) as ap:
+            gcs, action, mission, _, tel = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionPlan
+
+                items = orbit_mission(4, radius=10.0, alt=8.0)
+                await mission.upload_mission(MissionPlan(items))
+                down = await mission.download_mission()
+                assert len(down.mission_items) == 4
+                assert down.mission_items[2].latitude_deg == pytest.approx(items[2].latitude_deg, abs=1e-7)
+                await action.arm()
+                await mission.start_mission()
+                assert await _wait(mission.is_mission_finished, 60)
+                pos = await tel.position()
+                assert pos.relative_altitude_m == pytest.approx(8.0, abs=1.0)
+                await action.return_to_launch()
+                assert await _wait(lambda: _async(not ap.vehicle.armed), 60)
+                st = ap.vehicle.state
+                assert st.on_ground and np.hypot(*st.position[:2]) < 1.0
+            finally:
+                gcs.destroy()
+        return ap
+
+    ap = asyncio.run(main())
+    assert len(frames) == 4 and ap.frames_sent == 4
+    f, m = frames[1]
+    assert m["mission_seq"] > 0 and m["origin"]["lat_deg"] == pytest.approx(HOME.lat_deg)
+    assert m["gimbal_pitch_deg"] == pytest.approx(-15.0)
+    # item 1 is at azimuth 90°: camera at (0, 10, 8) looking at the centre (south): heading 180°
+    assert f.pose[:3, 3] == pytest.approx([0.0, 10.0, 8.0], abs=1.2)
+    assert m["yaw_deg"] == pytest.approx(180.0, abs=10.0)
+    assert f.pose[2, 2] == pytest.approx(math.sin(math.radians(-15.0)), abs=0.05)  # optical axis pitched down
+
+
+async def _async(v):
+    return v
+
+
+@pytest.mark.parametrize("bad,code,reason", [
+    (dict(command=31999), "UNSUPPORTED", "command 31999 not supported"),
+    (dict(command=16, z=math.nan), "INVALID_ARGUMENT", "altitude is not a number"),
+    (dict(command=16, lat=95e7), "INVALID_ARGUMENT", "latitude"),
+    (dict(command=16, z=-5.0), "INVALID_ARGUMENT", "below ground"),
+])
+def test_bad_mission_is_rejected_and_old_mission_keeps_flying(bad, code, reason):
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render, speedup=30) as ap:
+            gcs, action, mission, raw, _ = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionPlan
+                from mavsdk.plugins.mission_raw import MissionRawError
+
+                good = orbit_mission(6, radius=10.0, alt=8.0)
+                await mission.upload_mission(MissionPlan(good))
+                n_good = len(ap.mission)
+                await action.arm()
+                await mission.start_mission()
+                assert await _wait(lambda: _async(ap.current_seq >= 5), 30)
+                seq_before = ap.current_seq
+                x, y = _latlon(5.0, 5.0)
+                x = int(bad.get("lat", x))
+                items = [_raw(0, 16, x=_latlon(3, 3)[0], y=_latlon(3, 3)[1], z=6.0),
+                         _raw(1, bad["command"], x=x, y=y, z=bad.get("z", 6.0))]
+                with pytest.raises(MissionRawError) as ei:
+                    await raw.upload_mission(items)
+                assert ei.value.result.name == code
+                assert any(reason in r for r in ap.rejections)
+                assert len(ap.mission) == n_good and ap.mode == "MISSION"
+                assert await _wait(lambda: _async(ap.current_seq > seq_before), 30)  # still progressing
+                down = await mission.download_mission()  # and still serving the mission it flies
+                assert len(down.mission_items) == 6
+                assert await _wait(mission.is_mission_finished, 60)
+            finally:
+                gcs.destroy()
+
+    asyncio.run(main())
+
+
+def test_arm_and_takeoff_rules():
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", speedup=30, takeoff_alt_m=6.0) as ap:
+            gcs, action, mission, _, _ = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionError
+
+                await action.takeoff()  # disarmed: the vehicle refuses and stays on the ground
+                await asyncio.sleep(0.8)
+                assert ap.vehicle.state.on_ground and not ap.vehicle.armed and ap.mode == "READY"
+                assert any("takeoff refused" in e for e in ap.events)
+                with pytest.raises(MissionError):
+                    await mission.start_mission()  # no mission loaded
+                await action.arm()
+                await action.takeoff()
+                assert await _wait(lambda: _async(ap.vehicle.state.position[2] > 5.5), 20)
+                from mavsdk.plugins.action import ActionError
+
+                with pytest.raises(ActionError):
+                    await action.arm()  # already armed and flying
+                with pytest.raises(ActionError):
+                    await action.takeoff()  # in the air already
+                await action.land()
+                assert await _wait(lambda: _async(not ap.vehicle.armed), 30)
+                assert ap.vehicle.state.on_ground
+            finally:
+                gcs.destroy()
+
+    asyncio.run(main())
+
+
+def _item(**kw):
+    x, y = _latlon(10.0, 0.0)
+    base = dict(seq=3, frame=6, command=16, x=x, y=y, z=10.0)
+    base.update(kw)
+    return RawItem(**base)
+
+
+@pytest.mark.parametrize("kw,code,text", [
+    (dict(command=177), 3, "command 177 not supported"),
+    (dict(frame=1), 2, "frame 1"),
+    (dict(z=math.nan), 12, "not a number"),
+    (dict(x=int(-91e7)), 10, "latitude"),
+    (dict(y=int(181e7)), 11, "longitude"),
+    (dict(z=-0.5), 12, "below ground"),
+    (dict(frame=5, z=480.0), 12, "below ground"),
+    (dict(z=1000.0), 12, "ceiling"),
+    (dict(x=int(47.5e7)), 10, "beyond"),
+    (dict(command=178, frame=2, p2=0), 7, "speed"),
+])
+def test_validator_names_the_field(kw, code, text):
+    v = MissionValidator(LocalFrame(HOME), HOME)
+    if "p2" in kw:
+        kw["param2"] = kw.pop("p2")
+    with pytest.raises(MissionRejected) as ei:
+        v.check(_item(**kw))
+    assert ei.value.code == code and text in ei.value.reason and "item 3" in ei.value.reason
+
+
+def test_validator_accepts_good_items_and_home_offset():
+    v = MissionValidator(LocalFrame(HOME), HOME)
+    v.check(_item())
+    v.check(_item(command=22, x=0, y=0, z=5.0))  # takeoff here
+    v.check(_item(command=2000, frame=2, x=0, y=0, z=math.nan))
+    # a home 30 m east of the scene origin: home maps to (30, 0, 0)
+    local = LocalFrame.from_home(HOME, (30.0, 0.0, 0.0))
+    assert local.to_enu(HOME.lat_deg, HOME.lon_deg, HOME.alt_m) == pytest.approx([30.0, 0.0, 0.0], abs=1e-3)
