@@ -1,0 +1,184 @@
+"""Missions: create (explicit target or from a target detection), list, get, delete, start, abort."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+import uuid
+
+import numpy as np
+from fastapi import APIRouter, Depends, File, Form, HTTPException, Response, UploadFile
+from pydantic import ValidationError
+from sqlalchemy import select
+
+from service import engines
+from service.api.deps import AppContext, ctx, owned_mission, owner
+from service.api.errors import unprocessable
+from service.db import Mission
+from service.geo import enu_to_geodetic
+from service.models import MissionCreate, MissionList, MissionOptions, MissionOut
+from service.runner import FrameRejected, MissionConflict
+from service.store import add_event, default_intrinsics, mission_out
+from service.target import detection_target, explicit_target, pick_box
+
+router = APIRouter(prefix="/v1", tags=["missions"])
+NOT_FOUND = {404: {"description": "No such mission for this API key"}}
+CONFLICT = {409: {"description": "The mission's state forbids this"}}
+
+
+def _spec(opts: MissionOptions) -> dict:
+    spec = opts.model_dump(mode="json")
+    spec["planner"] = spec.get("planner") or engines.default_planner()
+    try:
+        engines.check_planner(spec["planner"])
+    except ValueError as e:
+        raise unprocessable(("body", "planner"), str(e)) from e
+    spec["intrinsics"] = spec.get("intrinsics") or default_intrinsics()
+    return spec
+
+
+def _insert(c: AppContext, who: str, spec: dict, target: dict) -> dict:
+    now = time.time()
+    m = Mission(id=uuid.uuid4().hex[:16], owner=who, name=spec.get("name", ""), state="created",
+                planner=spec["planner"], spec=spec, target=target, created_at=now, updated_at=now,
+                pending_views=[], link={"url": spec.get("vehicle_url"), "state": "none" if not spec.get(
+                    "vehicle_url") else "idle"})
+    with c.db.session() as s:
+        s.add(m)
+        s.flush()
+        add_event(s, m.id, "state", {"state": "created"})
+    return mission_out(m)
+
+
+@router.post("/missions", status_code=201, response_model=MissionOut, summary="Create a mission (explicit target)",
+             responses={422: {"description": "Invalid target, budget or planner"}})
+def create_mission(body: MissionCreate, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:
+    spec = _spec(body)
+    try:
+        target = explicit_target(body.target.model_dump())
+    except ValueError as e:
+        raise unprocessable(("body", "target"), str(e)) from e
+    return _insert(c, who, spec, target)
+
+
+@router.post("/missions/from-detection", status_code=201, response_model=MissionOut,
+             summary="Create a mission from a frame in which the target is seen",
+             responses={413: {"description": "Upload too large"},
+                        422: {"description": "Bad frame, no detection, or bad options"}})
+async def create_from_detection(
+    rgb: UploadFile = File(..., description="RGB PNG/JPEG"),
+    meta: str = Form(..., description="Frame meta JSON (intrinsics, pose, origin or lat/lon/alt)"),
+    sparse_depth: UploadFile | None = File(None, description="16-bit PNG (mm) or .npy (m)"),
+    mission: str = Form("{}", description="MissionOptions JSON (planner, budget, safety, vehicle_url…)"),
+    box_index: int | None = Form(None, ge=0, le=1000, description="Pick this detection"),
+    label: str | None = Form(None, max_length=32, description="Pick the best detection of this class"),
+    box: str | None = Form(None, description="JSON [x0, y0, x1, y1]: use this box instead of a detection"),
+    who: str = Depends(owner), c: AppContext = Depends(ctx),
+) -> dict:
+    try:
+        opts = MissionOptions.model_validate_json(mission)
+    except ValidationError as e:
+        raise unprocessable(("body", "mission"), _first_error(e)) from e
+    spec = _spec(opts)
+    from service.api.frames import parse_frame_meta, read_depth_part
+
+    meta_d = parse_frame_meta(meta)
+    depth_bytes, depth_kind = await read_depth_part(sparse_depth)
+    from service.runner import FrameIn
+
+    fi = FrameIn(rgb=await rgb.read(), depth=depth_bytes, depth_kind=depth_kind, meta=meta_d)
+    given_box = None
+    if box:
+        try:
+            given_box = [float(x) for x in json.loads(box)]
+            assert len(given_box) == 4 and all(np.isfinite(given_box))
+        except (ValueError, TypeError, AssertionError) as e:
+            raise unprocessable(("body", "box"), "box must be a JSON list [x0, y0, x1, y1]") from e
+    frame_origin = meta_d.get("origin") or _origin_from_camera(meta_d)
+    mgr = c.manager
+
+    def work() -> dict:
+        frame, sparse = mgr._decode(fi)
+        try:
+            per = mgr.perception.perceive(frame.rgb, sparse, frame.intrinsics)
+        except ValueError as e:
+            raise FrameRejected(str(e)) from e
+        if given_box is not None:
+            chosen, lab, score = given_box, label or "given", 1.0
+        else:
+            try:
+                i = pick_box(per.boxes, per.labels, per.scores, box_index, label)
+            except ValueError as e:
+                raise FrameRejected(str(e)) from e
+            chosen, lab, score = per.boxes[i], per.labels[i], per.scores[i]
+        try:
+            return detection_target(per.depth, np.asarray(frame.pose), frame.intrinsics, chosen, frame_origin,
+                                    lab, float(score))
+        except ValueError as e:
+            raise FrameRejected(str(e)) from e
+
+    try:
+        target = await asyncio.get_running_loop().run_in_executor(mgr.pool, work)
+    except FrameRejected as e:
+        raise unprocessable(("body", str(e).split(":")[0]), str(e)) from e
+    return _insert(c, who, spec, target)
+
+
+def _first_error(e: ValidationError) -> str:
+    err = e.errors()[0]
+    return f"{'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
+
+
+def _origin_from_camera(meta: dict) -> dict:
+    """The frame's ENU origin from the camera's own geodetic fix, when the client sent no origin."""
+    if not all(isinstance(meta.get(k), int | float) for k in ("lat_deg", "lon_deg", "alt_m")):
+        raise unprocessable(("body", "meta", "origin"), "meta needs origin {lat_deg, lon_deg, alt_m} or the "
+                            "camera's lat_deg/lon_deg/alt_m to place the target on the map")
+    cam = {"lat_deg": meta["lat_deg"], "lon_deg": meta["lon_deg"], "alt_m": meta["alt_m"]}
+    pos = -np.asarray(meta["pose"], dtype=float)[:3, 3]
+    lat, lon, alt = enu_to_geodetic(pos, cam)
+    return {"lat_deg": lat, "lon_deg": lon, "alt_m": alt}
+
+
+@router.get("/missions", response_model=MissionList, summary="List this key's missions")
+def list_missions(who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:
+    with c.db.session() as s:
+        rows = s.scalars(select(Mission).where(Mission.owner == who).order_by(Mission.created_at))
+        return {"missions": [mission_out(m) for m in rows]}
+
+
+@router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
+def get_mission(m: Mission = Depends(owned_mission)) -> dict:
+    return mission_out(m)
+
+
+@router.delete("/missions/{mission_id}", status_code=204, responses=NOT_FOUND)
+async def delete_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> Response:
+    await c.manager.delete(m.id)
+    return Response(status_code=204)
+
+
+@router.post("/missions/{mission_id}/start", response_model=MissionOut, responses={**NOT_FOUND, **CONFLICT},
+             summary="Start (or resume) a mission: connects the vehicle when it has one, proposes the first view")
+async def start_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
+    try:
+        await c.manager.start(m.id)
+    except MissionConflict as e:
+        raise HTTPException(409, str(e)) from e
+    return _fresh(c, m.id)
+
+
+@router.post("/missions/{mission_id}/abort", response_model=MissionOut, responses={**NOT_FOUND, **CONFLICT},
+             summary="Abort: the vehicle returns to launch")
+async def abort_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
+    try:
+        await c.manager.abort(m.id)
+    except MissionConflict as e:
+        raise HTTPException(409, str(e)) from e
+    return _fresh(c, m.id)
+
+
+def _fresh(c: AppContext, mission_id: str) -> dict:
+    with c.db.session() as s:
+        return mission_out(s.get(Mission, mission_id))

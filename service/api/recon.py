@@ -1,0 +1,81 @@
+"""Reconstruction jobs, mesh downloads and the QGroundControl plan export."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Query
+from fastapi.responses import FileResponse, Response
+
+from service.api.deps import AppContext, ctx, owned_mission
+from service.db import Mission, ViewRecord
+from service.geo import enu_to_geodetic
+from service.models import ReconCreate, ReconOut
+from service.plan_export import build_plan, dumps_plan
+from service.recon import job_out
+from service.store import latest_job
+
+router = APIRouter(prefix="/v1", tags=["reconstruction"])
+NOT_FOUND = {404: {"description": "No such mission (or no reconstruction yet)"}}
+
+
+@router.post("/missions/{mission_id}/reconstruction", status_code=202, response_model=ReconOut,
+             responses={**NOT_FOUND, 409: {"description": "No frames to fuse, or a job is already running"}},
+             summary="Start a TSDF reconstruction of the mission's completed depth maps")
+def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_mission),
+                c: AppContext = Depends(ctx)) -> dict:
+    if m.frames == 0:
+        raise HTTPException(409, "mission has no frames to reconstruct")
+    with c.db.session() as s:
+        j = latest_job(s, m.id)
+    if j is not None and j.state in ("queued", "running"):
+        raise HTTPException(409, f"reconstruction {j.id} is still {j.state}")
+    params = (body or ReconCreate()).model_dump(mode="json")
+    return c.recon.start(m.id, params)
+
+
+@router.get("/missions/{mission_id}/reconstruction", response_model=ReconOut, responses=NOT_FOUND,
+            summary="The latest reconstruction job: state and metrics")
+def get_recon(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
+    with c.db.session() as s:
+        j = latest_job(s, m.id)
+    if j is None:
+        raise HTTPException(404, "no reconstruction for this mission yet")
+    return job_out(j)
+
+
+@router.get("/missions/{mission_id}/reconstruction/{name}", response_class=FileResponse,
+            responses={**NOT_FOUND, 200: {"content": {"model/gltf-binary": {}, "application/octet-stream": {},
+                                                       "image/png": {}}}},
+            summary="Download mesh.ply, mesh.glb or preview.png of the latest finished reconstruction")
+def download(name: str, m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)):
+    media = {"mesh.ply": "application/octet-stream", "mesh.glb": "model/gltf-binary", "preview.png": "image/png"}
+    if name not in media:
+        raise HTTPException(404, "downloads: mesh.ply, mesh.glb, preview.png")
+    with c.db.session() as s:
+        j = latest_job(s, m.id)
+    if j is None or j.state != "done":
+        raise HTTPException(404, "no finished reconstruction")
+    path = c.recon.out_dir(m.id, j.id) / name
+    if not path.is_file():
+        raise HTTPException(404, f"{name} is missing")
+    return FileResponse(path, media_type=media[name], filename=f"{m.id}-{name}")
+
+
+@router.get("/missions/{mission_id}/plan", responses={**NOT_FOUND, 200: {"content": {"application/json": {}}}},
+            response_class=Response, summary="QGroundControl .plan of the flown and planned views")
+def plan(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
+         include: str = Query("all", pattern="^(all|flown|planned)$")) -> Response:
+    with c.db.session() as s:
+        rows = list(s.query(ViewRecord).filter(ViewRecord.mission_id == m.id).order_by(ViewRecord.seq))
+    views = [r.data for r in rows if include == "all" or (include == "flown") == (r.status == "flown")]
+    origin = m.target["origin"]
+    home = m.spec.get("home") or origin
+    home_z = float(views[0]["enu"][2] - views[0]["rel_alt_m"]) if views else 0.0
+    for v in views:
+        v["via_geo"] = []
+        for p in v.get("via", []):
+            lat, lon, _ = enu_to_geodetic(np.asarray(p), origin)
+            v["via_geo"].append({"lat_deg": lat, "lon_deg": lon, "rel_alt_m": float(p[2] - home_z)})
+    body = dumps_plan(build_plan(home, views))
+    return Response(body, media_type="application/json",
+                    headers={"Content-Disposition": f'attachment; filename="{m.id}.plan"'})

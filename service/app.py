@@ -1,0 +1,130 @@
+"""The FastAPI application: `create_app(settings)`; `uavscan serve` runs it under uvicorn."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from service.api.deps import AppContext
+from service.config import Settings
+from service.db import Database
+from service.engines import PerceptionEngine
+from service.metrics import Metrics
+from service.runner import FrameRejected, MissionConflict, MissionManager
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """Plans and flies UAV image acquisition for 3D reconstruction, one next-best view at a time.
+
+Create a mission (an explicit target, or a frame in which the target is seen), start it, then either let the
+service fly the vehicle over MAVSDK or fly it yourself: post each frame, read the next view. Reconstruct at
+the end and download the mesh or the QGroundControl plan. Authenticate with `X-API-Key`."""
+
+
+class BodyLimit:
+    """413 for request bodies over the limit, whether announced (Content-Length) or streamed (chunked)."""
+
+    def __init__(self, app, limit: int):
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        for k, v in scope.get("headers", []):
+            if k == b"content-length":
+                try:
+                    n = int(v)
+                except ValueError:
+                    n = 0
+                if n > self.limit:
+                    return await _too_large(send, self.limit)
+        seen = 0
+        started = False
+
+        async def limited():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.limit:
+                    raise _TooLarge()
+            return msg
+
+        async def tracking_send(msg):
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, limited, tracking_send)
+        except _TooLarge:
+            if not started:
+                await _too_large(send, self.limit)
+
+
+class _TooLarge(Exception):
+    pass
+
+
+async def _too_large(send, limit: int) -> None:
+    body = f'{{"detail":"request body exceeds the {limit}-byte limit (UAVSCAN_MAX_UPLOAD_BYTES)"}}'.encode()
+    await send({"type": "http.response.start", "status": 413,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        # per-run state lives in the yielded dict, not app.state (schemathesis runs its own lifespan)
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        db = Database(settings.resolved_database_url())
+        metrics = Metrics()
+        perception = PerceptionEngine(settings.perception, settings.perception_threads)
+        factory = link_factory
+        if factory is None:
+            from service.vehicle import run_link as factory
+        manager = MissionManager(db, settings.data_dir, perception, settings.perception_threads, factory, metrics)
+        from service.recon import ReconService
+
+        recon = ReconService(db, settings.data_dir, manager)
+        await manager.resume_all()
+        await recon.resume()
+        try:
+            yield {"ctx": AppContext(settings, db, manager, metrics, recon)}
+        finally:
+            await manager.shutdown()
+            recon.shutdown()
+            db.dispose()
+
+    app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)
+    from service.api import frames, missions, recon, system
+
+    for r in (system.router, missions.router, frames.router, recon.router):
+        app.include_router(r)
+
+    @app.exception_handler(MissionConflict)
+    async def _conflict(_req: Request, exc: MissionConflict):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(FrameRejected)
+    async def _rejected(_req: Request, exc: FrameRejected):
+        return JSONResponse({"detail": [{"loc": ["body"], "msg": str(exc), "type": "value_error"}]}, 422)
+
+    @app.middleware("http")
+    async def _count(request: Request, call_next):
+        resp = await call_next(request)
+        ctx = getattr(request.state, "ctx", None)
+        if ctx is not None:
+            ctx.metrics.requests.labels(method=request.method, status=str(resp.status_code)).inc()
+        return resp
+
+    app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)
+    return app

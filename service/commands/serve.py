@@ -1,0 +1,44 @@
+"""`uavscan serve`: the mission service under uvicorn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def serve(
+    host: str | None = typer.Option(None, "--host", help="Bind address (UAVSCAN_HOST; default 127.0.0.1)."),
+    port: int | None = typer.Option(None, "--port", help="Port (UAVSCAN_PORT; default 8000; 0 = any free)."),
+    data_dir: Path | None = typer.Option(None, "--data-dir", help="Data directory (UAVSCAN_DATA_DIR)."),
+    database_url: str | None = typer.Option(None, "--database-url", help="SQLAlchemy URL (UAVSCAN_DATABASE_URL)."),
+    perception: str | None = typer.Option(None, "--perception", help="auto, network or classical."),
+    log_level: str = typer.Option("info", "--log-level"),
+) -> None:
+    """Run the REST API. Refuses a non-loopback address while no API key exists."""
+    import uvicorn
+
+    from service import apikeys
+    from service.app import create_app
+    from service.config import Settings, is_loopback
+    from service.db import Database
+
+    over = {k: v for k, v in {"host": host, "port": port, "data_dir": data_dir, "database_url": database_url,
+                              "perception": perception}.items() if v is not None}
+    settings = Settings(**over)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    if not is_loopback(settings.host):
+        db = Database(settings.resolved_database_url())
+        try:
+            if not apikeys.any_keys(db):
+                typer.echo(f"refusing to listen on {settings.host}: no API keys exist, so anyone could reach it. "
+                           "Create one with `uavscan keys create` (same --data-dir/--database-url) or bind "
+                           "127.0.0.1.", err=True)
+                raise typer.Exit(2)
+        finally:
+            db.dispose()
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=log_level)
+
+
+def register(app: typer.Typer, groups: dict[str, typer.Typer]) -> None:
+    app.command("serve", help="Run the mission service (REST API under /v1).")(serve)

@@ -1,0 +1,38 @@
+"""Service configuration: every option reads from a ``UAVSCAN_*`` environment variable (pydantic-settings)."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="UAVSCAN_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="Address to bind; non-loopback needs at least one API key.")
+    port: int = Field(8000, ge=0, le=65535)
+    data_dir: Path = Field(Path("data/service"), description="Frames, mission state and meshes live here.")
+    database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite (WAL) in data_dir.")
+    max_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024, description="Larger frame uploads get 413.")
+    perception_threads: int = Field(2, ge=1, description="Worker threads for perception and fusion.")
+    perception: str = Field("auto", description="auto (network if weights exist, else classical), network, "
+                            "classical")
+    link_connect_timeout_s: float = Field(20.0, gt=0)
+    link_reconnect_s: float = Field(2.0, gt=0)
+
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'uavscan.db').resolve()}"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -1,0 +1,151 @@
+"""Persistence (SQLAlchemy 2): API keys, missions with their planner/BoV state, frames, views, events, jobs.
+
+SQLite runs in WAL mode so readers (SSE, list) never block the writer and a SIGKILL loses nothing that
+was committed; any other SQLAlchemy URL (PostgreSQL for many workers) works unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    String,
+    UniqueConstraint,
+    create_engine,
+    event,
+)
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class ApiKey(Base):
+    __tablename__ = "api_keys"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), default="")
+    key_hash: Mapped[str] = mapped_column(String(128), unique=True, index=True)
+    created_at: Mapped[float] = mapped_column(Float, default=time.time)
+    revoked: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
+class Mission(Base):
+    __tablename__ = "missions"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(32), index=True)
+    name: Mapped[str] = mapped_column(String(200), default="")
+    state: Mapped[str] = mapped_column(String(16), default="created", index=True)
+    planner: Mapped[str] = mapped_column(String(32))
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)  # normalised creation request (see service.models)
+    target: Mapped[dict[str, Any]] = mapped_column(JSON)  # origin, centre, bbox (ENU), source
+    created_at: Mapped[float] = mapped_column(Float, default=time.time)
+    updated_at: Mapped[float] = mapped_column(Float, default=time.time)
+    frames: Mapped[int] = mapped_column(Integer, default=0)
+    accepted: Mapped[int] = mapped_column(Integer, default=0)
+    views_proposed: Mapped[int] = mapped_column(Integer, default=0)
+    path_m: Mapped[float] = mapped_column(Float, default=0.0)
+    last_position: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    next_view: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    pending_views: Mapped[list[Any]] = mapped_column(JSON, default=list)  # initial views not yet flown
+    end_reason: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    link: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)  # vehicle link status/telemetry
+    planner_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    bov_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+
+
+class FrameRecord(Base):
+    __tablename__ = "frames"
+    __table_args__ = (UniqueConstraint("mission_id", "seq"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int] = mapped_column(Integer)
+    client_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    received_at: Mapped[float] = mapped_column(Float)
+    timestamp: Mapped[float] = mapped_column(Float)
+    pose: Mapped[list[Any]] = mapped_column(JSON)
+    intrinsics: Mapped[dict[str, Any]] = mapped_column(JSON)
+    viewpoint: Mapped[list[Any]] = mapped_column(JSON)
+    geo: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    accepted: Mapped[bool] = mapped_column(Boolean)
+    utility: Mapped[float] = mapped_column(Float)
+    reward: Mapped[float] = mapped_column(Float)
+    range_id: Mapped[int] = mapped_column(Integer)
+    n_features: Mapped[int] = mapped_column(Integer)
+    processing_ms: Mapped[float] = mapped_column(Float)
+    files: Mapped[dict[str, Any]] = mapped_column(JSON)  # relative paths under the mission directory
+    result: Mapped[dict[str, Any]] = mapped_column(JSON)  # the acknowledged response, replayed on retry
+
+
+class ViewRecord(Base):
+    __tablename__ = "views"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int] = mapped_column(Integer)
+    data: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16), default="proposed")  # proposed, rejected, flown
+    created_at: Mapped[float] = mapped_column(Float, default=time.time)
+
+
+class EventRecord(Base):
+    __tablename__ = "events"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
+    type: Mapped[str] = mapped_column(String(32))
+    data: Mapped[dict[str, Any]] = mapped_column(JSON)
+    ts: Mapped[float] = mapped_column(Float, default=time.time)
+
+
+class ReconJob(Base):
+    __tablename__ = "recon_jobs"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
+    state: Mapped[str] = mapped_column(String(16), default="queued")  # queued, running, done, failed
+    params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    error: Mapped[str | None] = mapped_column(String(2000), nullable=True)
+    created_at: Mapped[float] = mapped_column(Float, default=time.time)
+    finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class Database:
+    def __init__(self, url: str):
+        self.url = url
+        kwargs: dict[str, Any] = {"json_serializer": lambda o: json.dumps(o, allow_nan=False)}
+        if url.startswith("sqlite:///") and ":memory:" not in url:
+            Path(url[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+        if url.startswith("sqlite"):
+            kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
+        self.engine: Engine = create_engine(url, **kwargs)
+        if url.startswith("sqlite"):
+            event.listen(self.engine, "connect", _sqlite_pragmas)
+        Base.metadata.create_all(self.engine)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        with self._sessions() as s, s.begin():
+            yield s
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+
+def _sqlite_pragmas(dbapi_conn, _record) -> None:
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA journal_mode=WAL")
+    cur.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a process kill (not a power cut)
+    cur.execute("PRAGMA foreign_keys=ON")
+    cur.close()

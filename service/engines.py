@@ -1,0 +1,171 @@
+"""The one place the service reaches into perception and planner. Everything here is a call into those
+packages; imports are lazy so `uavscan --help` and the API stay light until a mission needs them."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.camera import Intrinsics, Viewpoint
+
+log = logging.getLogger(__name__)
+
+BOV_OPTIONS = {"n_ranges": 8, "words": 50, "extractor": "sift"}
+EL_MIN, EL_MAX = math.radians(8.0), math.radians(60.0)
+
+
+def available_planners() -> list[str]:
+    from planner.base import _REGISTRY, PLANNER_NAMES
+
+    return [n for n in PLANNER_NAMES if importlib.util.find_spec(_REGISTRY[n].split(":")[0]) is not None]
+
+
+def default_planner() -> str:
+    names = available_planners()
+    for best in ("sac", "ig", "orbit"):
+        if best in names:
+            return best
+    return names[0]
+
+
+def check_planner(name: str) -> None:
+    names = available_planners()
+    if name not in names:
+        raise ValueError(f"unknown planner {name!r}; available: {', '.join(names)}")
+
+
+def make_context(target: dict, intr: Intrinsics, budget: dict, start: np.ndarray | None):
+    from perception.camera import shell_radius_range
+    from planner.base import PlanContext
+
+    bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
+    r_min, r_max = shell_radius_range(bbox, intr)
+    return PlanContext(center=np.asarray(target["center_enu"]), target_bbox=bbox, r_min=r_min, r_max=r_max,
+                       el_min=EL_MIN, el_max=EL_MAX, budget_views=int(budget["max_views"]),
+                       max_path_m=float(budget["max_path_m"]), start_position=start, intrinsics=intr)
+
+
+def new_planner(name: str, ctx, seed: int):
+    from planner.base import make_planner
+
+    return make_planner(name, ctx, seed)
+
+
+def planner_from_state(b: bytes):
+    from planner.base import Planner
+
+    return Planner.from_state(b)
+
+
+def new_bov(seed: int):
+    from planner.bov import BagOfViews
+
+    return BagOfViews(seed=seed, **BOV_OPTIONS)
+
+
+def bov_from_bytes(b: bytes):
+    from planner.bov import BagOfViews
+
+    return BagOfViews.from_bytes(b)
+
+
+def observation(rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, vp: Viewpoint, bov_update):
+    from planner.base import Observation
+
+    return Observation(rgb=rgb, depth=depth, pose=pose, viewpoint=vp, bov=bov_update)
+
+
+# ---- wire format --------------------------------------------------------------------------------------------
+def decode_frame(rgb_bytes: bytes, depth_bytes: bytes | None, meta: dict):
+    """perception.wire's decoder (the format the vehicle posts); raises ValueError naming the field."""
+    from perception.wire import decode_frame as dec
+
+    return dec(rgb_bytes, depth_bytes, meta)
+
+
+def decode_npy_depth(b: bytes) -> np.ndarray:
+    import io
+
+    try:
+        a = np.load(io.BytesIO(b), allow_pickle=False)
+    except Exception as e:  # numpy raises several types for a malformed file
+        raise ValueError(f"sparse_depth: not a readable .npy array ({e})") from e
+    if a.ndim != 2 or not np.issubdtype(a.dtype, np.number):
+        raise ValueError("sparse_depth: .npy must be a 2-D numeric array in metres")
+    return np.nan_to_num(a.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+
+
+# ---- perception ---------------------------------------------------------------------------------------------
+@dataclass
+class Perceived:
+    depth: np.ndarray  # completed depth (m)
+    variance: np.ndarray | None
+    boxes: list[list[float]]
+    labels: list[str]
+    scores: list[float]
+    method: str
+
+
+class PerceptionEngine:
+    """Network perception when perception.infer and its weights exist, else classical completion (IP-Basic)
+    with no detections. Shared by all missions; torch inference is serialised by a lock, the classical path
+    runs concurrently."""
+
+    def __init__(self, mode: str = "auto", threads: int = 2):
+        self.mode = mode
+        self.threads = threads
+        self._net = None
+        self._lock = threading.Lock()
+        self._tried = False
+        self.method = "classical"
+        if mode in ("auto", "network"):
+            self._load()
+            if mode == "network" and self._net is None:
+                raise RuntimeError("perception=network but perception.infer.Perceptor is unavailable")
+
+    def _load(self) -> None:
+        if importlib.util.find_spec("perception.infer") is None:
+            return
+        try:
+            from perception.infer import Perceptor
+
+            self._net = Perceptor(threads=self.threads)
+            self.method = "network"
+        except Exception as e:  # missing weights or torch trouble: classical completion still serves
+            log.warning("network perception unavailable (%s); using classical completion", e)
+            self._net = None
+
+    def perceive(self, rgb: np.ndarray, sparse: np.ndarray | None, intr: Intrinsics) -> Perceived:
+        if sparse is None:
+            sparse = np.zeros((intr.height, intr.width), np.float32)
+        if self._net is not None:
+            with self._lock:
+                p = self._net.predict(rgb, sparse, intr)
+            from perception.frames import CLASS_NAMES
+
+            labels = [CLASS_NAMES[int(x)] if 0 <= int(x) < len(CLASS_NAMES) else str(int(x)) for x in p.labels]
+            return Perceived(np.asarray(p.depth, np.float32), p.variance, [list(map(float, b)) for b in p.boxes],
+                             labels, [float(s) for s in p.scores], "network")
+        return Perceived(_classical(rgb, sparse, intr), None, [], [], [], "classical")
+
+
+def _classical(rgb: np.ndarray, sparse: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    if importlib.util.find_spec("perception.infer") is not None:
+        from perception.infer import complete_classical
+
+        return np.asarray(complete_classical(rgb, sparse, intr, method="ipbasic"), np.float32)
+    if importlib.util.find_spec("perception.baselines") is not None:
+        from perception.baselines import complete
+
+        return np.asarray(complete(sparse, method="ipbasic"), np.float32)
+    return np.asarray(sparse, np.float32)  # no completion installed: fuse and store the sensor samples as they are
+
+
+def dumps(o) -> str:
+    return json.dumps(o, allow_nan=False)

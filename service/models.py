@@ -1,0 +1,277 @@
+"""Pydantic v2 models of the REST API (request and response bodies, with examples for the OpenAPI document)."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+MissionState = Literal["created", "running", "paused", "completed", "aborted", "failed"]
+FINISHED_STATES = ("completed", "aborted", "failed")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LatLon(_Model):
+    lat_deg: float = Field(..., ge=-90, le=90)
+    lon_deg: float = Field(..., ge=-180, le=180)
+
+
+class GeoPoint(LatLon):
+    alt_m: float = Field(..., ge=-500, le=9000, description="Altitude above mean sea level (m).")
+
+
+class IntrinsicsModel(_Model):
+    fx: float = Field(..., gt=0, le=1e5)
+    fy: float = Field(..., gt=0, le=1e5)
+    cx: float = Field(..., ge=0, le=1e5)
+    cy: float = Field(..., ge=0, le=1e5)
+    width: int = Field(..., ge=16, le=4096)
+    height: int = Field(..., ge=16, le=4096)
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"fx": 228.5, "fy": 228.5, "cx": 159.5, "cy": 119.5, "width": 320, "height": 240}]})
+
+
+class ExplicitTarget(GeoPoint):
+    """A target given by its ground centre (lat/lon/alt AMSL) and a rough size: a radius and height, or a
+    footprint polygon and height."""
+
+    radius_m: float | None = Field(None, gt=0, le=500)
+    height_m: float = Field(..., gt=0, le=500)
+    footprint: list[LatLon] | None = Field(None, min_length=3, max_length=256,
+                                           description="Footprint polygon (≥ 3 vertices); overrides radius_m.")
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0, "radius_m": 8.0, "height_m": 12.0}]})
+
+    @model_validator(mode="after")
+    def _size(self) -> ExplicitTarget:
+        if self.radius_m is None and self.footprint is None:
+            raise ValueError("target needs radius_m or footprint")
+        return self
+
+
+class Budget(_Model):
+    max_views: int = Field(15, ge=1, le=500, description="Views (frames) after which the mission ends.")
+    max_path_m: float = Field(2000.0, gt=0, le=100_000, description="Flight path length limit (m).")
+
+
+class SafetyLimits(_Model):
+    standoff_m: float = Field(3.0, ge=0.5, le=200, description="Minimum distance from the target's bounds.")
+    min_alt_m: float = Field(2.0, ge=0, le=1000, description="Minimum altitude above home.")
+    max_alt_m: float = Field(120.0, gt=0, le=5000, description="Maximum altitude above home.")
+    geofence_radius_m: float = Field(500.0, gt=0, le=50_000, description="Horizontal distance limit from home.")
+
+    @model_validator(mode="after")
+    def _order(self) -> SafetyLimits:
+        if self.max_alt_m <= self.min_alt_m:
+            raise ValueError("safety.max_alt_m must exceed safety.min_alt_m")
+        return self
+
+
+class MissionOptions(_Model):
+    """Everything of a mission except its target."""
+
+    name: str = Field("", max_length=200)
+    planner: str | None = Field(None, min_length=1, max_length=32,
+                                description="Planner name (GET /v1/planners); default the best available.")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    budget: Budget = Field(default_factory=Budget)
+    safety: SafetyLimits = Field(default_factory=SafetyLimits)
+    intrinsics: IntrinsicsModel | None = Field(None, description="Camera; default 320×240, 70° HFOV.")
+    vehicle_url: str | None = Field(None, max_length=300, pattern=r"^(udp|udpin|udpout|tcp|tcpin|tcpout|serial)://.+",
+                                    description="MAVSDK connection; without it the client flies the drone "
+                                    "and reads GET next-view.")
+    home: GeoPoint | None = Field(None, description="Launch point; default the vehicle's home or first frame.")
+    reference_mesh: str | None = Field(None, max_length=1000, description="Path (on the server) of a reference "
+                                       "mesh for reconstruction metrics.")
+
+
+class MissionCreate(MissionOptions):
+    target: ExplicitTarget
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "name": "tavern", "planner": "orbit", "budget": {"max_views": 15, "max_path_m": 1500},
+        "target": {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0, "radius_m": 8.0, "height_m": 12.0}}]})
+
+
+class DetectionInfo(_Model):
+    box: list[float] = Field(..., description="x0, y0, x1, y1 (pixels) of the box used.")
+    label: str
+    score: float
+    points: int = Field(..., description="Completed-depth points inside the box that made the estimate.")
+
+
+class TargetOut(_Model):
+    source: Literal["explicit", "detection"]
+    origin: GeoPoint = Field(..., description="Geodetic origin of the mission's ENU frame.")
+    center_enu: list[float] = Field(..., description="Target centre (ENU, m) — the viewpoint sphere's centre.")
+    bbox_enu: list[list[float]] = Field(..., description="[[xmin,ymin,zmin],[xmax,ymax,zmax]] (ENU, m).")
+    center: GeoPoint
+    radius_m: float
+    height_m: float
+    detection: DetectionInfo | None = None
+
+
+class SafetyOut(_Model):
+    ok: bool
+    adjusted: bool = False
+    reasons: list[str] = Field(default_factory=list)
+
+
+class ViewOut(_Model):
+    seq: int
+    kind: Literal["initial", "planned"]
+    r_m: float
+    azimuth_rad: float
+    elevation_rad: float
+    enu: list[float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = Field(..., description="AMSL.")
+    rel_alt_m: float = Field(..., description="Above home (MAVLink mission item altitude).")
+    yaw_deg: float = Field(..., description="Heading towards the target, compass degrees (0 = north, CW).")
+    gimbal_pitch_deg: float = Field(..., description="−elevation (negative looks down).")
+    via: list[list[float]] = Field(default_factory=list, description="Detour waypoints (ENU) flown first.")
+    safety: SafetyOut
+
+
+class LinkOut(_Model):
+    url: str | None = None
+    state: str = "none"
+    detail: str = ""
+    position: GeoPoint | None = None
+    mission_progress: list[int] | None = None
+
+
+class MissionOut(_Model):
+    id: str
+    name: str
+    state: MissionState
+    planner: str
+    seed: int
+    target: TargetOut
+    budget: Budget
+    safety: SafetyLimits
+    intrinsics: IntrinsicsModel
+    home: GeoPoint | None
+    vehicle_url: str | None
+    frames: int
+    accepted: int
+    views_proposed: int
+    path_m: float
+    next_view: ViewOut | None
+    end_reason: str | None
+    link: LinkOut
+    created_at: float
+    updated_at: float
+
+
+class MissionList(_Model):
+    missions: list[MissionOut]
+
+
+class FrameResult(_Model):
+    mission_id: str
+    seq: int
+    accepted: bool
+    utility: float
+    reward: float
+    range_id: int
+    n_features: int
+    processing_ms: float
+    mission_state: MissionState
+    done: bool
+    end_reason: str | None = None
+    next_view: ViewOut | None = None
+    duplicate: bool = Field(False, description="True when this frame (same mission_seq) was already "
+                            "acknowledged; the stored result is returned.")
+
+
+class FrameMeta(_Model):
+    """The ``meta`` part of a frame upload."""
+
+    model_config = ConfigDict(extra="allow")
+
+    timestamp: float = 0.0
+    intrinsics: IntrinsicsModel
+    pose: list[list[float]] = Field(..., description="4×4 world_from_camera, ENU about `origin` (or the "
+                                    "mission's origin when omitted).")
+    origin: GeoPoint | None = None
+    mission_seq: int | None = Field(None, ge=0, description="Client frame number; a retry with the same "
+                                    "number is answered from the stored result.")
+
+    @field_validator("pose")
+    @classmethod
+    def _pose(cls, v: list[list[float]]) -> list[list[float]]:
+        if len(v) != 4 or any(len(row) != 4 for row in v):
+            raise ValueError("pose must be a 4×4 matrix")
+        if not all(math.isfinite(x) for row in v for x in row):
+            raise ValueError("pose contains NaN or infinite values")
+        return v
+
+
+class NextView(_Model):
+    mission_id: str
+    mission_state: MissionState
+    done: bool
+    view: ViewOut | None
+
+
+class FrameSummary(_Model):
+    seq: int
+    timestamp: float
+    received_at: float
+    accepted: bool
+    utility: float
+    reward: float
+    range_id: int
+    viewpoint: list[float] = Field(..., description="r (m), azimuth, elevation (rad) about the target centre.")
+    position_enu: list[float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    processing_ms: float
+    perception: str
+    files: list[str] = Field(..., description="Image kinds downloadable from /frames/{seq}/{kind}.png")
+
+
+class FrameList(_Model):
+    frames: list[FrameSummary]
+
+
+class ReconOut(_Model):
+    id: str
+    mission_id: str
+    state: Literal["queued", "running", "done", "failed"]
+    params: dict
+    metrics: dict
+    error: str | None
+    created_at: float
+    finished_at: float | None
+    downloads: dict[str, str] = Field(default_factory=dict)
+
+
+class ReconCreate(_Model):
+    voxel_size_m: float | None = Field(None, gt=0.005, le=5.0, description="Default from the target size.")
+    use: Literal["completed", "sparse"] = "completed"
+
+
+class PlannerList(_Model):
+    planners: list[str]
+    default: str
+
+
+class Health(_Model):
+    status: Literal["ok"]
+    version: str
+    missions_running: int
+    perception: str
+
+
+class Problem(_Model):
+    detail: str | list

@@ -1,0 +1,153 @@
+"""Reconstruction jobs: TSDF fusion (perception.tsdf) of a mission's completed depth maps, mesh export
+(perception.meshio), metrics (perception.metrics) when a reference mesh is known. One job at a time in its
+own worker thread: fusion is memory-hungry and must not starve the frame pipeline's pool."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import select
+
+from perception.camera import Intrinsics, Viewpoint
+from perception.frames import png16_to_depth, read_png, write_png
+from service.db import Database, Mission, ReconJob
+from service.store import MissionFiles, add_event, frames_of
+
+log = logging.getLogger(__name__)
+SECTORS = 36  # azimuth sectors of the coverage estimate (10° each)
+
+
+def job_out(j: ReconJob) -> dict:
+    dl = {}
+    if j.state == "done":
+        base = f"/v1/missions/{j.mission_id}/reconstruction"
+        dl = {"ply": f"{base}/mesh.ply", "glb": f"{base}/mesh.glb", "preview": f"{base}/preview.png"}
+    return {"id": j.id, "mission_id": j.mission_id, "state": j.state, "params": j.params, "metrics": j.metrics,
+            "error": j.error, "created_at": j.created_at, "finished_at": j.finished_at, "downloads": dl}
+
+
+def azimuth_coverage(points: np.ndarray, center: np.ndarray) -> float:
+    """Fraction of the 36 azimuth sectors about the target centre that hold reconstructed surface: a
+    reference-free estimate of how much of the target's circumference the mission captured."""
+    if len(points) == 0:
+        return 0.0
+    az = np.arctan2(points[:, 1] - center[1], points[:, 0] - center[0]) % (2 * math.pi)
+    counts = np.bincount((az // (2 * math.pi / SECTORS)).astype(int).clip(0, SECTORS - 1), minlength=SECTORS)
+    return float(np.mean(counts >= max(3, len(points) // (SECTORS * 50))))
+
+
+def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path) -> dict:
+    import open3d as o3d
+
+    from perception.meshio import export_mesh, render_mesh
+    from perception.tsdf import TSDFFusion
+
+    with db.session() as s:
+        m = s.get(Mission, mission_id)
+        target, spec = m.target, m.spec
+        frames = frames_of(s, mission_id)
+    files = MissionFiles(data_dir, mission_id)
+    bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
+    fusion = TSDFFusion(bbox, voxel_size=params.get("voxel_size_m"))
+    kind = "completed" if params.get("use", "completed") == "completed" else "sparse"
+    t0 = time.perf_counter()
+    poses = []
+    for f in frames:
+        if kind not in f.files:
+            continue
+        depth = png16_to_depth(read_png(files.path(f.files[kind])))
+        rgb = read_png(files.path(f.files["rgb"]), rgb=True)
+        pose = np.asarray(f.pose, dtype=np.float64)
+        fusion.integrate(depth, pose, Intrinsics.from_dict(f.intrinsics), rgb)
+        poses.append(pose)
+    fuse_s = time.perf_counter() - t0
+    mesh = fusion.mesh()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    export_mesh(mesh, out_dir / "mesh.ply")
+    export_mesh(mesh, out_dir / "mesh.glb")
+    center = np.asarray(target["center_enu"], dtype=np.float64)
+    img = render_mesh(mesh, Viewpoint(0.0, math.radians(35), math.radians(30)), centre=center)
+    write_png(out_dir / "preview.png", (np.clip(img, 0, 1) * 255).astype(np.uint8))
+    verts = np.asarray(mesh.vertices)
+    metrics: dict = {
+        "frames": len(frames), "frames_integrated": fusion.frames_integrated, "voxel_size_m": fusion.voxel_size,
+        "vertices": int(len(verts)), "triangles": int(len(mesh.triangles)), "fuse_s": round(fuse_s, 3),
+        "coverage_estimate": azimuth_coverage(verts, center), "depth": kind,
+    }
+    ref_path = params.get("reference_mesh") or spec.get("reference_mesh")
+    if ref_path:
+        from perception.metrics import reconstruction_metrics
+
+        ref = o3d.io.read_triangle_mesh(str(ref_path))
+        if len(ref.triangles) == 0:
+            raise ValueError(f"reference mesh {ref_path} is empty or unreadable")
+        # the reference is in the scene's frame; the mission frame differs by the origin offset
+        shift = np.asarray(params.get("reference_offset_enu") or [0.0, 0.0, 0.0], dtype=np.float64)
+        ref.translate(shift)
+        rm = reconstruction_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox)
+        metrics.update({k: v for k, v in rm.items() if isinstance(v, int | float) or v is None})
+    return metrics
+
+
+class ReconService:
+    def __init__(self, db: Database, data_dir: Path, manager):
+        self.db = db
+        self.data_dir = Path(data_dir)
+        self.manager = manager
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recon")
+
+    async def resume(self) -> None:
+        """Jobs interrupted by a restart run again from the start (fusion is deterministic)."""
+        with self.db.session() as s:
+            ids = list(s.scalars(select(ReconJob.id).where(ReconJob.state.in_(("queued", "running")))))
+        for jid in ids:
+            self.pool.submit(self._run, jid)
+
+    def start(self, mission_id: str, params: dict) -> dict:
+        j = ReconJob(id=uuid.uuid4().hex[:12], mission_id=mission_id, state="queued", params=params,
+                     metrics={}, created_at=time.time())
+        with self.db.session() as s:
+            s.add(j)
+            add_event(s, mission_id, "reconstruction", {"job": j.id, "state": "queued"})
+        self.manager.wake(mission_id)
+        self.pool.submit(self._run, j.id)
+        return job_out(j)
+
+    def out_dir(self, mission_id: str, job_id: str) -> Path:
+        return MissionFiles(self.data_dir, mission_id).recon_dir / job_id
+
+    def _set(self, job_id: str, **kw) -> str:
+        with self.db.session() as s:
+            j = s.get(ReconJob, job_id)
+            if j is None:
+                return ""
+            for k, v in kw.items():
+                setattr(j, k, v)
+            add_event(s, j.mission_id, "reconstruction", {"job": job_id, "state": j.state,
+                                                          **({"metrics": j.metrics} if j.state == "done" else {})})
+            mid = j.mission_id
+        self.manager.wake(mid)
+        return mid
+
+    def _run(self, job_id: str) -> None:
+        with self.db.session() as s:
+            j = s.get(ReconJob, job_id)
+            if j is None:
+                return
+            mid, params = j.mission_id, dict(j.params)
+        self._set(job_id, state="running")
+        try:
+            metrics = fuse_mission(self.db, self.data_dir, mid, params, self.out_dir(mid, job_id))
+            self._set(job_id, state="done", metrics=metrics, finished_at=time.time())
+        except Exception as e:  # reported on the job; the service stays up
+            log.exception("reconstruction %s failed", job_id)
+            self._set(job_id, state="failed", error=str(e)[:1900], finished_at=time.time())
+
+    def shutdown(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)

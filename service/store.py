@@ -1,0 +1,83 @@
+"""Mission rows ⇄ API dicts, events, and the mission's files on disk (written atomically)."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from perception.camera import Intrinsics
+from perception.frames import depth_to_png16, write_png
+from service.db import EventRecord, FrameRecord, Mission, ReconJob
+
+
+def default_intrinsics() -> dict:
+    return Intrinsics.from_hfov().to_dict()
+
+
+def mission_out(m: Mission) -> dict:
+    spec = m.spec
+    return {
+        "id": m.id, "name": m.name, "state": m.state, "planner": m.planner, "seed": spec.get("seed", 0),
+        "target": m.target, "budget": spec["budget"], "safety": spec["safety"],
+        "intrinsics": spec.get("intrinsics") or default_intrinsics(), "home": spec.get("home"),
+        "vehicle_url": spec.get("vehicle_url"), "frames": m.frames, "accepted": m.accepted,
+        "views_proposed": m.views_proposed, "path_m": m.path_m, "next_view": m.next_view,
+        "end_reason": m.end_reason, "link": m.link or {}, "created_at": m.created_at, "updated_at": m.updated_at,
+    }
+
+
+def get_owned(s: Session, mission_id: str, owner: str) -> Mission | None:
+    m = s.get(Mission, mission_id)
+    return m if m is not None and m.owner == owner else None
+
+
+def add_event(s: Session, mission_id: str, type_: str, data: dict) -> None:
+    s.add(EventRecord(mission_id=mission_id, type=type_, data=data, ts=time.time()))
+
+
+def events_after(s: Session, mission_id: str, after: int, limit: int = 200) -> list[EventRecord]:
+    q = (select(EventRecord).where(EventRecord.mission_id == mission_id, EventRecord.id > after)
+         .order_by(EventRecord.id).limit(limit))
+    return list(s.scalars(q))
+
+
+def frames_of(s: Session, mission_id: str) -> list[FrameRecord]:
+    return list(s.scalars(select(FrameRecord).where(FrameRecord.mission_id == mission_id)
+                          .order_by(FrameRecord.seq)))
+
+
+def latest_job(s: Session, mission_id: str) -> ReconJob | None:
+    return s.scalar(select(ReconJob).where(ReconJob.mission_id == mission_id)
+                    .order_by(ReconJob.created_at.desc()).limit(1))
+
+
+class MissionFiles:
+    """data_dir/missions/<id>/{rgb,sparse,completed}/NNNNNN.png (depth as 16-bit millimetres) + recon/."""
+
+    def __init__(self, data_dir: Path, mission_id: str):
+        self.root = Path(data_dir) / "missions" / mission_id
+
+    def write_frame(self, seq: int, rgb: np.ndarray, sparse: np.ndarray | None, completed: np.ndarray) -> dict:
+        name = f"{seq:06d}.png"
+        files = {"rgb": f"rgb/{name}", "completed": f"completed/{name}"}
+        write_png(self.root / files["rgb"], rgb)
+        write_png(self.root / files["completed"], depth_to_png16(completed))
+        if sparse is not None:
+            files["sparse"] = f"sparse/{name}"
+            write_png(self.root / files["sparse"], depth_to_png16(sparse))
+        return files
+
+    def path(self, rel: str) -> Path:
+        return self.root / rel
+
+    @property
+    def recon_dir(self) -> Path:
+        return self.root / "recon"
+
+    def remove(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
