@@ -742,7 +742,7 @@ class Autopilot:
                 await loop.run_in_executor(None, self.sink.deliver, frame, meta)
             self.frames_sent += 1
             self._event(f"frame {self.frames_sent} at item {self.current_seq} "
-                        f"({st.position[0]:.1f}, {st.position[1]:.1f}, {st.position[2]:.1f})", logging.DEBUG)
+                        f"({st.position[0]:.1f}, {st.position[1]:.1f}, {st.position[2]:.1f})")
         except Exception:
             log.exception("camera trigger at item %d failed", self.current_seq)
 
