@@ -1,7 +1,7 @@
 """A MAVLink vehicle: the JSBSim F450 behind MAVSDK server components (docs/vehicle.md).
 
 TelemetryServer publishes position/home/attitude/battery/landed state; ActionServer handles arm, takeoff and
-flight modes (mission, hold, RTL, land) with gates the vehicle keeps in step with its own state (MAVSDK does
+flight modes (mission, RTL, land; HOLD via our own DO_SET_MODE handler) with gates the vehicle keeps in step with its own state (MAVSDK does
 no consistency checks itself); ParamServer serves MIS_TAKEOFF_ALT. The mission protocol runs on
 MavlinkDirectServer rather than MissionRawServer: MissionRawServer acknowledges and stores every upload, so
 a vehicle behind it could neither NACK a mission it cannot fly nor keep serving the one it is flying.
@@ -41,6 +41,9 @@ MAV_SEVERITY_ERROR, MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 3, 4, 6
 CMD_WAYPOINT, CMD_LOITER_TIME, CMD_RTL, CMD_LAND, CMD_TAKEOFF, CMD_DELAY = 16, 19, 20, 21, 22, 93
 CMD_CHANGE_SPEED, CMD_DIGICAM_CONTROL, CMD_MOUNT_CONFIGURE, CMD_MOUNT_CONTROL = 178, 203, 204, 205
 CMD_MISSION_START, CMD_GIMBAL_PITCHYAW, CMD_GIMBAL_CONFIGURE = 300, 1000, 1001
+CMD_DO_SET_MODE = 176
+# PX4 custom modes (main AUTO = 4, its sub modes): what MAVSDK and QGC send in DO_SET_MODE
+_PX4_AUTO_SUBMODES = {2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RTL", 6: "LAND"}
 CMD_IMAGE_START_CAPTURE, CMD_IMAGE_STOP_CAPTURE = 2000, 2001
 SUPPORTED_COMMANDS = {
     CMD_WAYPOINT: "NAV_WAYPOINT", CMD_LOITER_TIME: "NAV_LOITER_TIME", CMD_RTL: "NAV_RETURN_TO_LAUNCH",
@@ -267,7 +270,7 @@ class Autopilot:
         for name in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                      "MISSION_REQUEST", "MISSION_SET_CURRENT", "MISSION_CLEAR_ALL"):
             loops.append(self._message_loop(name))
-        for cmd in (CMD_LAND, CMD_RTL, CMD_MISSION_START):
+        for cmd in (CMD_LAND, CMD_RTL, CMD_MISSION_START, CMD_DO_SET_MODE):
             loops.append(self._command_loop(cmd))
         self._tasks = [asyncio.create_task(c) for c in loops]
         self._event(f"vehicle up on {', '.join(self.connections)}; home {self.home.lat_deg:.6f}, "
@@ -479,6 +482,8 @@ class Autopilot:
         from mavsdk.plugins.action_server import ActionServerResult, FlightMode
 
         async for result, mode in self.action.subscribe_flight_mode_change():
+            if mode == FlightMode.HOLD and result != ActionServerResult.SUCCESS:
+                continue  # denied by MAVSDK itself; _set_mode_command holds the vehicle
             if result != ActionServerResult.SUCCESS:
                 self._event(f"flight mode {mode.name} refused ({result.name})", logging.WARNING)
                 await self.statustext(f"{mode.name} refused", MAV_SEVERITY_WARNING)
@@ -521,6 +526,9 @@ class Autopilot:
 
     async def _command_loop(self, cmd: int) -> None:
         async for msg in self.direct.subscribe_command(cmd):
+            if cmd == CMD_DO_SET_MODE:
+                await self._set_mode_command(msg)
+                continue
             st = self.vehicle.state
             ok = st.armed and (cmd != CMD_LAND or not st.on_ground) and (cmd != CMD_MISSION_START or self.mission)
             await self._send("COMMAND_ACK", {"command": cmd, "result": MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED,
@@ -530,6 +538,18 @@ class Autopilot:
                 self._enter_mode({CMD_LAND: "LAND", CMD_RTL: "RTL", CMD_MISSION_START: "MISSION"}[cmd])
             else:
                 self._event(f"command {cmd} denied in state armed={st.armed} landed={st.on_ground}", logging.WARNING)
+
+    async def _set_mode_command(self, msg) -> None:
+        """DO_SET_MODE to HOLD (pause, hold): MAVSDK's ActionServer, which handles every other mode, denies HOLD
+        unconditionally and acks first; this vehicle still holds, and acks ACCEPTED after it (GCSs that wait for
+        the last ack, or watch the heartbeat's mode, see the truth)."""
+        f = json.loads(msg.fields_json)
+        if int(f.get("param2") or 0) != 4 or int(f.get("param3") or 0) != 3:
+            return  # not AUTO.LOITER: the ActionServer's callback handles it
+        await self._send("COMMAND_ACK", {"command": CMD_DO_SET_MODE, "result": MAV_RESULT_ACCEPTED, "progress": 0,
+                                         "result_param2": 0, "target_system": msg.system_id,
+                                         "target_component": msg.component_id})
+        self._enter_mode("HOLD")
 
     def _enter_mode(self, mode: str) -> None:
         st = self.vehicle.state

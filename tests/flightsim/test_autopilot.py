@@ -212,3 +212,35 @@ def test_validator_accepts_good_items_and_home_offset():
     # a home 30 m east of the scene origin: home maps to (30, 0, 0)
     local = LocalFrame.from_home(HOME, (30.0, 0.0, 0.0))
     assert local.to_enu(HOME.lat_deg, HOME.lon_deg, HOME.alt_m) == pytest.approx([30.0, 0.0, 0.0], abs=1e-3)
+
+
+def test_pause_holds_position_and_resume_finishes():
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render, speedup=30) as ap:
+            gcs, action, mission, _, _ = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionPlan
+
+                await mission.upload_mission(MissionPlan(orbit_mission(5, radius=15.0, alt=8.0)))
+                await action.arm()
+                await mission.start_mission()
+                assert await _wait(lambda: _async(ap.current_seq >= 6), 30)
+                from mavsdk.plugins.mission import MissionError
+
+                try:  # MAVSDK's ActionServer acks HOLD with DENIED before the vehicle's own ACCEPTED
+                    await mission.pause_mission()
+                except MissionError:
+                    pass
+                await asyncio.sleep(0.3)
+                seq, p0 = ap.current_seq, ap.vehicle.state.position.copy()
+                await asyncio.sleep(1.0)  # 30 s of sim time in HOLD
+                assert ap.mode == "HOLD" and ap.current_seq == seq
+                assert np.linalg.norm(ap.vehicle.state.position - p0) < 1.5
+                await mission.start_mission()
+                assert await _wait(mission.is_mission_finished, 60)
+                assert ap.frames_sent == 5
+            finally:
+                gcs.destroy()
+
+    asyncio.run(main())
