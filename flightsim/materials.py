@@ -146,7 +146,9 @@ def tiles(rng: np.random.Generator, base: Rgb, rows: int = 26, cols: int = 22, m
     x = (np.arange(TILE) + 0.5)[None, :] * cols / TILE + 0.5 * (yy % 2)
     ci = np.floor(x).astype(int) % cols
     cf = x - np.floor(x)
-    per = rng.normal(0, 0.12, (rows, cols))
+    per = rng.normal(0, 0.16, (rows, cols))
+    odd = rng.random((rows, cols)) < 0.06  # replaced tiles: clearly lighter or darker than their neighbours
+    per[odd] += rng.choice([-0.35, 0.3], odd.sum())
     n = periodic_noise(rng, beta=1.3)
     # tile bodies bulge: bright in the middle of each tile, dark where the next row overlaps it
     shade = (1 + per[yy, ci]) * (0.7 + 0.35 * np.sin(np.pi * cf) ** 0.5) * (1.05 - 0.45 * rf[:, None] ** 3)
@@ -192,23 +194,46 @@ def marble(rng: np.random.Generator, base: Rgb) -> np.ndarray:
     return _weather(rng, img, 0.5)
 
 
+def _discs(rng: np.random.Generator, img: np.ndarray, n: int, rmin: float, rmax: float, colours: np.ndarray,
+           squash: float = 0.8) -> np.ndarray:
+    """Scatters n shaded elliptical blobs (stones, tufts) with wrap-around, so the tile stays periodic."""
+    size = img.shape[0]
+    for _ in range(n):
+        r = rng.uniform(rmin, rmax)
+        cx, cy = rng.uniform(0, size, 2)
+        x0, y0 = int(cx - r - 1), int(cy - r - 1)
+        k = int(2 * r + 3)
+        yy, xx = np.mgrid[y0:y0 + k, x0:x0 + k]
+        q = ((xx - cx) / r) ** 2 + ((yy - cy) / (r * squash)) ** 2
+        m = q < 1
+        c = colours[rng.integers(len(colours))] * rng.uniform(0.8, 1.2)
+        shade = (1.1 - 0.5 * np.clip((yy - cy) / (r * squash), -1, 1))[..., None]  # lit from above, dark below
+        img[yy[m] % size, xx[m] % size] = (c * shade)[m]
+    return img
+
+
 def ground(rng: np.random.Generator, base: Rgb, dry: Rgb = (0.55, 0.48, 0.30)) -> np.ndarray:
     n_big = periodic_noise(rng, beta=2.6)
     n_mid = periodic_noise(rng, beta=1.6)
     blades = periodic_noise(rng, beta=0.3)
     mix = np.clip(0.5 + 0.45 * n_big, 0, 1)[..., None]
     img = (np.asarray(base, np.float32) * (1 - mix) + np.asarray(dry, np.float32) * mix)
-    img = img * (1 + 0.18 * n_mid + 0.12 * blades)[..., None]
-    flowers = periodic_noise(rng, beta=0.2) > 3.0
-    img[flowers] = (0.9, 0.85, 0.6)
+    # tufts: band-limited blobs a few decimetres across, darker and greener than the sward around them
+    tuft = periodic_noise(rng, beta=2.0, low_cut=12.0)
+    img = img * (1 + 0.16 * n_mid + 0.10 * blades + 0.35 * np.tanh(1.5 * tuft))[..., None]
+    soil = periodic_noise(rng, beta=2.2, low_cut=6.0) > 1.5
+    img[soil] = img[soil] * 0.35 + np.array([0.40, 0.32, 0.22], np.float32) * 0.65
+    _discs(rng, img, 420, 1.5, 4.5, np.array([[0.62, 0.60, 0.56], [0.45, 0.42, 0.38], [0.70, 0.66, 0.58]]))
+    _discs(rng, img, 140, 1.0, 2.0, np.array([[0.95, 0.92, 0.75], [0.85, 0.75, 0.30], [0.80, 0.50, 0.60]]), 1.0)
     return img
 
 
 def gravel(rng: np.random.Generator, base: Rgb) -> np.ndarray:
     n = periodic_noise(rng, beta=0.6)
     m = periodic_noise(rng, beta=2.0)
-    img = _colour_field(base, 1 + 0.22 * n + 0.1 * m)
-    return img
+    img = _colour_field(base, 1 + 0.22 * n + 0.12 * m)
+    b = np.asarray(base, np.float32)
+    return _discs(rng, img, 1100, 2.0, 7.0, np.array([b * 1.3, b * 0.75, b * 1.05, b * 0.55]))
 
 
 def foliage(rng: np.random.Generator, base: Rgb) -> np.ndarray:
@@ -235,7 +260,11 @@ def rock(rng: np.random.Generator, base: Rgb) -> np.ndarray:
 
 def water(rng: np.random.Generator, base: Rgb) -> np.ndarray:
     n = periodic_noise(rng, beta=1.5, stretch=(0.3, 1.0))
-    return _colour_field(base, 1 + 0.25 * n)
+    sky = periodic_noise(rng, beta=2.6)
+    img = _colour_field(base, 1 + 0.3 * n + 0.25 * sky)
+    glint = periodic_noise(rng, beta=1.0, stretch=(0.25, 1.0)) > 2.2  # sun glints and foam on ripple crests
+    img[glint] = (0.75, 0.82, 0.85)
+    return img
 
 
 @dataclass(frozen=True)
@@ -250,7 +279,7 @@ class MaterialSpec:
 # (bricks, blocks, boards, tiles) have their real size.
 SPECS: tuple[MaterialSpec, ...] = (
     MaterialSpec("grass", ground, (0.30, 0.42, 0.18), 24.0),
-    MaterialSpec("gravel", gravel, (0.55, 0.52, 0.47), 96.0),
+    MaterialSpec("gravel", gravel, (0.55, 0.52, 0.47), 48.0),
     MaterialSpec("plaster", plaster, (0.86, 0.80, 0.68), 48.0),
     MaterialSpec("brick", brick, (0.62, 0.30, 0.22), 128.0),
     MaterialSpec("stone", stone, (0.58, 0.55, 0.50), 48.0),
@@ -258,7 +287,7 @@ SPECS: tuple[MaterialSpec, ...] = (
     MaterialSpec("beam", beam, (0.30, 0.20, 0.13), 128.0),
     MaterialSpec("roof_tiles", tiles, (0.62, 0.27, 0.18), 64.0),
     MaterialSpec("shingles", lambda r, b: tiles(r, b, rows=40, cols=36, moss=0.5), (0.42, 0.36, 0.30), 96.0),
-    MaterialSpec("slate", lambda r, b: tiles(r, b, rows=32, cols=20, moss=0.15), (0.30, 0.32, 0.36), 80.0),
+    MaterialSpec("slate", lambda r, b: tiles(r, b, rows=24, cols=16, moss=0.15), (0.34, 0.36, 0.40), 64.0),
     MaterialSpec("glass", glass, (0.25, 0.33, 0.42), 1.0),  # window faces carry their own [0,1]·TILE UVs
     MaterialSpec("marble", marble, (0.86, 0.83, 0.76), 48.0),
     MaterialSpec("limestone", lambda r, b: stone(r, b, rows=8), (0.78, 0.74, 0.64), 40.0),
@@ -268,6 +297,7 @@ SPECS: tuple[MaterialSpec, ...] = (
     MaterialSpec("water", water, (0.18, 0.30, 0.34), 24.0),
     MaterialSpec("paint", lambda r, b: beam(r, b), (0.20, 0.35, 0.22), 128.0),  # shutters, doors
     MaterialSpec("concrete", lambda r, b: gravel(r, b), (0.62, 0.61, 0.58), 64.0),
+    MaterialSpec("paving", lambda r, b: stone(r, b, rows=22, joint=(0.25, 0.24, 0.22)), (0.62, 0.58, 0.52), 36.0),
 )
 MATERIAL_NAMES: tuple[str, ...] = tuple(s.name for s in SPECS)
 
@@ -284,6 +314,7 @@ class MaterialAtlas:
     _log2size: list[int] = field(default_factory=list)
     _size: int = 0
     _flat: np.ndarray | None = None
+    _tables: tuple | None = None
 
     LEVELS = 10  # mip levels kept per tile (512 → 1)
 
@@ -306,6 +337,7 @@ class MaterialAtlas:
         self._offsets.append(offs)
         self._log2size.append(int(np.log2(side)))
         self._flat = None
+        self._tables = None
         return len(self.names) - 1
 
     def id(self, name: str) -> int:
@@ -320,12 +352,14 @@ class MaterialAtlas:
     def sample(self, mat: np.ndarray, u: np.ndarray, v: np.ndarray, level: np.ndarray) -> np.ndarray:
         """Nearest-texel lookup with wrap-around: texel coordinates (u, v) are in level-0 units."""
         flat, offs, l2 = self.tables()
-        lvl = np.minimum(level, l2[mat])
-        side_log = l2[mat] - lvl
-        side = np.left_shift(1, side_log)
-        ui = np.right_shift(np.floor(u).astype(np.int64), lvl) & (side - 1)
-        vi = np.right_shift(np.floor(v).astype(np.int64), lvl) & (side - 1)
-        return flat[offs[mat, lvl] + vi * side + ui]
+        l2m = l2[mat]
+        lvl = np.minimum(level, l2m)
+        side_log = l2m - lvl
+        mask = np.left_shift(1, side_log) - 1
+        # floor, not truncation: UVs go negative on the far side of a primitive's origin
+        ui = np.right_shift(np.floor(u).astype(np.int32), lvl) & mask
+        vi = np.right_shift(np.floor(v).astype(np.int32), lvl) & mask
+        return flat[offs[mat, lvl] + (vi << side_log) + ui]
 
 
 @functools.lru_cache(maxsize=8)

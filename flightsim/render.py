@@ -48,27 +48,38 @@ class Renderer:
         mesh.vertex.positions = o3d.core.Tensor(a["vertices"].astype(np.float32))
         mesh.triangle.indices = o3d.core.Tensor(a["triangles"].astype(np.int32))
         self._rs.add_triangles(mesh)
-        self._uv0 = a["uv"][:, 0].astype(np.float32)
-        self._e1 = (a["uv"][:, 1] - a["uv"][:, 0]).astype(np.float32)
-        self._e2 = (a["uv"][:, 2] - a["uv"][:, 0]).astype(np.float32)
-        self._mat = a["material"].astype(np.int64)
-        self._tint = a["tint"].astype(np.float32)
+        uv = a["uv"].astype(np.float32)
+        # one packed per-triangle table, so each hit pixel costs one gather instead of seven:
+        # uv0 (2), uv edge 1 (2), uv edge 2 (2), mip bias, tint (3), material id
+        # mip bias: level = log2(texels per pixel) = log2(distance / slant · texels-per-metre / f)
+        self._tri = np.concatenate([
+            uv[:, 0], uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0],
+            np.log2(np.maximum(a["tpm"], 1e-6) / self.intrinsics.fx)[:, None] + 0.5,
+            a["tint"] * np.float32(1.0 / 255.0), a["material"][:, None],
+        ], axis=1).astype(np.float32)
         self._inst = a["instance"].astype(np.uint16)
         self._cls_lut = scene.class_id_of_instance()
-        # mip bias per triangle: level = log2(texels per pixel) = log2(depth / slant · tpm / f)
-        self._lbias = np.log2(np.maximum(a["tpm"], 1e-6) / self.intrinsics.fx).astype(np.float32)
         self._sun = scene.sun_direction.astype(np.float32)
         self._ids = [o.instance_id for o in scene.annotated]
         self._annot_cls = {o.instance_id: int(self._cls_lut[o.instance_id]) for o in scene.annotated}
+        intr = self.intrinsics
+        # camera-frame ray directions with z = 1 (so t_hit is z-depth); their lengths do not depend on the pose
+        vv, uu = np.mgrid[0:intr.height, 0:intr.width].astype(np.float32)
+        self._dirs_cam = np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu)],
+                                  axis=-1).reshape(-1, 3).astype(np.float32)
+        self._d2 = (self._dirs_cam ** 2).sum(axis=1)
+        self._dlen = np.sqrt(self._d2)
+        amb = np.float32(scene.ambient)
+        self._amb = (amb * SKY_COLOUR).astype(np.float32)
+        self._sun_rgb = ((1 - amb) * 1.1 * SUN_COLOUR).astype(np.float32)
         scene.atlas.tables()  # build the flat atlas once, not on the first frame
 
-    def _rays(self, pose: np.ndarray) -> np.ndarray:
-        import open3d as o3d
-
-        intr = self.intrinsics
-        extr = np.linalg.inv(np.asarray(pose, np.float64))
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(intr.K), o3d.core.Tensor(extr), intr.width, intr.height)
+    def rays(self, pose: np.ndarray) -> np.ndarray:
+        """(H·W, 6) float32 rays [origin, direction] of the camera at ``pose``, directions with camera z = 1."""
+        pose = np.asarray(pose, np.float64)
+        rays = np.empty((len(self._dirs_cam), 6), np.float32)
+        rays[:, :3] = pose[:3, 3]
+        rays[:, 3:] = self._dirs_cam @ pose[:3, :3].T.astype(np.float32)
         return rays
 
     def render(self, pose: np.ndarray) -> Render:
@@ -77,51 +88,44 @@ class Renderer:
 
         intr = self.intrinsics
         H, W = intr.height, intr.width
-        rays_t = self._rays(pose)
-        ans = self._rs.cast_rays(rays_t, nthreads=self.nthreads)
+        rays = self.rays(pose)
+        ans = self._rs.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t = ans["t_hit"].numpy().reshape(-1)
-        rays = rays_t.numpy().reshape(-1, 6)
         hit = np.isfinite(t)
         idx = np.flatnonzero(hit)
         th = t[idx]
-        prim = ans["primitive_ids"].numpy().reshape(-1)[idx].astype(np.int64)
+        prim = ans["primitive_ids"].numpy().reshape(-1)[idx]
         bary = ans["primitive_uvs"].numpy().reshape(-1, 2)[idx]
         nrm = ans["primitive_normals"].numpy().reshape(-1, 3)[idx]
         d = rays[idx, 3:]
-        dn = d / np.linalg.norm(d, axis=1, keepdims=True)
-        cosv = np.einsum("ij,ij->i", nrm, dn)
-        nrm = np.where(cosv[:, None] > 0, -nrm, nrm)  # both sides shade alike: face the camera
-        slant = np.maximum(np.abs(cosv), 0.15)
+        cosd = np.einsum("ij,ij->i", nrm, d)
+        nrm *= np.where(cosd > 0, np.float32(-1), np.float32(1))[:, None]  # shade both sides: face the camera
+        tri = self._tri[prim]
 
-        # texture: UV from barycentrics (p = (1-u-v)·v0 + u·v1 + v·v2), mip from texel footprint
-        uv = self._uv0[prim] + bary[:, :1] * self._e1[prim] + bary[:, 1:] * self._e2[prim]
-        dist = th * np.linalg.norm(d, axis=1)
-        level = np.log2(dist / slant) + self._lbias[prim] + 0.5
-        level = np.clip(level, 0, 9).astype(np.int64)
-        mat = self._mat[prim]
-        albedo = self.scene.atlas.sample(mat, uv[:, 0], uv[:, 1], level).astype(np.float32) * (
-            self._tint[prim] * np.float32(1.0 / 255.0))
+        # texture: UV from barycentrics (p = (1-u-v)·v0 + u·v1 + v·v2), mip level from the texel footprint
+        u = tri[:, 0] + bary[:, 0] * tri[:, 2] + bary[:, 1] * tri[:, 4]
+        v = tri[:, 1] + bary[:, 0] * tri[:, 3] + bary[:, 1] * tri[:, 5]
+        foot = th * self._d2[idx] / np.maximum(np.abs(cosd), 0.15 * self._dlen[idx])  # distance / slant
+        level = np.clip(np.log2(foot) + tri[:, 6], 0, 9).astype(np.int32)
+        albedo = self.scene.atlas.sample(tri[:, 10].astype(np.int32), u, v, level) * tri[:, 7:10]
 
         # light: ambient skylight + sun (Lambert), the sun term zeroed where a shadow ray is blocked
         ndl = nrm @ self._sun
-        lit = ndl > 0
-        if self.shadows and lit.any():
-            li = np.flatnonzero(lit)
-            p = rays[idx[li], :3] + d[li] * th[li, None]
-            orig = p + nrm[li] * (0.01 + 0.002 * th[li, None])
-            srays = np.concatenate([orig, np.broadcast_to(self._sun, orig.shape)], axis=1).astype(np.float32)
-            occ = self._rs.test_occlusions(o3d.core.Tensor(srays), nthreads=self.nthreads).numpy().astype(bool)
-            ndl[li[occ]] = 0.0
-        ndl = np.maximum(ndl, 0.0)
-        amb = np.float32(self.scene.ambient)
-        light = amb * SKY_COLOUR[None, :] * (0.75 + 0.25 * nrm[:, 2:3]) + (1 - amb) * 1.1 * ndl[:, None] * SUN_COLOUR
+        lit = np.flatnonzero(ndl > 0)
+        if self.shadows and len(lit):
+            srays = np.empty((len(lit), 6), np.float32)
+            srays[:, :3] = rays[idx[lit], :3] + d[lit] * th[lit, None] + nrm[lit] * (0.01 + 0.002 * th[lit, None])
+            srays[:, 3:] = self._sun
+            occ = self._rs.test_occlusions(o3d.core.Tensor.from_numpy(srays), nthreads=self.nthreads).numpy()
+            ndl[lit[occ.astype(bool)]] = 0.0
+        np.maximum(ndl, 0.0, out=ndl)
+        light = self._amb * (0.75 + 0.25 * nrm[:, 2:3]) + ndl[:, None] * self._sun_rgb
         col = albedo * light
 
         rgb = np.empty((H * W, 3), np.float32)
-        miss = np.flatnonzero(~hit)
-        if len(miss):
-            dz = rays[miss, 5] / np.linalg.norm(rays[miss, 3:], axis=1)
-            k = np.clip(dz, 0, 1)[:, None] ** 0.6
+        if len(idx) < H * W:
+            miss = np.flatnonzero(~hit)
+            k = np.clip(rays[miss, 5] / self._dlen[miss], 0, 1)[:, None] ** 0.6
             rgb[miss] = SKY_HORIZON * (1 - k) + SKY_ZENITH * k
         rgb[idx] = col
         rgb8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(H, W, 3)

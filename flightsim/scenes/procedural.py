@@ -79,14 +79,18 @@ def rock(b: MeshBuilder, rng: np.random.Generator, x: float, y: float, size: flo
 
 
 def clutter(b: MeshBuilder, rng: np.random.Generator, footprint: float, r_min: float, r_max: float,
-            objects: list[SceneObject], density: float = 1.0) -> None:
+            objects: list[SceneObject], density: float = 1.0, keep_out=None) -> None:
     """Rocks and bushes near the target, trees beyond the viewing shell so teleported cameras never sit inside
     a crown; all unannotated."""
 
     def polar(r0: float, r1: float) -> tuple[float, float]:
-        a = rng.uniform(0, 2 * np.pi)
-        r = math.sqrt(rng.uniform(r0 * r0, r1 * r1))
-        return r * math.cos(a), r * math.sin(a)
+        for _ in range(50):  # rejection sampling against the keep-out area (a river)
+            a = rng.uniform(0, 2 * np.pi)
+            r = math.sqrt(rng.uniform(r0 * r0, r1 * r1))
+            x, y = r * math.cos(a), r * math.sin(a)
+            if keep_out is None or not keep_out(x, y):
+                break
+        return x, y
 
     def record(kind: str, mark: int) -> None:
         bb = b.bounds_since(mark)
@@ -370,8 +374,8 @@ def build_ruin(b: MeshBuilder, rng: np.random.Generator, inst: int) -> None:
 
 
 def build_bridge(b: MeshBuilder, rng: np.random.Generator, inst: int, river: list | None = None) -> None:
-    n = int(rng.integers(2, 5))
-    span = rng.uniform(6.0, 8.0)
+    n = int(rng.integers(2, 4))
+    span = rng.uniform(5.0, 7.5)
     pier = rng.uniform(1.4, 2.2)
     W = rng.uniform(4.0, 5.5)
     deck = rng.uniform(5.5, 8.0)
@@ -402,7 +406,7 @@ def build_bridge(b: MeshBuilder, rng: np.random.Generator, inst: int, river: lis
         b.box([min(x0, x1), -W / 2 - 0.3, 0], [max(x0, x1), W / 2 + 0.3, deck], mat, inst)
         x2 = s * (total / 2 + ab + ramp)
         prof = np.array([[x1, 0], [x2, 0], [x1, deck]]) if s > 0 else np.array([[x1, 0], [x1, deck], [x2, 0]])
-        b.prism(prof, -W / 2 - 0.3, W / 2 + 0.3, "gravel", 0)  # the embankment is ground, not bridge
+        b.prism(prof, -W / 2 - 0.3, W / 2 + 0.3, "stone", 0)  # the approach embankment is ground, not bridge
     # spandrel-level deck, road and parapets
     b.box([-total / 2 - ab, -W / 2 - 0.15, deck], [total / 2 + ab, W / 2 + 0.15, deck + 0.3], mat, inst,
           (0.9, 0.9, 0.9))
@@ -413,7 +417,7 @@ def build_bridge(b: MeshBuilder, rng: np.random.Generator, inst: int, river: lis
         b.box([-total / 2 - ab - 0.05, y0 - 0.06, deck + 1.2], [total / 2 + ab + 0.05, y1 + 0.06, deck + 1.32],
               "limestone", inst)
     if river is not None:
-        river.append(total)
+        river.append(total if n == 2 else total - 2 * span)
 
 
 def build_tower(b: MeshBuilder, rng: np.random.Generator, inst: int) -> None:
@@ -492,9 +496,13 @@ def make_scene(name: str, seed: int = 0, clutter_on: bool = True) -> Scene:
     bb = _place_target(b, m, yaw)
     objects = [SceneObject(TARGET_ID, cls, bb[0], bb[1], name)]
     foot = float(np.linalg.norm(bb[1, :2] - bb[0, :2]) / 2)
+    keep_out = None
     if river:  # a stream under the bridge, across its axis
-        half = river[0] / 2 - 0.5
+        half = river[0] / 2 - 0.3
         R = rot_z(yaw)
+
+        def keep_out(x: float, y: float) -> bool:
+            return abs(x * R[0, 0] + y * R[1, 0]) < half + 2.0
         m2 = b.mark()
         b.quad([-half, -120, 0.03], [half, -120, 0.03], [half, 120, 0.03], [-half, 120, 0.03], "water", 0)
         for s in (-1, 1):
@@ -503,11 +511,11 @@ def make_scene(name: str, seed: int = 0, clutter_on: bool = True) -> Scene:
         b.transform_since(m2, R, np.zeros(3))
     else:
         apron(b, bb[0, 0] - 1.5, bb[1, 0] + 1.5, bb[0, 1] - 1.5, bb[1, 1] + 1.5,
-              str(rng.choice(["gravel", "concrete"])) if name != "ruin" else "gravel")
+              str(rng.choice(["gravel", "paving"])) if name != "ruin" else "gravel")
     if clutter_on:
         probe = Scene(name, seed, {"instance": np.zeros(1, np.int32)}, atlas, objects, np.array([0, 0, 1.0]), 0.3)
         r_min, r_max = probe.shell()
-        clutter(b, rng, foot, r_min, r_max, objects)
+        clutter(b, rng, foot, r_min, r_max, objects, keep_out=keep_out)
     arrays = b.finish(np.asarray(atlas.texels_per_metre))
     az, el = rng.uniform(0, 2 * np.pi), math.radians(rng.uniform(30, 65))
     sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])

@@ -12,7 +12,7 @@ from perception.camera import Intrinsics
 from perception.frames import CLASS_NAMES
 
 # Fraction of the image height the target's bounding sphere should span at the ends of the viewing shell.
-FILL_NEAR, FILL_FAR, FILL_DEFAULT = 0.9, 0.4, 0.65
+FILL_NEAR, FILL_FAR, FILL_DEFAULT = 0.9, 0.4, 0.75
 
 
 @dataclass
@@ -50,6 +50,7 @@ class Scene:
         hi = np.max([o.bbox_max for o in targets], axis=0)
         self.target_bbox = np.stack([lo, hi]).astype(np.float64)
         self.target_center = self.target_bbox.mean(axis=0)
+        self._fill_cache: dict = {}
 
     @property
     def annotated(self) -> list[SceneObject]:
@@ -96,13 +97,17 @@ class Scene:
         return float(np.linalg.norm(self.target_bbox[1] - self.target_bbox[0]) / 2)
 
     def radius_for_fill(self, fill: float, intrinsics: Intrinsics | None = None) -> float:
+        """Radius at which the target's projected bounding box fills ``fill`` of the frame (the larger of its
+        width and height fractions), averaged over views all around the hemisphere."""
         intr = intrinsics or Intrinsics.from_hfov()
-        fov = (intr.hfov + intr.vfov) / 2  # the target is seen wide or tall depending on the view: split it
-        return self.target_radius / math.sin(fill * fov / 2)
+        key = (round(fill, 6), intr)
+        cache = self._fill_cache
+        if key not in cache:
+            cache[key] = _radius_for_fill(self.target_bbox, self.target_center, fill, intr)
+        return cache[key]
 
     def shell(self, intrinsics: Intrinsics | None = None) -> tuple[float, float]:
-        """(r_min, r_max): viewpoint radii at which the target's bounding sphere spans 90 % … 40 % of the
-        frame (measured against the mean of the horizontal and vertical FOV)."""
+        """(r_min, r_max): viewpoint radii at which the target fills 90 % … 40 % of the frame."""
         return self.radius_for_fill(FILL_NEAR, intrinsics), self.radius_for_fill(FILL_FAR, intrinsics)
 
     def default_radius(self, intrinsics: Intrinsics | None = None) -> float:
@@ -121,3 +126,35 @@ class Scene:
                 "sun_direction": self.sun_direction.tolist(), "ambient": self.ambient,
                 "triangles": int(len(self.arrays["triangles"])), "target": self.target_meta(),
                 "objects": [o.to_dict() for o in self.objects], **self.extra}
+
+
+def _radius_for_fill(bbox: np.ndarray, center: np.ndarray, fill: float, intr: Intrinsics) -> float:
+    """Bisection on r: mean over 48 hemisphere directions of max(w/W, h/H) of the projected bbox corners."""
+    from perception.camera import look_at_pose
+
+    lo, hi = bbox
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    az, el = np.meshgrid(np.linspace(0, 2 * np.pi, 12, endpoint=False), np.radians([5, 30, 55, 80]))
+    # camera-frame corners at r = 0; moving the camera back by r along its axis adds r to every z
+    q = []
+    for a_, e_ in zip(az.ravel(), el.ravel(), strict=True):
+        d = np.array([math.cos(e_) * math.cos(a_), math.cos(e_) * math.sin(a_), math.sin(e_)])
+        T = np.linalg.inv(look_at_pose(center + d, center))
+        q.append((corners @ T[:3, :3].T + T[:3, 3]) - [0.0, 0.0, 1.0])
+    q = np.asarray(q)
+    rad = float(np.linalg.norm(hi - lo) / 2)
+
+    def mean_fill(r: float) -> float:
+        z = np.maximum(q[..., 2] + r, 1e-3)
+        u, v = intr.fx * q[..., 0] / z, intr.fy * q[..., 1] / z
+        f = np.maximum((u.max(1) - u.min(1)) / intr.width, (v.max(1) - v.min(1)) / intr.height)
+        return float(f.mean())
+
+    a, b = rad * 1.05, rad * 60.0
+    for _ in range(40):
+        m = math.sqrt(a * b)
+        if mean_fill(m) > fill:
+            a = m
+        else:
+            b = m
+    return math.sqrt(a * b)

@@ -82,3 +82,14 @@ def test_frame_carries_sparse_depth_and_noisy_pose():
     np.testing.assert_array_equal(f.true_pose, pose)
     assert 0 < np.linalg.norm(f.pose[:3, 3] - pose[:3, 3]) < 8
     assert f.viewpoint == (1.0, 2.0, 3.0) and f.timestamp == 3.5 and f.boxes
+
+
+def test_bench_render_reports_the_contract_keys(tmp_path):
+    from flightsim.benchmarks.render import run
+
+    res = run(quick=True, meshes=[], out_dir=tmp_path, options={"views": "2"})
+    assert {"fps", "width", "height", "sift_median", "sift_median_per_scene", "ms_per_frame"} <= set(res)
+    assert res["width"] == 320 and res["height"] == 240 and res["fps"] > 0
+    assert len(res["sift_median_per_scene"]) == 6
+    assert res["sift_median"] == min(res["sift_median_per_scene"].values())
+    assert (tmp_path / "scenes.png").is_file()
