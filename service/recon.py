@@ -68,6 +68,9 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         poses.append(pose)
     fuse_s = time.perf_counter() - t0
     mesh = fusion.mesh()
+    if len(mesh.triangles) == 0:
+        raise ValueError(f"the reconstruction is empty: none of the {len(frames)} frames' {kind} depth fell "
+                         "inside the target box")
     out_dir.mkdir(parents=True, exist_ok=True)
     export_mesh(mesh, out_dir / "mesh.ply")
     export_mesh(mesh, out_dir / "mesh.glb")

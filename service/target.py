@@ -34,6 +34,8 @@ def explicit_target(t: dict) -> dict:
     if t.get("footprint"):
         xy = np.array([geodetic_to_enu(p["lat_deg"], p["lon_deg"], t["alt_m"], origin)[:2]
                        for p in t["footprint"]])
+        if np.abs(xy).max() > 1000.0:
+            raise ValueError("target.footprint: vertices lie over 1 km from the target centre (lat_deg/lon_deg)")
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         if np.any(hi - lo < 0.1):
             raise ValueError("target.footprint: polygon is degenerate (under 0.1 m across)")

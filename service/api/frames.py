@@ -144,7 +144,7 @@ async def events(
                 yield ServerSentEvent(comment="keep-alive")
 
 
-@router.websocket("/v1/missions/{mission_id}/stream")
+@router.websocket("/missions/{mission_id}/stream")
 async def stream(ws: WebSocket, mission_id: str):
     """Push frames continuously: send a JSON text message (the meta) followed by one binary message (the RGB
     PNG) and optionally a second binary message (the sparse depth PNG) announced by meta.has_depth; each frame

@@ -33,7 +33,9 @@ def sparse_depth(w: int = 160, h: int = 120, d: float = 12.0, seed: int = 0) -> 
 def frame_at(view: dict, seed: int, center=(0.0, 0.0, 3.0)) -> Frame:
     pose = viewpoint_pose(np.asarray(center), VP(view["r_m"], view["azimuth_rad"], view["elevation_rad"]))
     pose[:3, 3] = view["enu"]
-    return Frame(rgb=textured(seed), depth=None, pose=pose, intrinsics=INTR, sparse_depth=sparse_depth(seed=seed),
+    d = max(view["r_m"] - 1.0, 1.0)  # a surface just in front of the target centre
+    return Frame(rgb=textured(seed), depth=None, pose=pose, intrinsics=INTR,
+                 sparse_depth=sparse_depth(d=d, seed=seed),
                  timestamp=float(seed))
 
 

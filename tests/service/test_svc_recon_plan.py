@@ -1,0 +1,123 @@
+import json
+import math
+import time
+
+import numpy as np
+from svc_helpers import INTR, fly, frame_at, mission_body, textured
+
+from perception.camera import Viewpoint, viewpoint_pose
+from perception.wire import encode_frame
+
+
+def _finished(client, mid):
+    for _ in range(300):
+        j = client.get(f"/v1/missions/{mid}/reconstruction").json()
+        if j["state"] in ("done", "failed"):
+            return j
+        time.sleep(0.1)
+    raise AssertionError("reconstruction did not finish")
+
+
+def test_reconstruction_and_downloads(client):
+    mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 4, "max_path_m": 2000})).json()["id"]
+    assert client.post(f"/v1/missions/{mid}/reconstruction").status_code == 409  # nothing to fuse yet
+    client.post(f"/v1/missions/{mid}/start")
+    fly(client, mid, 4)
+    r = client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25})
+    assert r.status_code == 202, r.text
+    j = _finished(client, mid)
+    assert j["state"] == "done", j
+    assert j["metrics"]["frames"] == 4 and 0.0 <= j["metrics"]["coverage_estimate"] <= 1.0
+    ply = client.get(f"/v1/missions/{mid}/reconstruction/mesh.ply")
+    assert ply.status_code == 200 and ply.content.startswith(b"ply")
+    glb = client.get(f"/v1/missions/{mid}/reconstruction/mesh.glb")
+    assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+    assert client.get(f"/v1/missions/{mid}/reconstruction/preview.png").content[:4] == b"\x89PNG"
+    assert client.get(f"/v1/missions/{mid}/reconstruction/other.txt").status_code == 404
+
+
+def test_plan_export_loads_in_mavsdk(client):
+    import asyncio
+
+    mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 3, "max_path_m": 2000})).json()["id"]
+    client.post(f"/v1/missions/{mid}/start")
+    fly(client, mid, 3)
+    r = client.get(f"/v1/missions/{mid}/plan")
+    assert r.status_code == 200
+    plan = json.loads(r.text)
+    assert plan["fileType"] == "Plan" and {"mission", "geoFence", "rallyPoints"} <= set(plan)
+    items = plan["mission"]["items"]
+    assert all(len(it["params"]) == 7 for it in items) and items[-1]["command"] == 20
+    assert sum(it["command"] == 16 for it in items) >= 3
+
+    async def parse():
+        import socket
+
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        # a bare MAVSDK autopilot (it heartbeats by itself) gives the ground station a system to import with
+        ap = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
+        gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await gcs.add_any_connection(f"udpin://127.0.0.1:{port}")
+            await ap.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await gcs.first_autopilot(timeout_s=10)
+            assert system is not None
+            return await MissionRawAsync(system).import_qgroundcontrol_mission_from_string(r.text)
+        finally:
+            gcs.destroy()
+            ap.destroy()
+
+    got = asyncio.run(parse())
+    assert len(got.mission_items) == len(items)
+    assert got.mission_items[0].command == 16 and got.mission_items[-1].command == 20
+
+
+def test_websocket_stream(client):
+    mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 3, "max_path_m": 2000})).json()["id"]
+    view = client.post(f"/v1/missions/{mid}/start").json()["next_view"]
+    with client.websocket_connect(f"/v1/missions/{mid}/stream") as ws:
+        for i in range(3):
+            files, data = encode_frame(frame_at(view, i), {"has_depth": True})
+            ws.send_text(data["meta"])
+            ws.send_bytes(files["rgb"][1])
+            ws.send_bytes(files["sparse_depth"][1])
+            res = ws.receive_json()
+            assert res["seq"] == i, res
+            view = res["next_view"]
+        assert res["done"]
+        files, data = encode_frame(frame_at({"r_m": 15, "azimuth_rad": 0, "elevation_rad": 0.3,
+                                             "enu": [14.3, 0, 7.4]}, 9))
+        ws.send_text(data["meta"])
+        ws.send_bytes(files["rgb"][1])
+        assert ws.receive_json()["status"] == 409
+
+
+def test_mission_from_detection_with_given_box(client):
+    # a camera 20 m south of a wall-like target, looking north; completed depth = 20 m inside the box
+    pose = viewpoint_pose(np.array([0.0, 0.0, 3.0]), Viewpoint(20.0, -math.pi / 2, 0.0))
+    sparse = np.zeros((INTR.height, INTR.width), np.float32)
+    sparse[30:90:3, 50:110:3] = 20.0
+    from perception.frames import Frame
+
+    f = Frame(rgb=textured(3), depth=None, pose=pose, intrinsics=INTR, sparse_depth=sparse)
+    files, data = encode_frame(f, {"origin": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 400.0}})
+    data["box"] = json.dumps([50, 30, 110, 90])
+    data["mission"] = json.dumps({"planner": "orbit", "budget": {"max_views": 5}})
+    r = client.post("/v1/missions/from-detection", files=files, data=data)
+    assert r.status_code == 201, r.text
+    t = r.json()["target"]
+    assert t["source"] == "detection" and t["detection"]["box"] == [50.0, 30.0, 110.0, 90.0]
+    assert t["detection"]["points"] > 100
+    # the visible face is ~20 m north of the camera, i.e. near the scene origin; the estimate sits behind it
+    c = t["center"]
+    assert abs(c["lat_deg"] - 47.0) < 1e-4 and abs(c["lon_deg"] - 8.0) < 1e-4
+    assert t["bbox_enu"][0][2] <= 0.5 and t["height_m"] > 2.0
+    # no box and (classical perception) no detections: 422 naming the problem
+    data.pop("box")
+    r = client.post("/v1/missions/from-detection", files=files, data=data)
+    assert r.status_code == 422 and "detection" in r.text

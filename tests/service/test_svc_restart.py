@@ -1,0 +1,85 @@
+"""A mission survives `kill -9` of the service: every acknowledged frame is still there after a restart, and
+the mission finishes from where it was."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+from svc_helpers import frame_at, mission_body
+
+from perception.wire import encode_frame
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(data_dir: Path, port: int) -> subprocess.Popen:
+    exe = Path(sys.executable).parent / "uavscan"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data-dir", str(data_dir),
+                          "--perception", "classical", "--log-level", "warning"], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    for _ in range(300):
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                return p
+        except httpx.HTTPError:
+            pass
+        if p.poll() is not None:
+            raise AssertionError(f"serve exited: {p.stderr.read().decode()[-2000:]}")
+        time.sleep(0.1)
+    p.kill()
+    raise AssertionError("serve did not come up")
+
+
+def _post(base: str, mid: str, view: dict, i: int) -> httpx.Response:
+    files, data = encode_frame(frame_at(view, i), {"mission_seq": i})
+    return httpx.post(f"{base}/v1/missions/{mid}/frames", files=files, data=data, timeout=60)
+
+
+def test_sigkill_mid_mission_loses_nothing(tmp_path):
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    p = _serve(tmp_path, port)
+    try:
+        mid = httpx.post(f"{base}/v1/missions", json=mission_body(), timeout=30).json()["id"]
+        view = httpx.post(f"{base}/v1/missions/{mid}/start", timeout=60).json()["next_view"]
+        acked = []
+        for i in range(3):
+            r = _post(base, mid, view, i)
+            assert r.status_code == 200, r.text
+            acked.append(r.json()["seq"])
+            view = r.json()["next_view"]
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+        p = _serve(tmp_path, port)
+        m = httpx.get(f"{base}/v1/missions/{mid}", timeout=30).json()
+        assert m["state"] == "running" and m["frames"] == 3
+        assert m["next_view"] == view  # the view proposed before the kill is still the one to fly
+        # a retry of the last acknowledged frame is recognised, not counted twice
+        r = _post(base, mid, m["next_view"], 2)
+        assert r.json()["duplicate"] is True
+        i = 3
+        while True:
+            r = _post(base, mid, view, i)
+            assert r.status_code == 200, r.text
+            acked.append(r.json()["seq"])
+            if r.json()["done"]:
+                break
+            view, i = r.json()["next_view"], i + 1
+        frames = httpx.get(f"{base}/v1/missions/{mid}/frames", timeout=30).json()["frames"]
+        assert [f["seq"] for f in frames] == acked == list(range(6))
+        for f in frames:
+            assert httpx.get(f"{base}/v1/missions/{mid}/frames/{f['seq']}/rgb.png", timeout=30).status_code == 200
+        assert httpx.get(f"{base}/v1/missions/{mid}", timeout=30).json()["state"] == "completed"
+    finally:
+        p.kill()
+        p.wait(timeout=10)
