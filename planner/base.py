@@ -153,8 +153,8 @@ def path_length_m(ctx: PlanContext, views: list[Viewpoint]) -> float:
 
 def bov_initial_views(ctx: PlanContext, rng: np.random.Generator, n: int = 5,
                       d_az: float = math.radians(5.0), d_el: float = math.radians(2.0)) -> list[Viewpoint]:
-    """Thesis §4.4.2: the BoV is initialised from ``n`` views ``d_az`` apart in azimuth and ``d_el`` in elevation,
-    starting at a random place on the shell (facing the start position when the mission gives one)."""
+    """Thesis §4.4.2: the BoV is initialised from ``n`` views ``d_az`` apart in azimuth and ``d_el`` in
+    elevation, starting at a random place on the shell (facing the start position when the mission gives one)."""
     span_el = (n - 1) * d_el
     if ctx.start_position is not None:
         az0 = ctx.viewpoint_of(ctx.start_position + np.array([0, 0, 1e-3])).azimuth

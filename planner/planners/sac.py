@@ -1,0 +1,103 @@
+"""`sac`: the learned appearance-based next-best-view planner (thesis ch. 4) — the service's inference entry.
+
+Given the mission's history (the last 5 frames and their viewpoints), the trained actor proposes the next
+viewpoint; it needs no 3D model and no BoV at decision time (the BoV shaped the reward during training).
+It flies the BoV initialisation views first (5 views 5° / 2° apart) and stops after one full pass around the
+target or at the budget.
+
+Options: ``weights`` ("mixed" (default), "tavern", or a directory holding policy.pt + policy.json),
+``deterministic`` (True: the actor's mean action; False samples from the policy, seeded).
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from perception.camera import Viewpoint
+from planner.base import TWO_PI, Observation, PlanContext, Planner, bov_initial_views, wrap_angle
+from planner.env import N_FRAMES, ObservationBuilder, observation_space
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+SHIPPED = ("mixed", "tavern")
+
+
+def weights_path(weights: str | Path) -> Path:
+    p = WEIGHTS_DIR / str(weights) if str(weights) in SHIPPED else Path(weights)
+    if not (p / "policy.pt").is_file() or not (p / "policy.json").is_file():
+        raise FileNotFoundError(f"no policy.pt + policy.json in {p} (shipped: {', '.join(SHIPPED)})")
+    return p
+
+
+@lru_cache(maxsize=4)
+def load_policy(path: str) -> tuple[Any, dict]:
+    """The SB3 policy (actor weights loaded, eval mode, 1 CPU thread) and its training metadata; cached."""
+    import torch
+    from gymnasium import spaces
+
+    from planner.policy.sb3 import ThesisSACPolicy
+
+    meta = json.loads((Path(path) / "policy.json").read_text())
+    env_cfg = meta["env"]
+    policy = ThesisSACPolicy(observation_space(int(env_cfg["frame_size"])),
+                             spaces.Box(-1.0, 1.0, (3,), np.float32), lr_schedule=lambda _: 0.0)
+    state = torch.load(Path(path) / "policy.pt", map_location="cpu", weights_only=True)
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    if unexpected or any(k.startswith("actor.") for k in missing):
+        raise ValueError(f"policy.pt in {path} does not fit the network: missing {missing[:3]}, "
+                         f"unexpected {unexpected[:3]}")
+    policy.set_training_mode(False)
+    return policy, meta
+
+
+class SACPlanner(Planner):
+    name = "sac"
+
+    def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
+        super().__init__(ctx, seed, **options)
+        self.weights = str(options.get("weights", "mixed"))
+        self.deterministic = bool(options.get("deterministic", True))
+        self.policy, self.meta = load_policy(str(weights_path(self.weights)))
+        env_cfg = self.meta["env"]
+        self.builder = ObservationBuilder(ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]))
+        self.swept = 0.0
+        self.last_action: np.ndarray | None = None
+
+    def _initial_views(self) -> list[Viewpoint]:
+        return bov_initial_views(self.ctx, self.rng)
+
+    def _observe(self, obs: Observation) -> None:
+        self.builder.push(obs.rgb, obs.viewpoint)
+
+    def _propose(self) -> Viewpoint | None:
+        import torch
+
+        if abs(self.swept) >= TWO_PI - 1e-9:
+            return None  # one full pass around the target: the thesis's termination
+        if not self.builder.frames:
+            raise RuntimeError("the SAC planner needs the initial views observed before it can propose")
+        torch.set_num_threads(1)
+        if not self.deterministic:
+            torch.manual_seed(int(self.rng.integers(2**31 - 1)))
+        action, _ = self.policy.predict(self.builder.observation(), deterministic=self.deterministic)
+        self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
+        vp = self.builder.action_to_viewpoint(self.last_action)
+        self.swept += wrap_angle(vp.azimuth - self.issued[-1].azimuth) if self.issued else 0.0
+        return vp
+
+    def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
+        views = np.array([v.as_array() for v in self.builder.views]).reshape(-1, 3)
+        return {"swept": self.swept}, {"frames": frames, "views": views}
+
+    def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+        self.swept = float(meta["swept"])
+        self.builder = ObservationBuilder(self.ctx, self.builder.frame_size, self.builder.action_mode)
+        for f, v in zip(arrays["frames"][-N_FRAMES:], arrays["views"][-N_FRAMES:], strict=True):
+            self.builder.frames.append(f.astype(np.uint8))
+            self.builder.views.append(Viewpoint(*map(float, v)))
+

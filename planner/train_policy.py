@@ -1,0 +1,172 @@
+"""Train the SAC next-best-view policy (stable-baselines3 SAC, §4.3.3 networks, Table 4.1) on flightsim scenes.
+
+OUT gets: ``progress.csv`` (SB3's scalars: episode reward/length, actor/critic losses, entropy coefficient),
+``ckpt/model.zip`` + ``ckpt/replay.pkl`` (every ``checkpoint_every`` steps; ``resume`` continues from them),
+``policy.pt`` (the actor's weights, what the SAC planner loads) and ``policy.json`` (the env configuration the
+policy was trained with, the command, the final scalars). Copy both into planner/weights/NAME/ to ship them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPLAY_MEMORY_BUDGET_BYTES = 1 << 30  # Table 4.1 asks 10⁶ transitions; SB3 preallocates, so cap to 1 GiB
+
+
+@dataclass
+class TrainSpec:
+    scenes: Sequence[str] = ("tavern",)
+    variants: Sequence[int] = (0,)
+    steps: int = 5000
+    seed: int = 0
+    out: Path = Path("out/policy")
+    resume: bool = False
+    budget_views: int = 15
+    frame_size: int = 32
+    render_size: tuple[int, int] = (160, 120)
+    action_mode: str = "relative"
+    path_weight: float = 0.0
+    bov: dict = field(default_factory=lambda: {"elevation_bins": 2})
+    learning_starts: int = 200
+    train_freq: int = 2  # one gradient step per 2 views: Table 4.1 leaves the ratio open, CPU time does not
+    checkpoint_every: int = 500
+    threads: int = 1
+    command: str = ""
+
+    def env_config(self) -> dict:
+        return {"budget_views": self.budget_views, "frame_size": self.frame_size,
+                "render_size": list(self.render_size), "action_mode": self.action_mode,
+                "path_weight": self.path_weight, "bov": dict(self.bov)}
+
+
+def make_env(spec: TrainSpec, world_factory: Callable | None = None):
+    from stable_baselines3.common.monitor import Monitor
+
+    from planner.env import ViewPlanningEnv
+
+    env = ViewPlanningEnv(scenes=list(spec.scenes), variants=list(spec.variants), budget_views=spec.budget_views,
+                          frame_size=spec.frame_size, render_size=tuple(spec.render_size), bov=dict(spec.bov),
+                          action_mode=spec.action_mode, path_weight=spec.path_weight, world_factory=world_factory,
+                          max_cached_worlds=max(8, len(spec.scenes) * len(spec.variants)))
+    return Monitor(env)
+
+
+def _buffer_size(env, steps: int) -> int:
+    obs = env.observation_space
+    per = 2 * sum(int(np.prod(s.shape)) * np.dtype(s.dtype).itemsize for s in obs.spaces.values()) + 64
+    return int(min(1_000_000, max(steps + 1, 1000), REPLAY_MEMORY_BUDGET_BYTES // per))
+
+
+def save_policy(model, spec: TrainSpec, out: Path, extra: dict | None = None) -> None:
+    import torch
+
+    state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
+    torch.save(state, out / "policy.pt")
+    meta = {"env": spec.env_config(), "scenes": list(spec.scenes), "variants": list(spec.variants),
+            "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
+            "algorithm": "stable-baselines3 SAC", **(extra or {})}
+    (out / "policy.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+
+
+def _episode_stats(out: Path) -> dict:
+    """Mean episode reward of the first and last tenth of training, from SB3's progress CSVs (resumes too)."""
+    rows = []
+    for path in sorted(out.glob("progress*.csv"), key=lambda p: p.stat().st_mtime):
+        with path.open() as f:
+            rows += [r for r in csv.DictReader(f) if r.get("rollout/ep_rew_mean")]
+    if not rows:
+        return {}
+    vals = [float(r["rollout/ep_rew_mean"]) for r in rows]
+    k = max(1, len(vals) // 10)
+    return {"ep_rew_mean_first": float(np.mean(vals[:k])), "ep_rew_mean_last": float(np.mean(vals[-k:]))}
+
+
+def train(spec: TrainSpec, progress: bool = True, world_factory: Callable | None = None,
+          say: Callable[[str], Any] = print) -> dict:
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import configure
+
+    from planner.policy.sb3 import TABLE_4_1, ThesisSACPolicy
+
+    torch.set_num_threads(max(1, spec.threads))
+    out = Path(spec.out)
+    ckpt = out / "ckpt"
+    ckpt.mkdir(parents=True, exist_ok=True)
+    (out / "spec.json").write_text(json.dumps(asdict(spec), indent=2, default=str) + "\n")
+    env = make_env(spec, world_factory)
+    hp = dict(TABLE_4_1)
+    hp["buffer_size"] = _buffer_size(env, spec.steps)
+    if spec.resume and (ckpt / "model.zip").exists():
+        model = SAC.load(ckpt / "model.zip", env=env, device="cpu")
+        if (ckpt / "replay.pkl").exists():
+            model.load_replay_buffer(ckpt / "replay.pkl")
+        say(f"resumed at step {model.num_timesteps}")
+    else:
+        model = SAC(ThesisSACPolicy, env, learning_starts=spec.learning_starts, seed=spec.seed, device="cpu",
+                    train_freq=spec.train_freq, gradient_steps=1, verbose=0, **hp)
+    prev = out / "progress.csv"
+    if prev.exists():  # SB3's CSV writer truncates: keep the earlier run's scalars beside it
+        prev.rename(out / f"progress-until-{model.num_timesteps}.csv")
+    model.set_logger(configure(str(out), ["csv"]))
+
+    class Callback(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.bar = None
+            self.last_ckpt = model.num_timesteps
+
+        def _on_training_start(self) -> None:
+            if progress:
+                from rich.progress import (
+                    BarColumn,
+                    MofNCompleteColumn,
+                    Progress,
+                    TextColumn,
+                    TimeRemainingColumn,
+                )
+
+                self.bar = Progress(TextColumn("[bold]train policy"), BarColumn(), MofNCompleteColumn(),
+                                    TimeRemainingColumn(), TextColumn("{task.fields[info]}"))
+                self.bar.start()
+                self.task = self.bar.add_task("steps", total=spec.steps, completed=self.num_timesteps, info="")
+
+        def _on_step(self) -> bool:
+            if self.bar is not None:
+                buf = self.model.ep_info_buffer
+                info = f"ep_rew {np.mean([e['r'] for e in buf]):.1f}" if buf else ""
+                self.bar.update(self.task, completed=self.num_timesteps, info=info)
+            if self.num_timesteps - self.last_ckpt >= spec.checkpoint_every:
+                self.last_ckpt = self.num_timesteps
+                self.model.save(ckpt / "model.zip")
+                self.model.save_replay_buffer(ckpt / "replay.pkl")
+                save_policy(self.model, spec, out)
+            return True
+
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.stop()
+
+    t0 = time.perf_counter()
+    remaining = max(0, spec.steps - model.num_timesteps)
+    if remaining:
+        model.learn(remaining, callback=Callback(), reset_num_timesteps=False, log_interval=1)
+    wall = time.perf_counter() - t0
+    model.save(ckpt / "model.zip")
+    model.save_replay_buffer(ckpt / "replay.pkl")
+    stats = _episode_stats(out)
+    result = {"steps": int(model.num_timesteps), "wall_s": round(wall, 1),
+              "steps_per_s": round(remaining / wall, 2) if wall > 0 and remaining else None, **stats}
+    save_policy(model, spec, out, {"result": result})
+    env.close()
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in result.items()}
