@@ -121,14 +121,15 @@ class Renderer:
         np.maximum(ndl, 0.0, out=ndl)
         light = self._amb * (0.75 + 0.25 * nrm[:, 2:3]) + ndl[:, None] * self._sun_rgb
         col = albedo * light
+        np.clip(col, 0.0, 1.0, out=col)
 
-        rgb = np.empty((H * W, 3), np.float32)
+        rgb8 = np.empty((H * W, 3), np.uint8)
         if len(idx) < H * W:
             miss = np.flatnonzero(~hit)
             k = np.clip(rays[miss, 5] / self._dlen[miss], 0, 1)[:, None] ** 0.6
-            rgb[miss] = SKY_HORIZON * (1 - k) + SKY_ZENITH * k
-        rgb[idx] = col
-        rgb8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(H, W, 3)
+            rgb8[miss] = ((SKY_HORIZON * (1 - k) + SKY_ZENITH * k) * 255 + 0.5).astype(np.uint8)
+        rgb8[idx] = (col * 255 + 0.5).astype(np.uint8)
+        rgb8 = rgb8.reshape(H, W, 3)
 
         depth = np.zeros(H * W, np.float32)
         depth[idx] = th

@@ -1,7 +1,9 @@
 """`uavscan bench render`: rendering speed at 320×240 and SIFT keypoints per view of every scene.
 
 fps counts ``Renderer.render`` only (raycast + shading + shadow rays + labels + boxes), over hemisphere views
-of every scene; SIFT (OpenCV) runs on the same frames afterwards. ``sift_median`` is the minimum over scenes of
+of every scene; SIFT (OpenCV) runs on the same frames afterwards. On a shared machine wall-clock fps drops
+with the load of others, so the result also carries the process CPU time per frame (``cpu_ms_per_frame``,
+``fps_cpu`` = frames per CPU-second: what one otherwise idle core sustains) and the 1-minute load average. ``sift_median`` is the minimum over scenes of
 each scene's median, so one weak scene shows.
 """
 
@@ -34,6 +36,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     per_scene: dict[str, float] = {}
     fps_scene: dict[str, float] = {}
     times: list[float] = []
+    cpu = 0.0
     gallery, labels = [], []
     with Progress(transient=True) as prog:
         task = prog.add_task("bench render", total=len(sources) * views)
@@ -45,9 +48,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             counts, frames, st = [], [], []
             for vp in vps:
                 pose = viewpoint_pose(scene.target_center, vp)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 out = r.render(pose)
                 st.append(time.perf_counter() - t0)
+                cpu += time.process_time() - c0
                 frames.append(out)
                 prog.advance(task)
             for out in frames:
@@ -66,6 +70,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "sift_median": float(min(per_scene.values())), "sift_median_per_scene": per_scene,
         "ms_per_frame": round(1000 * total / len(times), 2),
         "p95_ms": round(1000 * float(np.percentile(times, 95)), 2), "fps_per_scene": fps_scene,
-        "frames": len(times), "scenes": list(per_scene), "cpu_count": os.cpu_count(),
+        "cpu_ms_per_frame": round(1000 * cpu / len(times), 2), "fps_cpu": round(len(times) / max(cpu, 1e-9), 1),
+        "load_avg_1m": round(os.getloadavg()[0], 2), "frames": len(times), "scenes": list(per_scene), "cpu_count": os.cpu_count(),
         "gallery": str(out_dir / "scenes.png"),
     }

@@ -93,3 +93,24 @@ def test_bench_render_reports_the_contract_keys(tmp_path):
     assert len(res["sift_median_per_scene"]) == 6
     assert res["sift_median"] == min(res["sift_median_per_scene"].values())
     assert (tmp_path / "scenes.png").is_file()
+
+
+def test_textured_mesh_file_keeps_its_texture(tmp_path):
+    from PIL import Image
+
+    img = np.zeros((64, 64, 3), np.uint8)
+    img[:, :32] = (255, 0, 0)
+    img[:, 32:] = (0, 0, 255)
+    m = trimesh.creation.box(extents=(10, 10, 10))
+    uv = np.zeros((len(m.vertices), 2))
+    uv[:, 0] = (m.vertices[:, 0] > 0) * 0.9 + 0.05  # x < 0 samples the red half, x > 0 the blue half
+    uv[:, 1] = 0.5
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(img))
+    p = tmp_path / "tex.glb"
+    m.export(p)
+    s = load_scene(p, clutter=False)
+    r = Renderer(s, shadows=False).render(look_at_pose(np.array([0, -30.0, 5]), np.array([0, 0, 5.0])))
+    left, right = r.rgb[120, 140].astype(int), r.rgb[120, 180].astype(int)
+    assert r.instance[120, 140] == 1 and r.instance[120, 180] == 1
+    assert left[0] > 20 and left[1] == 0 and left[2] == 0
+    assert right[2] > 20 and right[0] == 0 and right[1] == 0
