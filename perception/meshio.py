@@ -73,7 +73,7 @@ def render_mesh(mesh: o3d.geometry.TriangleMesh, viewpoint: Viewpoint, width: in
     c = (lo + hi) / 2 if centre is None else np.asarray(centre, dtype=np.float64)
     r = viewpoint.r
     if r <= 0:
-        r = 0.5 * float(np.linalg.norm(hi - lo)) / math.tan(math.radians(hfov_deg) / 2) * 1.15
+        r = 0.5 * float(np.linalg.norm(hi - lo)) / math.tan(math.radians(hfov_deg) / 2) * 0.8
     pose = viewpoint_pose(c, Viewpoint(r, viewpoint.azimuth, viewpoint.elevation))
     intr = Intrinsics.from_hfov(width, height, hfov_deg)
     tmesh = o3d.t.geometry.TriangleMesh.from_legacy(mesh)
@@ -101,7 +101,7 @@ def render_mesh(mesh: o3d.geometry.TriangleMesh, viewpoint: Viewpoint, width: in
 def save_distance_png(mesh: o3d.geometry.TriangleMesh, reference: o3d.geometry.TriangleMesh, path: Path,
                       vmax: float | None = None, title: str = "",
                       views: Sequence[tuple[float, float]] = ((math.radians(35), math.radians(30)),
-                                                              (math.radians(215), math.radians(30)))) -> dict:
+                                                              (math.radians(215), math.radians(55)))) -> dict:
     """PNG of ``mesh`` coloured by distance to ``reference`` from a few (azimuth, elevation) views, with a
     colour bar in metres. Returns the distance summary it drew."""
     import matplotlib

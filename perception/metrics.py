@@ -9,7 +9,7 @@ one τ apart, so a perfect reconstruction sampled that sparsely would score cove
 Chamfer = mean of the two one-sided mean nearest-neighbour distances (eq. 2.8, not squared); Hausdorff = max of
 the two one-sided maxima (eq. 2.9); coverage = fraction of reference points with a reconstructed point within
 τ = 2 × voxel; precision = fraction of reconstructed points within τ of the reference; F-score = their harmonic
-mean. Each distance is also reported ÷ the reference's bounding-box diagonal (``*_rel``). With ``target_bbox`` the
+mean. Each distance is also reported ÷ the target's bounding-box diagonal (the reference's without a box) (``*_rel``). With ``target_bbox`` the
 reference and the reconstruction are cropped to the box grown by 2 voxels, except at the bottom, where
 everything below one voxel above the box's floor (the ground the target stands on) is cut away from both.
 """
@@ -120,6 +120,34 @@ def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.asarray(pa.compute_point_cloud_distance(pb))
 
 
+def reference_points(
+    reference,
+    voxel_size: float,
+    n_points: int = N_POINTS,
+    visible_only_poses: Sequence[np.ndarray] | None = None,
+    seed: int = 0,
+    intrinsics: Intrinsics | None = None,
+    target_bbox: np.ndarray | None = None,
+    tau: float | None = None,
+) -> np.ndarray:
+    """The reference side of the metrics (n×3): compute once to compare many reconstructions of one scene."""
+    import open3d as o3d
+
+    if voxel_size <= 0:
+        raise ValueError("voxel_size must be positive")
+    rng = np.random.default_rng(seed)
+    tau = float(tau) if tau else 2.0 * float(voxel_size)
+    margin = 2.0 * float(voxel_size)
+    if visible_only_poses is not None and isinstance(reference, o3d.geometry.TriangleMesh):
+        cand = _geometry_points(reference, 4 * n_points, rng, target_bbox, margin, floor=float(voxel_size))
+        ref_pts = cand[visible_points(cand, reference, visible_only_poses, intrinsics, tol=tau)][:n_points]
+    else:
+        ref_pts = _geometry_points(reference, n_points, rng, target_bbox, margin, floor=float(voxel_size))
+    if len(ref_pts) == 0:
+        raise ValueError("the reference has no surface to sample (empty, or nothing visible / inside the box)")
+    return ref_pts
+
+
 def reconstruction_metrics(
     recon,
     reference,
@@ -130,26 +158,23 @@ def reconstruction_metrics(
     intrinsics: Intrinsics | None = None,
     target_bbox: np.ndarray | None = None,
     tau: float | None = None,
+    reference_pts: np.ndarray | None = None,
 ) -> dict:
     """Metrics of ``recon`` (mesh or point cloud) against ``reference`` (reference mesh, or another
-    reconstruction). Distances in metres; an empty reconstruction gets coverage 0 and distances ``None``."""
-    import open3d as o3d
-
+    reconstruction; or precomputed ``reference_pts`` from :func:`reference_points`). Distances in metres; an
+    empty reconstruction gets coverage 0 and distances ``None``."""
     if voxel_size <= 0:
         raise ValueError("voxel_size must be positive")
-    rng = np.random.default_rng(seed)
     tau = float(tau) if tau else 2.0 * float(voxel_size)
     margin = 2.0 * float(voxel_size)
-    if visible_only_poses is not None and isinstance(reference, o3d.geometry.TriangleMesh):
-        cand = _geometry_points(reference, 4 * n_points, rng, target_bbox, margin, floor=float(voxel_size))
-        vis = visible_points(cand, reference, visible_only_poses, intrinsics, tol=tau)
-        ref_pts = cand[vis][:n_points]
+    ref_pts = reference_pts if reference_pts is not None else reference_points(
+        reference, voxel_size, n_points, visible_only_poses, seed, intrinsics, target_bbox, tau)
+    rec_pts = _geometry_points(recon, n_points, np.random.default_rng(seed + 1), target_bbox, margin, dense=True,
+                               floor=float(voxel_size))
+    if target_bbox is not None:
+        diag = float(np.linalg.norm(np.asarray(target_bbox)[1] - np.asarray(target_bbox)[0]))
     else:
-        ref_pts = _geometry_points(reference, n_points, rng, target_bbox, margin, floor=float(voxel_size))
-    if len(ref_pts) == 0:
-        raise ValueError("the reference has no surface to sample (empty, or nothing visible / inside the box)")
-    rec_pts = _geometry_points(recon, n_points, rng, target_bbox, margin, dense=True, floor=float(voxel_size))
-    diag = float(np.linalg.norm(ref_pts.max(axis=0) - ref_pts.min(axis=0)))
+        diag = float(np.linalg.norm(ref_pts.max(axis=0) - ref_pts.min(axis=0)))
     out: dict = {"n_reference_points": int(len(ref_pts)), "n_recon_points": int(len(rec_pts)), "tau_m": tau,
                  "bbox_diagonal_m": diag}
     if len(rec_pts) == 0:

@@ -117,6 +117,7 @@ class BagOfViews:
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
         self._ranges = [_Range(self.dim) for _ in range(self.n_ranges * self.elevation_bins)]
         self._detector = _make_extractor(extractor, self.max_features)
+        import sklearn.cluster  # noqa: F401 - import once here (~1 s), not inside the first update's timing
 
     # ---- geometry -------------------------------------------------------------------------------------------
     @property
@@ -189,8 +190,15 @@ class BagOfViews:
         """Algorithm 1 accept/reject (utility > 0, or ``force``); an accepted view's descriptors join its range and
         the range is re-clustered. reward = eq. 4.23: dist(ν_after, ν_before) − 1 over that range."""
         t0 = time.perf_counter()
+        u = self.update_descriptors(self.features(image), viewpoint, force)
+        u.ms = (time.perf_counter() - t0) * 1e3
+        return u
+
+    def update_descriptors(self, desc: np.ndarray, viewpoint: Viewpoint, force: bool = False) -> BoVUpdate:
+        """:meth:`update` for descriptors already extracted by :meth:`features` (``ms`` excludes extraction)."""
+        t0 = time.perf_counter()
         rid = self.range_id(viewpoint)
-        desc = self.features(image)
+        desc = np.asarray(desc, dtype=np.float32).reshape(-1, self.dim)
         rng_ = self._ranges[rid]
         util = self._utility_of(desc, rng_.codebook)
         accepted = bool(force or util > 0.0)
@@ -231,7 +239,7 @@ class BagOfViews:
         r.seen += len(desc)
 
     def _recluster(self, r: _Range) -> None:
-        from sklearn.cluster import KMeans  # heavy import, only needed once a vocabulary grows
+        from sklearn.cluster import KMeans
 
         if len(r.held) <= self.words:
             r.codebook = r.held.copy()

@@ -93,3 +93,4 @@ def test_fuse_dataset_dense_and_sparse(tmp_path):
     assert fs.frames_integrated == 3
     with pytest.raises(ValueError):
         fuse_dataset(ds, use="lidar")
+

@@ -95,3 +95,26 @@ def test_cli_refine_and_reconstruct(tmp_path):
     assert m["coverage"] > 0.85 and m["chamfer_m"] < 0.06
     r = runner.invoke(app, ["refine", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
     assert r.exit_code != 0
+
+
+def test_fusion_and_refine_benches_smoke(tmp_path):
+    from perception.benchmarks.fusion import run as run_fusion
+    from planner.benchmarks.refine import run as run_refine
+
+    f = run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={"views": "8"})
+    assert f["frames"] == 8 and f["fps"] > 0
+    assert 0 < f["coverage"] <= 1 and f["chamfer_m"] > 0 and f["hausdorff_m"] >= f["chamfer_m"]
+    assert (tmp_path / "tavern_full_distance.png").is_file()
+    survey = next((tmp_path / "datasets").iterdir())
+    stamp = (survey / "frames.jsonl").stat().st_mtime_ns
+    r = run_refine(quick=True, meshes=[], out_dir=tmp_path, options={"views": "8", "random_seeds": "1"})
+    assert (survey / "frames.jsonl").stat().st_mtime_ns == stamp  # the survey was reused, not re-rendered
+    for k in ("views_full", "views_kept", "chamfer_full_m", "chamfer_kept_m", "hausdorff_full_m",
+              "hausdorff_kept_m", "coverage_full", "coverage_kept", "bov_update_ms", "chamfer_random_m",
+              "coverage_random"):
+        assert r[k] is not None, k
+    assert r["views_full"] == 8 and 1 <= r["views_kept"] <= 8
+    # same survey, same fusion settings: the full set's metrics agree between the two benches
+    assert abs(r["chamfer_full_m"] - f["chamfer_m"]) < 0.1 * f["chamfer_m"]
+    assert set(r["per_scene"]) == {"tavern"}
+    assert (tmp_path / "tavern_kept_distance.png").is_file()

@@ -1,0 +1,74 @@
+"""`uavscan bench fusion`: TSDF integration speed (frames/s at 320×240, default voxel) and the full hemisphere
+scan's metrics against the reference surface.
+
+Options (``--set``): ``scenes=tavern,…`` (default tavern), ``views=N`` (default 288; quick 24),
+``use=depth|sparse``, ``voxel=V`` (metres; default bbox diagonal / 200).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from perception.benchmarks import LoadedFrames, finite, scene_list, scene_tag, survey_dataset
+
+KEYS = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "hausdorff_rel", "fscore")
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    import open3d as o3d
+    from rich.progress import Progress
+
+    from perception.frames import Dataset
+    from perception.meshio import export_mesh, save_distance_png
+    from perception.metrics import reconstruction_metrics
+    from perception.tsdf import TSDFFusion, target_bbox_of
+
+    views = int(options.get("views", 24 if quick else 288))
+    use = options.get("use", "depth")
+    voxel = float(options["voxel"]) if "voxel" in options else None
+    scenes = scene_list(meshes, options, "tavern")
+    per_scene: dict[str, dict] = {}
+    with Progress() as bar:
+        for scene in scenes:
+            tag = scene_tag(scene)
+            task = bar.add_task(f"{tag}: survey", total=None)
+            ds = Dataset(survey_dataset(scene, views, out_dir / "datasets"))
+            frames = LoadedFrames(ds, use=use)
+            bbox = target_bbox_of(ds)
+            fusion = TSDFFusion(bbox, voxel_size=voxel)
+            bar.update(task, description=f"{tag}: fusing", total=len(frames), completed=0)
+            t0 = time.perf_counter()
+            for i in range(len(frames)):
+                fusion.integrate(frames.depth[i], frames.poses[i], ds.intrinsics, frames.rgb[i])
+                bar.update(task, completed=i + 1)
+            integrate_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            mesh = fusion.mesh()
+            extract_s = time.perf_counter() - t0
+            bar.update(task, description=f"{tag}: metrics")
+            ref = o3d.io.read_triangle_mesh(str(ds.reference_path))
+            m = reconstruction_metrics(mesh, ref, fusion.voxel_size, visible_only_poses=frames.poses,
+                                       intrinsics=ds.intrinsics, target_bbox=bbox)
+            export_mesh(mesh, out_dir / f"{tag}_full.ply")
+            save_distance_png(mesh, ref, out_dir / f"{tag}_full_distance.png",
+                              title=f"{tag}: full {len(frames)}-view scan, distance to reference")
+            per_scene[tag] = {
+                "frames": len(frames), "frames_integrated": fusion.frames_integrated,
+                "fps": len(frames) / integrate_s, "ms_per_frame": 1e3 * integrate_s / len(frames),
+                "extract_s": extract_s, "voxel_m": fusion.voxel_size, "triangles": len(mesh.triangles),
+                "width": ds.intrinsics.width, "height": ds.intrinsics.height,
+                **{k: finite(m[k]) for k in KEYS}}
+            bar.update(task, description=f"{tag}: done")
+    n = len(per_scene)
+    rows = list(per_scene.values())
+
+    def mean(k: str) -> float | None:
+        vals = [r[k] for r in rows if r[k] is not None]
+        return sum(vals) / len(vals) if vals else None
+
+    out = {"frames": sum(r["frames"] for r in rows), "fps": mean("fps"), "use": use, "scenes": list(per_scene),
+           **{k: mean(k) for k in KEYS}, "voxel_m": mean("voxel_m"), "per_scene": per_scene}
+    out["fps_bar"] = 15.0
+    out["fps_ok"] = bool(out["fps"] is not None and out["fps"] >= 15.0) if n else False
+    return out

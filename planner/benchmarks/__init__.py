@@ -1,0 +1,1 @@
+"""Planner benchmarks (run through `uavscan bench NAME`)."""
