@@ -223,6 +223,8 @@ def ground(rng: np.random.Generator, base: Rgb, dry: Rgb = (0.55, 0.48, 0.30)) -
     img = img * (1 + 0.16 * n_mid + 0.10 * blades + 0.35 * np.tanh(1.5 * tuft))[..., None]
     soil = periodic_noise(rng, beta=2.2, low_cut=6.0) > 1.5
     img[soil] = img[soil] * 0.35 + np.array([0.40, 0.32, 0.22], np.float32) * 0.65
+    # patches a few decimetres across (bare soil, dark clumps, pale dry grass): blobs that survive at distance
+    _discs(rng, img, 160, 5.0, 14.0, np.array([[0.36, 0.29, 0.20], [0.16, 0.24, 0.08], [0.62, 0.58, 0.36]]), 0.9)
     _discs(rng, img, 420, 1.5, 4.5, np.array([[0.62, 0.60, 0.56], [0.45, 0.42, 0.38], [0.70, 0.66, 0.58]]))
     _discs(rng, img, 140, 1.0, 2.0, np.array([[0.95, 0.92, 0.75], [0.85, 0.75, 0.30], [0.80, 0.50, 0.60]]), 1.0)
     return img

@@ -21,6 +21,10 @@ SKY_ZENITH = np.array([0.38, 0.55, 0.85], np.float32)
 SKY_HORIZON = np.array([0.80, 0.86, 0.93], np.float32)
 SUN_COLOUR = np.array([1.0, 0.97, 0.9], np.float32)
 SKY_COLOUR = np.array([0.86, 0.92, 1.04], np.float32)  # tint of the ambient (skylight) term
+# Camera response: a gentle gamma lifts shadowed surfaces out of the bottom few grey levels, as a real camera's
+# tone curve does (without it, texture in shade is quantised away).
+TONE_GAMMA = 0.8
+_TONE_LUT = (np.linspace(0.0, 1.0, 256) ** TONE_GAMMA * 255 + 0.5).astype(np.uint8)
 MIN_BOX_PIXELS = 12  # fewer visible pixels than this and an object gets no 2D box (a sliver is not a detection)
 
 
@@ -105,7 +109,10 @@ class Renderer:
         # texture: UV from barycentrics (p = (1-u-v)·v0 + u·v1 + v·v2), mip level from the texel footprint
         u = tri[:, 0] + bary[:, 0] * tri[:, 2] + bary[:, 1] * tri[:, 4]
         v = tri[:, 1] + bary[:, 0] * tri[:, 3] + bary[:, 1] * tri[:, 5]
-        foot = th * self._d2[idx] / np.maximum(np.abs(cosd), 0.15 * self._dlen[idx])  # distance / slant
+        # texel footprint ~ distance / sqrt(slant): between isotropic and fully slant-aware mip selection, so
+        # grazing ground keeps some detail (a cheap stand-in for anisotropic filtering)
+        slant = np.maximum(np.abs(cosd) / self._dlen[idx], 0.05)
+        foot = th * self._dlen[idx] / np.sqrt(slant)
         level = np.clip(np.log2(foot) + tri[:, 6], 0, 9).astype(np.int32)
         albedo = self.scene.atlas.sample(tri[:, 10].astype(np.int32), u, v, level) * tri[:, 7:10]
 
@@ -128,7 +135,7 @@ class Renderer:
             miss = np.flatnonzero(~hit)
             k = np.clip(rays[miss, 5] / self._dlen[miss], 0, 1)[:, None] ** 0.6
             rgb8[miss] = ((SKY_HORIZON * (1 - k) + SKY_ZENITH * k) * 255 + 0.5).astype(np.uint8)
-        rgb8[idx] = (col * 255 + 0.5).astype(np.uint8)
+        rgb8[idx] = _TONE_LUT[(col * 255 + 0.5).astype(np.uint8)]
         rgb8 = rgb8.reshape(H, W, 3)
 
         depth = np.zeros(H * W, np.float32)
