@@ -259,6 +259,17 @@ class ReconOut(_Model):
 class ReconCreate(_Model):
     voxel_size_m: float | None = Field(None, gt=0.005, le=5.0, description="Default from the target size.")
     use: Literal["completed", "sparse"] = "completed"
+    reference_mesh: str | None = Field(None, max_length=1000, description="Server path of a reference mesh "
+                                       "for Chamfer/Hausdorff/coverage (default: the mission's).")
+    reference_offset_enu: list[float] | None = Field(None, min_length=3, max_length=3, description="Shift (m) "
+                                                     "taking the reference mesh into the mission's ENU frame.")
+
+    @field_validator("reference_offset_enu")
+    @classmethod
+    def _finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and not all(math.isfinite(x) and abs(x) < 1e5 for x in v):
+            raise ValueError("reference_offset_enu must be finite")
+        return v
 
 
 class PlannerList(_Model):

@@ -303,8 +303,10 @@ class MissionManager:
             cseq = fi.meta.get("mission_seq")
             if cseq is not None:
                 with self.db.session() as s:
-                    dup = s.scalar(select(FrameRecord).where(FrameRecord.mission_id == rt.id,
-                                                             FrameRecord.client_seq == cseq))
+                    # a vehicle restarts item numbering with every upload: the capture time disambiguates
+                    dup = s.scalar(select(FrameRecord).where(
+                        FrameRecord.mission_id == rt.id, FrameRecord.client_seq == cseq,
+                        FrameRecord.timestamp == float(fi.meta.get("timestamp", 0.0))).limit(1))
                     if dup is not None:
                         return {**dup.result, "duplicate": True}
             frame, sparse = self._decode(fi)

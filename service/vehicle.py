@@ -87,8 +87,7 @@ async def _fly(manager, rt, drone, link: dict) -> None:
     from mavsdk.plugins.mission import MissionPlan
 
     action, mission, tel = ActionAsync(drone), MissionAsync(drone), TelemetryAsync(drone)
-    home = await asyncio.wait_for(tel.home(), timeout=30)
-    home_d = {"lat_deg": home.latitude_deg, "lon_deg": home.longitude_deg, "alt_m": home.absolute_altitude_m}
+    home_d = await _home(tel)
     manager.set_home_if_unset(rt.id, home_d)
     manager.set_link(rt.id, {**link, "state": "connected", "detail": "autopilot found", "position": home_d})
     await rt.ready.wait()
@@ -138,6 +137,20 @@ async def _fly(manager, rt, drone, link: dict) -> None:
         with contextlib.suppress(Exception):
             await asyncio.wait_for(action.return_to_launch(), timeout=10)
             manager.set_link(rt.id, {**link, "state": "returning", "detail": "return to launch"})
+
+
+async def _home(tel, timeout_s: float = 30.0) -> dict:
+    """Home from telemetry: the first readings are NaN until the autopilot has published, and HOME_POSITION's
+    altitude may be unset (0) while POSITION's AMSL − relative altitude is right, so that is what we use."""
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    while loop.time() - t0 < timeout_s:
+        home, pos = await tel.home(), await tel.position()
+        alt = pos.absolute_altitude_m - pos.relative_altitude_m
+        if all(math.isfinite(v) for v in (home.latitude_deg, home.longitude_deg, alt)):
+            return {"lat_deg": home.latitude_deg, "lon_deg": home.longitude_deg, "alt_m": float(alt)}
+        await asyncio.sleep(0.2)
+    raise TimeoutError("the autopilot published no home position")
 
 
 async def _telemetry(manager, rt, tel, link: dict) -> None:

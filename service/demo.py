@@ -1,0 +1,285 @@
+"""`uavscan demo`: the whole live mission in simulation, through the REST API like any client.
+
+It starts `uavscan serve` (a separate process), starts the simulated vehicle (JSBSim F450 behind the MAVSDK
+autopilot, flightsim.autopilot) on UDP loopback with an HTTP frame sink, takes a frame from the vehicle's
+take-off point towards the structure, creates the mission from that detection, starts it (the service then
+connects with MAVSDK, arms, takes off and flies view by view, each camera trigger posting a frame), follows
+progress over the API, reconstructs, and writes report.html. `--teleport` skips the vehicle: the demo then
+acts as the ground station, rendering each next view itself. This module may import flightsim: it is the
+simulated world's client, not part of the service.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from perception.camera import Viewpoint, look_at_pose, viewpoint_pose
+
+
+@dataclass
+class DemoOptions:
+    scene: str = "tavern"
+    planner: str | None = None
+    views: int = 15
+    quick: bool = False
+    out: Path = Path("out/demo")
+    teleport: bool = False
+    speedup: float = 8.0
+    seed: int = 0
+    full_views: int = 48
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServiceProcess:
+    """`uavscan serve` on a free loopback port, stopped (and awaited) on exit."""
+
+    def __init__(self, data_dir: Path, log_path: Path):
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        exe = Path(sys.executable).parent / "uavscan"
+        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "service.cli"]),
+               "serve", "--port", str(self.port), "--data-dir", str(data_dir), "--log-level", "warning"]
+        self._log = open(log_path, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ})
+
+    def wait_ready(self, timeout: float = 120.0) -> dict:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"uavscan serve exited with {self.proc.returncode}; see {self._log.name}")
+            try:
+                r = httpx.get(f"{self.base}/healthz", timeout=2)
+                if r.status_code == 200:
+                    return r.json()
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise TimeoutError("uavscan serve did not become ready")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self._log.close()
+
+
+def _scene_world(opts: DemoOptions):
+    from flightsim.geo import DEFAULT_HOME
+    from flightsim.render import Renderer
+    from flightsim.scenes import load_scene
+    from flightsim.sensors import SparseDepthSensor
+
+    scene = load_scene(opts.scene, seed=opts.seed)
+    renderer = Renderer(scene)
+    sensor = SparseDepthSensor(seed=opts.seed)
+    origin = {"lat_deg": DEFAULT_HOME[0], "lon_deg": DEFAULT_HOME[1], "alt_m": DEFAULT_HOME[2]}
+    return scene, renderer, sensor, origin
+
+
+def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
+    import logging
+
+    from service.geo import geodetic_to_enu
+
+    logging.getLogger("httpx").setLevel(logging.WARNING)
+    t_start = time.perf_counter()
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene, renderer, sensor, origin = _scene_world(opts)
+    ref_path = out / "reference.ply"
+    import open3d as o3d
+
+    o3d.io.write_triangle_mesh(str(ref_path), scene.reference_mesh())
+    center = scene.target_center
+    r_start = scene.shell()[1] * 1.1
+    home_enu = np.array([center[0] - r_start, center[1], 0.0])  # the pad: west of the target, outside its shell
+    svc = ServiceProcess(out / "service", out / "service.log")
+    try:
+        health = svc.wait_ready()
+        echo(f"service up at {svc.base} (perception: {health['perception']})")
+        c = httpx.Client(base_url=svc.base, timeout=120)
+        # 1. the target detection: a frame from take-off height over the pad, looking at the structure
+        cam = home_enu + np.array([0.0, 0.0, 10.0])
+        det = renderer.frame(look_at_pose(cam, center), sensor)
+        from perception.wire import encode_frame
+
+        files, data = encode_frame(det, {"origin": origin})
+        mission_opts = {"name": f"demo-{opts.scene}", "budget": {"max_views": opts.views, "max_path_m": 3000.0},
+                        "reference_mesh": str(ref_path.resolve()), "seed": opts.seed,
+                        "safety": {"standoff_m": 3.0, "min_alt_m": 3.0, "max_alt_m": 120.0,
+                                   "geofence_radius_m": 4 * r_start + 50}}
+        if opts.planner:
+            mission_opts["planner"] = opts.planner
+        udp = free_port(socket.SOCK_DGRAM)
+        if not opts.teleport:
+            mission_opts["vehicle_url"] = f"udpin://127.0.0.1:{udp}"
+        data["mission"] = json.dumps(mission_opts)
+        if health["perception"] != "network" and det.boxes:
+            # no detector weights in this build: name the target with the simulator's ground-truth box
+            tid = {o.instance_id for o in scene.annotated}
+            b = next((b for b in det.boxes if b.instance_id in tid), det.boxes[0])
+            data["box"] = json.dumps([b.x0, b.y0, b.x1, b.y1])
+            data["label"] = "building"
+        r = c.post("/v1/missions/from-detection", files=files, data=data)
+        if r.status_code != 201:
+            raise RuntimeError(f"mission creation failed: {r.status_code} {r.text[:500]}")
+        mission = r.json()
+        mid = mission["id"]
+        t = mission["target"]
+        echo(f"mission {mid}: planner {mission['planner']}, target from {t['source']} "
+             f"(box {t['detection']['box'] if t['detection'] else '-'}, "
+             f"{t['detection']['points'] if t['detection'] else 0} points): centre "
+             f"{t['center']['lat_deg']:.6f}, {t['center']['lon_deg']:.6f}, radius {t['radius_m']:.1f} m, "
+             f"height {t['height_m']:.1f} m")
+        shift = geodetic_to_enu(origin["lat_deg"], origin["lon_deg"], origin["alt_m"], t["origin"])
+        if opts.teleport:
+            _fly_teleport(c, mid, renderer, sensor, origin, opts, progress)
+        else:
+            _fly_vehicle(c, mid, opts, udp, home_enu, progress, svc.base)
+        mission = c.get(f"/v1/missions/{mid}").json()
+        echo(f"mission {mission['state']}: {mission['frames']} frames, {mission['accepted']} accepted, "
+             f"path {mission['path_m']:.0f} m ({mission['end_reason']})")
+        # 2. reconstruction through the API
+        r = c.post(f"/v1/missions/{mid}/reconstruction", json={"reference_offset_enu": shift.tolist()})
+        if r.status_code != 202:
+            raise RuntimeError(f"reconstruction refused: {r.status_code} {r.text[:300]}")
+        job = _wait_job(c, mid)
+        for name in ("mesh.ply", "mesh.glb", "preview.png"):
+            if job["state"] == "done":
+                (out / name).write_bytes(c.get(f"/v1/missions/{mid}/reconstruction/{name}").content)
+        (out / "mission.plan").write_text(c.get(f"/v1/missions/{mid}/plan").text)
+        frames = c.get(f"/v1/missions/{mid}/frames").json()["frames"]
+        full = _full_scan(scene, renderer, sensor, opts, shift)
+        from service.demo_report import write_report
+
+        summary = {
+            "mission_id": mid, "scene": opts.scene, "planner": mission["planner"], "state": mission["state"],
+            "frames": mission["frames"], "accepted": mission["accepted"], "path_m": round(mission["path_m"], 1),
+            "end_reason": mission["end_reason"], "perception": health["perception"],
+            "vehicle": "teleport (ground-station mode)" if opts.teleport else "JSBSim F450 over MAVSDK",
+            "target": mission["target"], "reconstruction": job, "full_scan": full,
+            "wall_s": round(time.perf_counter() - t_start, 1),
+        }
+        write_report(out, summary, c, mid, frames, scene, shift)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        return summary
+    finally:
+        svc.stop()
+
+
+def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: DemoOptions, progress) -> None:
+    from perception.wire import encode_frame
+    from service.geo import enu_to_geodetic, geodetic_to_enu
+
+    m = c.post(f"/v1/missions/{mid}/start").json()
+    if m["state"] not in ("running", "completed"):
+        raise RuntimeError(f"mission did not start: {m['state']} {m['end_reason']}")
+    t_origin = m["target"]["origin"]
+    center_scene = np.asarray(m["target"]["center_enu"]) + geodetic_to_enu(
+        *enu_to_geodetic(np.zeros(3), t_origin), origin)
+    i = 0
+    while True:
+        nv = c.get(f"/v1/missions/{mid}/next-view").json()
+        v = nv["view"]
+        if v is None:
+            break
+        # the view in the scene's frame: through its geodetic position, as a GPS-guided drone would fly it
+        p = geodetic_to_enu(v["lat_deg"], v["lon_deg"], v["alt_m"], origin)
+        frame = renderer.frame(look_at_pose(p, center_scene), sensor, timestamp=float(i))
+        files, data = encode_frame(frame, {"origin": origin, "mission_seq": i})
+        r = c.post(f"/v1/missions/{mid}/frames", files=files, data=data)
+        if r.status_code != 200:
+            raise RuntimeError(f"frame {i} refused: {r.status_code} {r.text[:300]}")
+        i += 1
+        if progress:
+            progress(r.json()["seq"] + 1, opts.views)
+        if r.json()["done"]:
+            break
+
+
+def _fly_vehicle(c: httpx.Client, mid: str, opts: DemoOptions, udp: int, home_enu: np.ndarray, progress,
+                 base: str) -> None:
+    from flightsim.autopilot import Autopilot, scene_render_fn
+    from flightsim.geo import DEFAULT_HOME, GeoPoint
+    from service.geo import enu_to_geodetic
+
+    render_fn = scene_render_fn(opts.scene, seed=opts.seed)
+    # the pad's geodetic position such that the vehicle's scene origin is the demo's origin (DEFAULT_HOME)
+    pad = GeoPoint(*enu_to_geodetic(home_enu, {"lat_deg": DEFAULT_HOME[0], "lon_deg": DEFAULT_HOME[1],
+                                               "alt_m": DEFAULT_HOME[2]}))
+
+    async def main() -> None:
+        ap = Autopilot(f"udpout://127.0.0.1:{udp}", render_fn=render_fn, sink=f"{base}/v1/missions/{mid}/frames",
+                       speedup=opts.speedup, home=pad, home_enu=tuple(home_enu), seed=opts.seed)
+        await ap.start()
+        try:
+            r = await asyncio.to_thread(c.post, f"/v1/missions/{mid}/start")
+            if r.status_code != 200:
+                raise RuntimeError(f"start refused: {r.status_code} {r.text[:300]}")
+            t0 = time.monotonic()
+            limit = 240 if opts.quick else 900
+            while time.monotonic() - t0 < limit:
+                m = (await asyncio.to_thread(c.get, f"/v1/missions/{mid}")).json()
+                if progress:
+                    progress(m["frames"], opts.views, m["link"].get("detail", ""))
+                if m["state"] in ("completed", "aborted", "failed"):
+                    if m["state"] == "failed":
+                        raise RuntimeError(f"mission failed: {m['end_reason']}")
+                    return
+                await asyncio.sleep(0.5)
+            await asyncio.to_thread(c.post, f"/v1/missions/{mid}/abort")
+            raise TimeoutError(f"the flight did not finish within {limit} s")
+        finally:
+            await ap.stop()
+
+    asyncio.run(main())
+
+
+def _wait_job(c: httpx.Client, mid: str, timeout: float = 300) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        j = c.get(f"/v1/missions/{mid}/reconstruction").json()
+        if j["state"] in ("done", "failed"):
+            return j
+        time.sleep(0.3)
+    raise TimeoutError("reconstruction did not finish")
+
+
+def _full_scan(scene, renderer, sensor, opts: DemoOptions, shift: np.ndarray) -> dict:
+    """The comparison everyone wants: a dense hemisphere survey with ground-truth depth, fused the same way."""
+    from perception.metrics import reconstruction_metrics
+    from perception.tsdf import TSDFFusion
+
+    n = 24 if opts.quick else opts.full_views
+    r = scene.default_radius()
+    fusion = TSDFFusion(scene.target_bbox)
+    rings = (math.radians(15), math.radians(40))
+    for k in range(n):
+        el = rings[k % 2]
+        vp = Viewpoint(r, 2 * math.pi * k / n, el)
+        f = renderer.frame(viewpoint_pose(scene.target_center, vp), sensor)
+        fusion.integrate(f.depth, f.pose, f.intrinsics, f.rgb)
+    mesh = fusion.mesh()
+    m = reconstruction_metrics(mesh, scene.reference_mesh(), fusion.voxel_size, target_bbox=scene.target_bbox)
+    return {"views": n, **{k: v for k, v in m.items() if isinstance(v, int | float) or v is None}}

@@ -1,0 +1,110 @@
+"""report.html of `uavscan demo`: trajectory plot, contact sheet, completed-depth samples, metrics of the
+mission against the full scan and the reference mesh, and the mesh preview (all images written beside it)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = np.array([f["position_enu"] for f in frames]) - shift if frames else np.zeros((0, 3))
+    lo, hi = scene.target_bbox
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
+    for a, (i, j), name in ((ax[0], (0, 1), "top view (E, N)"), (ax[1], (0, 2), "side view (E, U)")):
+        a.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], color="tab:gray", alpha=0.5))
+        if len(pts):
+            a.plot(pts[:, i], pts[:, j], "-o", ms=4, color="tab:blue")
+            for k, p in enumerate(pts):
+                a.annotate(str(k), (p[i], p[j]), fontsize=7)
+        a.set_aspect("equal")
+        a.set_title(name)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "trajectory.png", dpi=90)
+    plt.close(fig)
+
+
+def _sheet(out: Path, c, mid: str, frames: list[dict]) -> None:
+    import cv2
+
+    from perception.frames import png16_to_depth, write_png
+
+    tiles, depths = [], []
+    for f in frames:
+        rgb = cv2.imdecode(np.frombuffer(c.get(f"/v1/missions/{mid}/frames/{f['seq']}/rgb.png").content,
+                                         np.uint8), cv2.IMREAD_COLOR)
+        tiles.append(cv2.cvtColor(cv2.resize(rgb, (160, 120)), cv2.COLOR_BGR2RGB))
+    cols = 5
+    while len(tiles) % cols:
+        tiles.append(np.full((120, 160, 3), 255, np.uint8))
+    if tiles:
+        rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
+        write_png(out / "contact_sheet.png", np.vstack(rows))
+    pick = frames[:: max(1, len(frames) // 4)][:4]
+    for f in pick:
+        raw = c.get(f"/v1/missions/{mid}/frames/{f['seq']}/completed.png").content
+        d = png16_to_depth(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED))
+        valid = d > 0
+        norm = np.zeros_like(d)
+        if valid.any():
+            lo, hi = np.percentile(d[valid], 2), np.percentile(d[valid], 98)
+            norm = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
+        col = cv2.applyColorMap((255 - norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+        col[~valid] = 0
+        depths.append(cv2.cvtColor(col, cv2.COLOR_BGR2RGB))
+    if depths:
+        write_png(out / "completed_depth.png", np.hstack(depths))
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return html.escape(str(v))
+
+
+def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scene, shift: np.ndarray) -> Path:
+    _plots(out, frames, scene, shift)
+    _sheet(out, c, mid, frames)
+    rec = summary["reconstruction"].get("metrics", {})
+    full = summary["full_scan"]
+    keys = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "fscore")
+    rows = "".join(f"<tr><td>{k}</td><td>{_fmt(rec.get(k))}</td><td>{_fmt(full.get(k))}</td></tr>" for k in keys)
+    rows += (f"<tr><td>views</td><td>{summary['frames']}</td><td>{full['views']}</td></tr>"
+             f"<tr><td>coverage_estimate (no reference)</td><td>{_fmt(rec.get('coverage_estimate'))}</td>"
+             "<td>–</td></tr>")
+    t = summary["target"]
+    det = t.get("detection") or {}
+    img = "".join(f'<h2>{title}</h2><img src="{name}" style="max-width:100%">'
+                  for title, name in (("Trajectory", "trajectory.png"), ("Captured views", "contact_sheet.png"),
+                                      ("Completed depth (samples)", "completed_depth.png"),
+                                      ("Reconstructed mesh", "preview.png")) if (out / name).is_file())
+    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>uavscan demo {html.escape(mid)}</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}td,th{{padding:2px 10px;border-bottom:1px
+solid #ddd}}</style></head><body>
+<h1>uavscan demo — {html.escape(summary['scene'])}</h1>
+<p>Mission <code>{html.escape(mid)}</code>, planner <b>{html.escape(summary['planner'])}</b>, vehicle:
+{html.escape(summary['vehicle'])}, perception: {html.escape(summary['perception'])}.
+State <b>{html.escape(summary['state'])}</b> ({html.escape(str(summary['end_reason']))}):
+{summary['frames']} frames ({summary['accepted']} accepted by the BoV), path {summary['path_m']} m,
+{summary['wall_s']} s wall time.</p>
+<p>Target from {html.escape(t['source'])}: box {html.escape(str(det.get('box')))}
+({det.get('points', 0)} depth points), radius {t['radius_m']:.1f} m, height {t['height_m']:.1f} m.</p>
+<h2>Metrics (against the reference mesh)</h2>
+<table><tr><th></th><th>this mission</th><th>full scan (ground-truth depth)</th></tr>{rows}</table>
+{img}
+<h2>Summary JSON</h2><pre>{html.escape(json.dumps(summary, indent=2, default=float))}</pre>
+</body></html>"""
+    path = out / "report.html"
+    path.write_text(doc)
+    return path
