@@ -32,6 +32,17 @@ def planar_uv(tri: np.ndarray, origin: np.ndarray) -> np.ndarray:
     return np.stack([np.einsum("tkc,tc->tk", rel, u), np.einsum("tkc,tc->tk", rel, v)], axis=2)
 
 
+def triplanar_uv(tri: np.ndarray) -> np.ndarray:
+    """(T,3,3) → (T,3,2) UVs in metres from the two world axes across the normal's dominant axis: continuous over
+    the facets of a curved surface (a planar frame per facet would restart the pattern on every facet)."""
+    n = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    dom = np.argmax(n, axis=1)
+    axes = np.array([[1, 2], [0, 2], [0, 1]])[dom]  # x-facing: (y, z); y-facing: (x, z); z-facing: (x, y)
+    t = np.arange(len(tri))
+    return np.stack([tri[t[:, None], :, axes[:, 0][:, None]][:, 0], tri[t[:, None], :, axes[:, 1][:, None]][:, 0]],
+                    axis=2)
+
+
 def rot_z(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -50,9 +61,12 @@ class MeshBuilder:
     # --- core -------------------------------------------------------------------------------------------
     def add(self, verts: np.ndarray, faces: np.ndarray, material: str, instance: int = 0,
             tint: tuple[float, float, float] = (1.0, 1.0, 1.0), uv_origin: np.ndarray | None = None,
-            uv: np.ndarray | None = None) -> None:
+            uv: np.ndarray | None = None, triplanar: bool = False) -> None:
         tri = np.asarray(verts, np.float64)[np.asarray(faces, np.int64)]
-        if uv is None:
+        if uv is None and triplanar:
+            uv = triplanar_uv(tri)
+            metres = True
+        elif uv is None:
             origin = np.zeros(3) if uv_origin is None else np.asarray(uv_origin, np.float64)
             uv = planar_uv(tri, origin)
             metres = True

@@ -108,7 +108,7 @@ def load_mesh_scene(path: Path, seed: int = 0, up: str = "z", clutter_on: bool =
             b.add(v, faces, name, TARGET_ID, uv=uvt)
         else:
             tint = _vertex_tint(mesh)
-            b.add(v, faces, fallback, TARGET_ID, tint=tint)
+            b.add(v, faces, fallback, TARGET_ID, tint=tint, triplanar=True)
     bb = b.bounds_since(m0)
     apron(b, bb[0, 0] - 1.5, bb[1, 0] + 1.5, bb[0, 1] - 1.5, bb[1, 1] + 1.5, "gravel")
     objects = [SceneObject(TARGET_ID, "building", bb[0], bb[1], "mesh")]
