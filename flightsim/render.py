@@ -121,7 +121,8 @@ class Renderer:
         lit = np.flatnonzero(ndl > 0)
         if self.shadows and len(lit):
             srays = np.empty((len(lit), 6), np.float32)
-            srays[:, :3] = rays[idx[lit], :3] + d[lit] * th[lit, None] + nrm[lit] * (0.01 + 0.002 * th[lit, None])
+            # hit point = camera centre + t·d (all rays share the origin), nudged off the surface
+            srays[:, :3] = rays[0, :3] + d[lit] * th[lit, None] + nrm[lit] * (0.01 + 0.002 * th[lit, None])
             srays[:, 3:] = self._sun
             occ = self._rs.test_occlusions(o3d.core.Tensor.from_numpy(srays), nthreads=self.nthreads).numpy()
             ndl[lit[occ.astype(bool)]] = 0.0
