@@ -1,0 +1,156 @@
+"""`uavscan bench voxel`: VAE reconstruction IoU from selective vs random 10-view sets on unseen variants
+(thesis §2.4.3–2.4.4, Table 2.1, Fig. 2.7).
+
+For every test object (variants never seen in training), the SAE scores each of its views by the IoU of its
+single-view reconstruction against the ground truth (the thesis's view utility), selective sampling picks 10,
+and the VAE reconstructs from them; the random baseline is the VAE on uniformly drawn 10-view sets from the
+same pool (averaged over several draws). Full: all test variants; ``--quick``: the first test variant of each
+class (same weights; if no weights exist, two tiny quickly-trained models on tiny data).
+
+Options (``--set``): ``weights=DIR`` (default planner/voxel/weights), ``draws=N`` random sets per object,
+``threshold=N`` ORB match threshold (default: calibrated on training objects at training time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def _voxel_picture(grid: np.ndarray, size: int = 96) -> np.ndarray:
+    """Shaded oblique rendering of an occupancy grid (the Fig. 2.7 look), grey uint8 size×size."""
+    import trimesh
+
+    from perception.camera import Viewpoint
+    from planner.voxel.data import ViewSpec, render_views
+
+    g = np.asarray(grid, bool)
+    n = g.shape[0]
+    if not g.any():
+        return np.zeros((size, size), np.uint8)
+    mesh = trimesh.voxel.VoxelGrid(g).as_boxes()
+    mesh.apply_scale(1.0 / n)
+    # a fixed camera for every picture so shapes compare; framed on the grid cube, not on the shape
+    centre = np.array([0.5, 0.5, 0.3])
+    spec = ViewSpec(Viewpoint(2.4, math.radians(225), math.radians(30)), 40.0, tuple(centre), False)
+    # render_views centres on the mesh bounds: two tiny corner triangles pin those to the grid box
+    pad = trimesh.Trimesh(vertices=np.array([[0, 0, 0], [0, 0, 1e-6], [1e-6, 0, 0],
+                                             [1, 1, 0.6], [1, 1, 0.6 - 1e-6], [1 - 1e-6, 1, 0.6]]),
+                          faces=np.array([[0, 1, 2], [3, 4, 5]]))
+    mesh = trimesh.util.concatenate([mesh, pad])
+    light = np.array([-0.4, -0.8, 0.9])
+    return render_views(mesh, [spec], light, size=size)[0]
+
+
+def _figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(rows), 5, figsize=(12, 2.5 * len(rows)), squeeze=False,
+                             gridspec_kw={"width_ratios": [1, 1, 1, 2.2, 2.2]})
+    for r, row in enumerate(rows):
+        panels = [(row["gt"], "ground truth"), (row["sel"], f"selective IoU {row['iou_sel']:.2f}"),
+                  (row["rnd"], f"random IoU {row['iou_rnd']:.2f}"),
+                  (row["sel_views"], "selective views (utility order)"), (row["rnd_views"], "random views")]
+        for c, (img, title) in enumerate(panels):
+            ax = axes[r, c]
+            ax.imshow(img, cmap="gray", vmin=0, vmax=255)
+            ax.set_title(title if c else f"{row['label']}: {title}", fontsize=8)
+            ax.axis("off")
+    fig.suptitle("VAE reconstructions from selective vs random 10-view sets (unseen variants)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _strip(views: np.ndarray) -> np.ndarray:
+    top, bottom = np.concatenate(list(views[:5]), 1), np.concatenate(list(views[5:10]), 1)
+    return np.concatenate([top, bottom], 0)
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    import torch
+    from rich.progress import Progress
+
+    from planner.voxel.data import build, downsample
+    from planner.voxel.models import iou
+    from planner.voxel.selective import orb_descriptors, random_sample, selective_sample
+    from planner.voxel.train import WEIGHTS_DIR, data_config, load_weights, predict
+    from planner.voxel.train import run as train_run
+
+    if meshes:
+        raise ValueError("the voxel benchmark runs on its own object classes; --mesh is not supported")
+    torch.set_num_threads(min(2, torch.get_num_threads()))
+    wdir = Path(options.get("weights", WEIGHTS_DIR))
+    trained_here = False
+    if not (wdir / "sae.pt").exists() or not (wdir / "vae.pt").exists():
+        if not quick:
+            raise FileNotFoundError(f"no trained weights in {wdir}: run `uavscan train voxel` first")
+        wdir = out_dir / "quick_weights"
+        train_run(["sae", "vae"], 0, wdir, quick=True, progress=False, cache_dir=out_dir / "cache")
+        trained_here = True
+    sae, sae_meta = load_weights(wdir / "sae.pt")
+    vae, vae_meta = load_weights(wdir / "vae.pt")
+    dcfg = data_config(vae_meta["data"])
+    if quick and not trained_here:
+        dcfg = replace(dcfg, test_variants=1)  # the first unseen variant of each class
+    cache = Path(options["cache"]) if "cache" in options else (out_dir / "cache" if trained_here else None)
+    test = build(dcfg, cache, progress=True, splits=("test",))["test"]
+    threshold = int(options.get("threshold", vae_meta["orb_threshold"]))
+    draws = int(options.get("draws", 2 if quick else 5))
+    rng = np.random.default_rng(int(options.get("seed", 0)))
+
+    per_obj: list[dict] = []
+    pictures: dict[str, dict] = {}
+    with Progress(transient=True) as bar:
+        task = bar.add_task("voxel bench", total=len(test))
+        for i in range(len(test)):
+            views, gt = test.views[i], downsample(test.grids[i], vae_meta["grid"])
+            util = np.asarray(iou(predict(sae, views), np.broadcast_to(gt, (len(views),) + gt.shape),
+                                  sae_meta["theta"]))
+            des = [orb_descriptors(v) for v in views]
+            sel = selective_sample(views, util, 10, threshold, descriptors=des)
+            rnd_sets = [random_sample(len(views), 10, rng) for _ in range(draws)]
+            batch = np.stack([views[sel.indices]] + [views[s] for s in rnd_sets])
+            prob = predict(vae, batch)
+            ious = np.asarray(iou(prob, np.broadcast_to(gt, (len(batch),) + gt.shape), vae_meta["theta"]))
+            label = str(test.labels[i])
+            per_obj.append({"label": label, "sel": float(ious[0]), "rnd": float(np.mean(ious[1:])),
+                            "filled": sel.filled, "out_sel": float(test.outlier[i][sel.indices].mean()),
+                            "out_rnd": float(np.mean([test.outlier[i][s].mean() for s in rnd_sets])),
+                            "sae_iou": float(util.mean())})
+            if label not in pictures and len(pictures) < (3 if quick else 6):
+                th = vae_meta["theta"]
+                pictures[label] = {"label": label, "gt": _voxel_picture(gt), "sel": _voxel_picture(prob[0] > th),
+                                   "rnd": _voxel_picture(prob[1] > th), "iou_sel": float(ious[0]),
+                                   "iou_rnd": float(ious[1]), "sel_views": _strip(views[sel.indices]),
+                                   "rnd_views": _strip(views[rnd_sets[0]])}
+            bar.advance(task)
+
+    labels = sorted({o["label"] for o in per_obj})
+    classes = {c: {"iou_selective": round(float(np.mean([o["sel"] for o in per_obj if o["label"] == c])), 4),
+                   "iou_random": round(float(np.mean([o["rnd"] for o in per_obj if o["label"] == c])), 4)}
+               for c in labels}
+    png = out_dir / ("voxel_quick.png" if quick else "voxel.png")
+    _figure(list(pictures.values()), png)
+    return {
+        "iou_selective": round(float(np.mean([o["sel"] for o in per_obj])), 4),
+        "iou_random": round(float(np.mean([o["rnd"] for o in per_obj])), 4),
+        "classes": classes,
+        "classes_selective_better": sum(v["iou_selective"] > v["iou_random"] for v in classes.values()),
+        "objects": len(per_obj),
+        "random_draws": draws,
+        "orb_threshold": threshold,
+        "theta": vae_meta["theta"],
+        "sets_filled": sum(o["filled"] for o in per_obj),
+        "outlier_share_selective": round(float(np.mean([o["out_sel"] for o in per_obj])), 4),
+        "outlier_share_random": round(float(np.mean([o["out_rnd"] for o in per_obj])), 4),
+        "sae_iou_mean": round(float(np.mean([o["sae_iou"] for o in per_obj])), 4),
+        "weights": "quick-trained tiny models (no committed weights found)" if trained_here else str(wdir),
+        "png": str(png),
+    }

@@ -1,0 +1,101 @@
+"""Selective sampling (thesis §2.3.2): views sorted by their single-view SAE IoU (the utility-ordered set) are
+admitted one by one, best first, while their ORB feature matches with every view already admitted stay below
+a threshold, until ``k`` are admitted.
+
+Reading: "the number of matching features between the view in question and the existing views" is taken per
+admitted view (the view must be distinct from each of them: max over the set < threshold). A match is an ORB
+descriptor pair that passes Lowe's ratio test on BFMatcher(Hamming) 2-NN. If fewer than ``k`` views qualify,
+the set is filled with the best remaining views in utility order (flagged ``filled``), so the VAE always gets
+its ``k`` inputs.
+
+ORB needs a 31-px patch plus border, more than a 32×32 thumbnail has, so views are upsampled ×``UPSCALE``
+(bilinear) before detection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+UPSCALE = 4
+RATIO = 0.75
+DEFAULT_THRESHOLD = 12
+
+
+def orb_descriptors(view: np.ndarray, n_features: int = 200) -> np.ndarray | None:
+    """ORB descriptors (M, 32) uint8 of one grey view (uint8 or float in [0, 1]); None when none are found."""
+    img = np.asarray(view)
+    if img.dtype != np.uint8:
+        img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    big = cv2.resize(img, None, fx=UPSCALE, fy=UPSCALE, interpolation=cv2.INTER_LINEAR)
+    orb = cv2.ORB_create(nfeatures=n_features, edgeThreshold=15, patchSize=15, fastThreshold=10)
+    _, des = orb.detectAndCompute(big, None)
+    return des
+
+
+def count_matches(des_a: np.ndarray | None, des_b: np.ndarray | None, ratio: float = RATIO) -> int:
+    """Number of ratio-test ORB matches between two descriptor sets (0 if either is empty)."""
+    if des_a is None or des_b is None or len(des_a) < 2 or len(des_b) < 2:
+        return 0
+    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(des_a, des_b, k=2)
+    return sum(1 for p in pairs if len(p) == 2 and p[0].distance < ratio * p[1].distance)
+
+
+@dataclass
+class Selection:
+    indices: list[int]  # chosen views, in admission order
+    admitted: int  # how many passed the ORB test (the rest, if any, are utility-ordered fill)
+    max_matches: list[int]  # per chosen view, its largest match count with the views admitted before it
+
+    @property
+    def filled(self) -> bool:
+        return self.admitted < len(self.indices)
+
+
+def selective_sample(views: np.ndarray, utilities: np.ndarray, k: int = 10,
+                     threshold: int = DEFAULT_THRESHOLD, descriptors: list | None = None) -> Selection:
+    """Pick ``k`` of ``views`` (V, H, W): utility-ordered, each admitted view having < ``threshold`` ORB
+    matches with every previously admitted one; fill from utility order if fewer qualify."""
+    n = len(views)
+    if k > n:
+        raise ValueError(f"cannot pick {k} views out of {n}")
+    des = descriptors if descriptors is not None else [orb_descriptors(v) for v in views]
+    order = [int(i) for i in np.argsort(-np.asarray(utilities, float), kind="stable")]
+    chosen: list[int] = []
+    worst: list[int] = []
+    for i in order:
+        if len(chosen) == k:
+            break
+        m = max((count_matches(des[i], des[j]) for j in chosen), default=0)
+        if m < threshold:
+            chosen.append(i)
+            worst.append(m)
+    admitted = len(chosen)
+    for i in order:
+        if len(chosen) == k:
+            break
+        if i not in chosen:
+            chosen.append(i)
+            worst.append(max(count_matches(des[i], des[j]) for j in chosen[:admitted]))
+    return Selection(chosen, admitted, worst)
+
+
+def random_sample(n: int, k: int, rng: np.random.Generator) -> list[int]:
+    return [int(i) for i in rng.choice(n, k, replace=False)]
+
+
+def calibrate_threshold(view_sets: list[np.ndarray], quantile: float = 0.5, pairs_per_set: int = 30,
+                        seed: int = 0) -> int:
+    """A threshold from training objects only: the ``quantile`` of ORB match counts between random pairs of
+    views of the same object (so a view is admitted when it resembles each admitted view less than a typical
+    pair does)."""
+    rng = np.random.default_rng(seed)
+    counts = []
+    for views in view_sets:
+        des = [orb_descriptors(v) for v in views]
+        for _ in range(pairs_per_set):
+            a, b = rng.choice(len(views), 2, replace=False)
+            counts.append(count_matches(des[a], des[b]))
+    return max(1, int(np.ceil(np.quantile(counts, quantile))))

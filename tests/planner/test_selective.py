@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from planner.voxel.data import DataConfig, make_item
+from planner.voxel.selective import count_matches, orb_descriptors, random_sample, selective_sample
+
+
+@pytest.fixture(scope="module")
+def views():
+    return make_item("chair", 11, DataConfig(views=16, outlier_share=0.0))["views"]
+
+
+def test_orb_matches_self_and_not_blank(views):
+    d = orb_descriptors(views[0])
+    assert d is not None and len(d) > 20
+    assert count_matches(d, d) > 10
+    assert orb_descriptors(np.zeros((32, 32), np.uint8)) is None
+    assert count_matches(d, None) == 0
+
+
+def test_ordering_without_rejection(views):
+    util = np.linspace(0.1, 0.9, len(views))[::-1].copy()
+    np.random.default_rng(0).shuffle(util)
+    sel = selective_sample(views, util, k=10, threshold=10 ** 6)
+    assert sel.indices == list(np.argsort(-util)[:10])
+    assert sel.admitted == 10 and not sel.filled
+
+
+def test_threshold_respected(views):
+    util = np.random.default_rng(1).random(len(views))
+    threshold = 6
+    sel = selective_sample(views, util, k=10, threshold=threshold)
+    des = [orb_descriptors(v) for v in views]
+    admitted = sel.indices[: sel.admitted]
+    for n, i in enumerate(admitted):
+        for j in admitted[:n]:
+            assert count_matches(des[i], des[j]) < threshold
+    # admitted views come in utility order
+    assert all(util[a] >= util[b] for a, b in zip(admitted, admitted[1:], strict=False))
+    # a skipped view ranked before an admitted one must have failed the test against an earlier admission
+    order = list(np.argsort(-util))
+    last = order.index(admitted[-1])
+    for i in order[:last]:
+        if i not in admitted:
+            earlier = [j for j in admitted if order.index(j) < order.index(i)]
+            assert max(count_matches(des[i], des[j]) for j in earlier) >= threshold
+
+
+def test_duplicates_rejected_and_fallback_fill(views):
+    dup = np.stack([views[0]] * 6 + [views[5]])
+    util = np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.1])
+    des = [orb_descriptors(v) for v in dup]
+    threshold = count_matches(des[6], des[0]) + 1  # view 5 passes, exact copies (many more matches) do not
+    assert count_matches(des[1], des[0]) >= threshold
+    sel = selective_sample(dup, util, k=3, threshold=threshold)
+    assert sel.indices[:2] == [0, 6]  # the copies of view 0 match it and are skipped
+    assert sel.admitted == 2 and sel.filled
+    assert sel.indices[2] == 1  # filled with the best remaining view by utility
+    with pytest.raises(ValueError):
+        selective_sample(dup, util, k=8)
+
+
+def test_random_sample_distinct():
+    s = random_sample(40, 10, np.random.default_rng(0))
+    assert len(set(s)) == 10 and all(0 <= i < 40 for i in s)
