@@ -148,7 +148,7 @@ class GroundStation:
         return out
 
 
-def chrome(width: int = 1500, height: int = 1150):
+def chrome(width: int = 1560, height: int = 1150):
     """Headless Debian Chromium through its own chromedriver (an explicit path: selenium-manager never runs)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service

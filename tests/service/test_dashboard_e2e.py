@@ -27,10 +27,9 @@ from dashboard_helpers import (
 )
 from dashboard_helpers import wait_for as wait
 
-pytestmark = pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-                                reason=f"{CHROMIUM} / {CHROMEDRIVER} absent: install Debian's chromium and "
-                                "chromium-driver (scripts/setup.sh does)")
-pytest.importorskip("selenium", reason="selenium is a dev extra: pip install -e '.[dev]'")
+needs_chromium = pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
+                                    reason=f"{CHROMIUM} / {CHROMEDRIVER} absent: install Debian's chromium and "
+                                    "chromium-driver (scripts/setup.sh does)")
 
 VIEWS = 8
 
@@ -57,7 +56,32 @@ def _screenshot(d, path: Path) -> None:
     path.write_bytes(base64.b64decode(shot["data"]))
 
 
+def test_dashboard_routes():
+    """The page and its two assets, with a restrictive CSP; nothing else is reachable under /dashboard/static."""
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    from service import dashboard
+
+    app = FastAPI()
+    app.include_router(dashboard.router)
+    c = TestClient(app)
+    r = c.get("/dashboard")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert "default-src 'self'" in r.headers["content-security-policy"]
+    assert '<script src="/dashboard/static/app.js"' in r.text
+    assert c.get("/dashboard/static/app.js").headers["content-type"].startswith("text/javascript")
+    assert c.get("/dashboard/static/style.css").headers["content-type"].startswith("text/css")
+    for bad in ("index.html", "..%2Froutes.py", "__init__.py"):
+        assert c.get(f"/dashboard/static/{bad}").status_code == 404
+    r = c.get("/dashboard/", follow_redirects=False)
+    assert r.status_code == 308 and r.headers["location"] == "/dashboard"
+    assert not any(p.startswith("/dashboard") for p in app.openapi()["paths"])
+
+
+@needs_chromium
 def test_dashboard_live_mission(tmp_path):
+    pytest.importorskip("selenium", reason="selenium is a dev extra: pip install -e '.[dev]'")
     gs = GroundStation()  # the scene builds while the server and the browser start
     data = tmp_path / "data"
     key_a, key_b = create_keys(data, ["operator-a", "operator-b"])
@@ -98,6 +122,8 @@ def test_dashboard_live_mission(tmp_path):
             n = int(_attr(d, "#views", "data-frames"))
             if not seen or n != seen[-1]:
                 seen.append(n)
+            if n >= VIEWS // 2 and not (tmp_path / "dashboard-live.png").exists():
+                _screenshot(d, tmp_path / "dashboard-live.png")  # mid-flight: the next view is on screen
             if n >= VIEWS:
                 break
             wait(lambda n=n: int(_attr(d, "#views", "data-frames")) != n or not flight.is_alive(), timeout=30,
@@ -139,6 +165,7 @@ def test_dashboard_live_mission(tmp_path):
 
         _screenshot(d, tmp_path / "dashboard.png")
         assert (tmp_path / "dashboard.png").stat().st_size > 20_000
+        assert (tmp_path / "dashboard-live.png").stat().st_size > 20_000
         if os.environ.get("UAVSCAN_DASHBOARD_SCREENSHOT"):
             _screenshot(d, Path(os.environ["UAVSCAN_DASHBOARD_SCREENSHOT"]))
 
