@@ -14,6 +14,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import httpx
@@ -63,6 +64,8 @@ class Server:
         if dashboard_mounted():
             cmd = [str(Path(sys.executable).with_name("uavscan")), "serve", *args]
         else:
+            warnings.warn("service/app.py does not include service.dashboard.router yet: serving the app through "
+                          "dashboard_helpers.py's launcher, which includes it", stacklevel=2)
             cmd = [sys.executable, str(Path(__file__).resolve()), "serve", *args]
         self.mounted_by_app = cmd[1] == "serve"
         env = {**os.environ, "OMP_NUM_THREADS": "1", "UAVSCAN_PERCEPTION_THREADS": "1"}

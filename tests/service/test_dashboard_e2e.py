@@ -12,7 +12,9 @@ import os
 import threading
 from pathlib import Path
 
+import cv2
 import httpx
+import numpy as np
 import pytest
 from dashboard_helpers import (
     CHROMEDRIVER,
@@ -146,6 +148,18 @@ def test_dashboard_live_mission(tmp_path):
         assert d.execute_script(
             "const c=document.getElementById('img-rgb'), p=c.getContext('2d').getImageData(0,0,c.width,c.height)"
             ".data; let s=new Set(); for (let i=0;i<p.length;i+=4*97) s.add(p[i]); return s.size;") > 20
+
+        # the page's own 16-bit PNG decoder reads the completed depth exactly as the server wrote it
+        path = f"/v1/missions/{mid}/frames/{VIEWS - 1}/completed.png"
+        got = d.execute_async_script(
+            "const done = arguments[arguments.length - 1];"
+            "api(arguments[0]).then((r) => r.arrayBuffer()).then(decodePng16)"
+            ".then((im) => done([im.width, im.height, Array.from(im.values.filter((_, i) => i % 101 === 0))]))"
+            ".catch((e) => done(String(e)));", path)
+        png = cv2.imdecode(np.frombuffer(httpx.get(srv.base + path, headers=ha).content, np.uint8),
+                           cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16 and got[:2] == [png.shape[1], png.shape[0]], got
+        assert np.array_equal(np.asarray(got[2]), png.ravel()[::101].astype(float))
 
         # API errors in the API's words: a finished mission cannot be aborted
         d.find_element("id", "btn-abort").click()
