@@ -73,7 +73,7 @@ def render_mesh(mesh: o3d.geometry.TriangleMesh, viewpoint: Viewpoint, width: in
     c = (lo + hi) / 2 if centre is None else np.asarray(centre, dtype=np.float64)
     r = viewpoint.r
     if r <= 0:
-        r = 0.5 * float(np.linalg.norm(hi - lo)) / math.tan(math.radians(hfov_deg) / 2) * 0.8
+        r = 0.5 * float(np.linalg.norm(hi - lo)) / math.tan(math.radians(hfov_deg) / 2) * 1.0
     pose = viewpoint_pose(c, Viewpoint(r, viewpoint.azimuth, viewpoint.elevation))
     intr = Intrinsics.from_hfov(width, height, hfov_deg)
     tmesh = o3d.t.geometry.TriangleMesh.from_legacy(mesh)

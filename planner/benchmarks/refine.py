@@ -46,16 +46,20 @@ def _refine(frames: LoadedFrames, ranges: int, words: int, extractor: str, eleva
 
     bov = BagOfViews(n_ranges=ranges, words=words, extractor=extractor, elevation_bins=elevation_bins, seed=seed,
                      centre_descriptors=centre)
-    kept, ms, utils = [], [], []
+    kept, ms, cpu_ms, utils = [], [], [], []
     for i in range(len(frames)):
         vp = viewpoint_of(frames.ds, i)
+        c0 = time.process_time()
         u = bov.update(frames.rgb[i], vp) if descriptors is None else bov.update_descriptors(descriptors[i], vp)
+        cpu_ms.append((time.process_time() - c0) * 1e3)  # CPU time: what the update costs without contention
         ms.append(u.ms)
         utils.append(u.utility)
         if u.accepted:
             kept.append(i)
-    late = ms[200:] if len(ms) > 200 else ms[len(ms) // 2:]  # the per-view cost once the BoV is mature
+    start = 200 if len(ms) > 200 else len(ms) // 2  # the per-view cost once the BoV is mature
+    late = ms[start:]
     return {"kept": kept, "update_ms": ms, "bov_update_ms": float(np.mean(late)),
+            "bov_update_cpu_ms": float(np.mean(cpu_ms[start:])),
             "bov_update_ms_p95": float(np.percentile(late, 95)), "utilities": utils}
 
 
@@ -108,6 +112,7 @@ def _scene_bench(scene: str, views: int, out_dir: Path, opts: dict, bar, study: 
     res = {
         "views_full": len(frames), "views_kept": len(kept), "kept_fraction": len(kept) / len(frames),
         "voxel_m": voxel, "refine_s": refine_s, "bov_update_ms": r["bov_update_ms"],
+        "bov_update_cpu_ms": r["bov_update_cpu_ms"],
         "bov_update_ms_p95": r["bov_update_ms_p95"],
         **{f"{k.removesuffix('_m')}_full{'_m' if k.endswith('_m') else ''}": v for k, v in m_full.items()},
         **{f"{k.removesuffix('_m')}_kept{'_m' if k.endswith('_m') else ''}": v for k, v in m_kept.items()
