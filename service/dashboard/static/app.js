@@ -164,6 +164,9 @@ async function select(id) {
   location.hash = id;
   $("log").replaceChildren();
   clearImages();
+  for (const id of ["scene3d", "polar"]) placeholder($(id), "");
+  $("recon-metrics").replaceChildren();
+  $("recon-preview").hidden = true;
   try {
     s.mission = await apiJson(`/v1/missions/${id}`);
   } catch (e) {
