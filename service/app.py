@@ -105,9 +105,10 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
             db.dispose()
 
     app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)
+    from service import dashboard
     from service.api import frames, missions, recon, system
 
-    for r in (system.router, missions.router, frames.router, recon.router):
+    for r in (system.router, missions.router, frames.router, recon.router, dashboard.router):
         app.include_router(r)
 
     @app.exception_handler(MissionConflict)
