@@ -344,7 +344,9 @@ class MissionManager:
             upd = brain.bov.update(frame.rgb, vp)
             brain.planner.observe(engines.observation(frame.rgb, perceived.depth, pose, vp, upd))
             seq = m.frames
-            files = MissionFiles(self.data_dir, rt.id).write_frame(seq, frame.rgb, sparse, perceived.depth)
+            kind = "jpg" if fi.rgb[:3] == b"\xff\xd8\xff" else "png"
+            files = MissionFiles(self.data_dir, rt.id).write_frame(
+                seq, fi.rgb, kind, fi.depth if fi.depth_kind == "png" else None, sparse, perceived.depth)
             leg = float(np.linalg.norm(pos - np.asarray(m.last_position))) if m.last_position else 0.0
             m.path_m += leg
             m.frames += 1

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -13,6 +15,19 @@ from sqlalchemy.orm import Session
 from perception.camera import Intrinsics
 from perception.frames import depth_to_png16, write_png
 from service.db import EventRecord, FrameRecord, Mission, ReconJob
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write-then-rename, so a kill never leaves a torn file (the dataset writer's rule, for raw bytes)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def default_intrinsics() -> dict:
@@ -62,14 +77,20 @@ class MissionFiles:
     def __init__(self, data_dir: Path, mission_id: str):
         self.root = Path(data_dir) / "missions" / mission_id
 
-    def write_frame(self, seq: int, rgb: np.ndarray, sparse: np.ndarray | None, completed: np.ndarray) -> dict:
-        name = f"{seq:06d}.png"
-        files = {"rgb": f"rgb/{name}", "completed": f"completed/{name}"}
-        write_png(self.root / files["rgb"], rgb)
+    def write_frame(self, seq: int, rgb_upload: bytes, rgb_kind: str, sparse_upload: bytes | None,
+                    sparse: np.ndarray | None, completed: np.ndarray) -> dict:
+        """The uploaded images are kept byte for byte (no re-encoding: it was the costliest write); a .npy
+        sparse map is stored as the 16-bit millimetre PNG of the dataset format."""
+        name = f"{seq:06d}"
+        files = {"rgb": f"rgb/{name}.{rgb_kind}", "completed": f"completed/{name}.png"}
+        atomic_write(self.root / files["rgb"], rgb_upload)
         write_png(self.root / files["completed"], depth_to_png16(completed))
         if sparse is not None:
-            files["sparse"] = f"sparse/{name}"
-            write_png(self.root / files["sparse"], depth_to_png16(sparse))
+            files["sparse"] = f"sparse/{name}.png"
+            if sparse_upload is not None:
+                atomic_write(self.root / files["sparse"], sparse_upload)
+            else:
+                write_png(self.root / files["sparse"], depth_to_png16(sparse))
         return files
 
     def path(self, rel: str) -> Path:

@@ -94,6 +94,52 @@ async def _fly(manager, rt, drone, link: dict) -> None:
     m = _mission(manager, rt.id)
     if m is None or m.state in FINISHED_STATES:
         return
+    await _airborne(action, mission, tel, m)
+    manager.set_link(rt.id, {**link, "state": "flying", "detail": "airborne"})
+    tele_task = asyncio.create_task(_telemetry(manager, rt, tel, link))
+    uploaded: int | None = None
+    connected = True
+    try:
+        while True:
+            m = _mission(manager, rt.id)
+            if m is None or m.state in FINISHED_STATES:
+                break
+            ok = await drone.is_connected()
+            try:
+                if not ok and connected:
+                    connected = False
+                    manager.set_link(rt.id, {**link, "state": "lost", "detail": "no heartbeat"}, state="paused")
+                elif ok and not connected:
+                    uploaded = None  # the vehicle may have lost its mission: upload again
+                    await _airborne(action, mission, tel, m)  # or come back on the ground
+                    connected = True
+                    manager.set_link(rt.id, {**link, "state": "flying", "detail": "reconnected"}, state="running")
+                view = m.next_view
+                if connected and view is not None and view["seq"] != uploaded:
+                    home_z = float(view["enu"][2] - view["rel_alt_m"])
+                    items = mission_items(_with_via_geo(view, m.target["origin"], home_z))
+                    await mission.upload_mission(MissionPlan(items))
+                    await mission.start_mission()
+                    uploaded = view["seq"]
+                    manager.set_link(rt.id, {**link, "state": "flying", "detail": f"flying to view {view['seq']}"})
+            except Exception as e:  # a command lost with the link: pause, and retry once the vehicle is back
+                log.warning("mission %s: vehicle command failed (%s); pausing until the link is back", rt.id, e)
+                if connected:
+                    connected = False
+                    manager.set_link(rt.id, {**link, "state": "lost", "detail": f"command failed: {e}"[:200]},
+                                     state="paused")
+                await asyncio.sleep(0.5)
+            rt.view_changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(rt.view_changed.wait(), timeout=1.0)
+    finally:
+        tele_task.cancel()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(action.return_to_launch(), timeout=10)
+            manager.set_link(rt.id, {**link, "state": "returning", "detail": "return to launch"})
+
+
+async def _airborne(action, mission, tel, m: Mission) -> None:
     with contextlib.suppress(Exception):
         await mission.set_return_to_launch_after_mission(False)
     if not await tel.armed():
@@ -105,38 +151,6 @@ async def _fly(manager, rt, drone, link: dict) -> None:
             if await tel.in_air():
                 break
             await asyncio.sleep(0.1)
-    manager.set_link(rt.id, {**link, "state": "flying", "detail": "airborne"})
-    tele_task = asyncio.create_task(_telemetry(manager, rt, tel, link))
-    uploaded: int | None = None
-    connected = True
-    try:
-        while True:
-            m = _mission(manager, rt.id)
-            if m is None or m.state in FINISHED_STATES:
-                break
-            ok = await drone.is_connected()
-            if not ok and connected:
-                connected = False
-                manager.set_link(rt.id, {**link, "state": "lost", "detail": "no heartbeat"}, state="paused")
-            elif ok and not connected:
-                connected, uploaded = True, None  # the vehicle may have lost its mission: upload again
-                manager.set_link(rt.id, {**link, "state": "flying", "detail": "reconnected"}, state="running")
-            view = m.next_view
-            if connected and view is not None and view["seq"] != uploaded:
-                home_z = float(view["enu"][2] - view["rel_alt_m"])
-                items = mission_items(_with_via_geo(view, m.target["origin"], home_z))
-                await mission.upload_mission(MissionPlan(items))
-                await mission.start_mission()
-                uploaded = view["seq"]
-                manager.set_link(rt.id, {**link, "state": "flying", "detail": f"flying to view {view['seq']}"})
-            rt.view_changed.clear()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(rt.view_changed.wait(), timeout=1.0)
-    finally:
-        tele_task.cancel()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(action.return_to_launch(), timeout=10)
-            manager.set_link(rt.id, {**link, "state": "returning", "detail": "return to launch"})
 
 
 async def _home(tel, timeout_s: float = 30.0) -> dict:

@@ -103,13 +103,14 @@ def list_frames(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx
 
 @router.get("/missions/{mission_id}/frames/{seq}/{kind}.png", response_class=FileResponse,
             responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}},
-            summary="A stored image: rgb, sparse (16-bit mm) or completed depth (16-bit mm)")
+            summary="A stored image: rgb (as uploaded, PNG or JPEG), sparse (16-bit mm) or completed depth (16-bit mm)")
 def frame_image(seq: int, kind: str, m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)):
     with c.db.session() as s:
         rows = [f for f in frames_of(s, m.id) if f.seq == seq]
     if not rows or kind not in rows[0].files or kind == "perception":
         raise HTTPException(404, f"frame {seq} has no {kind!r} image")
-    return FileResponse(MissionFiles(c.settings.data_dir, m.id).path(rows[0].files[kind]), media_type="image/png")
+    path = MissionFiles(c.settings.data_dir, m.id).path(rows[0].files[kind])
+    return FileResponse(path, media_type="image/jpeg" if path.suffix == ".jpg" else "image/png")
 
 
 @router.get("/missions/{mission_id}/events", response_class=EventSourceResponse, responses=NOT_FOUND,
