@@ -1,0 +1,189 @@
+"""`uavscan bench perception`: the shipped multi-task network vs its single-task twin, IP-Basic and nearest fill
+on frames of unseen scene variants (test split), detection mAP@0.5, CPU speed, and the thesis §3.4.4
+robustness study (distance-dependent noise, boxes of missing depth) with MC-dropout uncertainty on object vs
+other pixels.
+
+Options (--set K=V): data=DIR (variant cache, default data/perception), variants=N per scene,
+frames_per_variant=N, robustness=0|1 (default 1 for the full run, 0 for --quick), robust_frames=N, mc=T
+(MC-dropout passes, default 8), multi=PATH / single=PATH (weights), threads=N (default 2).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from perception.baselines import ip_basic, nearest_fill
+from perception.models.metrics import DepthAccumulator, DetectionAccumulator
+
+NOISE_LEVELS = (0.1, 0.2, 0.4)
+
+
+def add_distance_noise(sparse: np.ndarray, rel: float, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian noise with σ = rel·d on every sample (thesis §3.4.4); samples pushed ≤ 0 are dropped."""
+    out = sparse.copy()
+    m = out > 0
+    out[m] = out[m] + rng.standard_normal(int(m.sum())).astype(np.float32) * rel * out[m]
+    out[out < 0] = 0.0
+    return out
+
+
+def drop_boxes(sparse: np.ndarray, rng: np.random.Generator, n: int = 3, frac: tuple[float, float] = (0.15, 0.35)
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Zeroes ``n`` random rectangles (side = frac × image side) of the sparse map; returns (map, hole mask)."""
+    h, w = sparse.shape
+    out, hole = sparse.copy(), np.zeros((h, w), bool)
+    for _ in range(n):
+        bh, bw = int(h * rng.uniform(*frac)), int(w * rng.uniform(*frac))
+        y, x = int(rng.integers(0, h - bh + 1)), int(rng.integers(0, w - bw + 1))
+        hole[y:y + bh, x:x + bw] = True
+    out[hole] = 0.0
+    return out, hole
+
+
+def _time_model(perceptor, frame, n: int) -> float:
+    perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics)  # warm-up: allocator, oneDNN kernels
+    ts = [perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics).ms for _ in range(n)]
+    return float(np.median(ts))
+
+
+def _robust_table(res: dict) -> str:
+    lines = ["| input | RMSE multi (m) | RMSE single (m) | object RMSE multi (m) | object RMSE single (m) |"
+             " IP-Basic RMSE (m) |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in res["robustness"].items():
+        lines.append(f"| {name} | {r['multi']:.3f} | {r['single']:.3f} | {r['object_multi']:.3f} | "
+                     f"{r['object_single']:.3f} | {r['ipbasic']:.3f} |")
+    u = res.get("uncertainty")
+    if u:
+        lines += ["", f"MC-dropout (T = {u['T']}) mean variance (m²), clean input:", "",
+                  "| network | annotated-object pixels | other pixels | ratio object/other |",
+                  "| --- | --- | --- | --- |"]
+        for k in ("multi", "single"):
+            o, b = u[f"{k}_object"], u[f"{k}_other"]
+            lines.append(f"| {k}-task | {o:.4f} | {b:.4f} | {o / b:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from rich.progress import Progress
+
+    from perception.data import build_split, frame_targets, object_mask
+    from perception.frames import Dataset
+    from perception.infer import Perceptor
+    from perception.models import build_model
+    from perception.show import render_panel
+
+    if meshes:
+        raise ValueError("the perception benchmark runs on the built-in scenes' test variants; --mesh is not used")
+    root = Path(options.get("data", "data/perception"))
+    variants = int(options.get("variants", 1 if quick else 2))
+    fpv = int(options.get("frames_per_variant", 3 if quick else 20))
+    robustness = options.get("robustness", "0" if quick else "1") not in ("0", "false", "no")
+    robust_frames = int(options.get("robust_frames", 12 if quick else 48))
+    mc = int(options.get("mc", 4 if quick else 8))
+    threads = int(options.get("threads", 2))
+
+    dirs = build_split(root, "test", variants, fpv)
+    frames = [f for d in dirs for f in Dataset(d)]
+    multi = Perceptor(options.get("multi"), threads=threads)
+    single = Perceptor(options.get("single"), threads=threads, detection=False)
+
+    acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest")}
+    obj = {k: DepthAccumulator() for k in acc}
+    det = DetectionAccumulator()
+    ms = []
+    with Progress(transient=True) as bar:
+        task = bar.add_task("perception: unseen variants", total=len(frames))
+        for f in frames:
+            pm = multi.predict(f.rgb, f.sparse_depth, f.intrinsics)
+            ps = single.predict(f.rgb, f.sparse_depth, f.intrinsics)
+            ms.append(pm.ms)
+            m = object_mask(f)
+            for k, d in (("multi", pm.depth), ("single", ps.depth), ("ipbasic", ip_basic(f.sparse_depth)),
+                         ("nearest", nearest_fill(f.sparse_depth))):
+                acc[k].add(d, f.depth)
+                obj[k].add(d, f.depth, m)
+            gb, gl = frame_targets(f)
+            det.add(pm.boxes, pm.labels, pm.scores, gb, gl)
+            bar.advance(task)
+    map50, per_class = det.map(0.5)
+    from perception.frames import CLASS_NAMES
+
+    res: dict = {
+        "frames": len(frames), "variants": len(dirs),
+        "rmse_m": acc["multi"].rmse, "mae_m": acc["multi"].mae,
+        "rmse_ipbasic_m": acc["ipbasic"].rmse, "rmse_nearest_m": acc["nearest"].rmse,
+        "rmse_single_task_m": acc["single"].rmse, "mae_single_task_m": acc["single"].mae,
+        "mae_ipbasic_m": acc["ipbasic"].mae, "mae_nearest_m": acc["nearest"].mae,
+        "rmse_object_multi_m": obj["multi"].rmse, "rmse_object_single_m": obj["single"].rmse,
+        "rmse_object_ipbasic_m": obj["ipbasic"].rmse, "rmse_object_nearest_m": obj["nearest"].rmse,
+        "map50": map50, "ap50": {CLASS_NAMES[c]: v for c, v in per_class.items()},
+        "ms_per_frame": float(np.median(ms)), "threads": threads,
+    }
+    r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
+    res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3)
+    res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
+    del r34
+
+    if robustness:
+        sub = frames[:: max(1, len(frames) // robust_frames)][:robust_frames]
+        conds: dict[str, callable] = {"clean": lambda f, rng: f.sparse_depth}
+        for lvl in NOISE_LEVELS:
+            conds[f"noise {int(lvl * 100)}%"] = lambda f, rng, lvl=lvl: add_distance_noise(f.sparse_depth, lvl, rng)
+        conds["missing boxes"] = lambda f, rng: drop_boxes(f.sparse_depth, rng)[0]
+        res["robustness"] = {}
+        with Progress(transient=True) as bar:
+            task = bar.add_task("perception: robustness", total=len(conds) * len(sub))
+            for ci, (name, fn) in enumerate(conds.items()):
+                a = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic")}
+                o = {k: DepthAccumulator() for k in a}
+                for i, f in enumerate(sub):
+                    sp = fn(f, np.random.default_rng([ci, i]))
+                    m = object_mask(f)
+                    for k, d in (("multi", multi.predict(f.rgb, sp, f.intrinsics).depth),
+                                 ("single", single.predict(f.rgb, sp, f.intrinsics).depth), ("ipbasic", ip_basic(sp))):
+                        a[k].add(d, f.depth)
+                        o[k].add(d, f.depth, m)
+                    bar.advance(task)
+                res["robustness"][name] = {"multi": a["multi"].rmse, "single": a["single"].rmse,
+                                           "object_multi": o["multi"].rmse, "object_single": o["single"].rmse,
+                                           "ipbasic": a["ipbasic"].rmse}
+        unc = {"T": mc}
+        for k, p in (("multi", multi), ("single", single)):
+            mcp = Perceptor.from_model(p.model, threads=threads, mc_samples=mc)
+            so = sb = 0.0
+            no = nb = 0
+            for f in sub:
+                v = mcp.predict(f.rgb, f.sparse_depth, f.intrinsics).variance
+                m, valid = object_mask(f), f.depth > 0
+                so, no = so + float(v[m & valid].sum()), no + int((m & valid).sum())
+                sb, nb = sb + float(v[~m & valid].sum()), nb + int((~m & valid).sum())
+            unc[f"{k}_object"], unc[f"{k}_other"] = so / max(no, 1), sb / max(nb, 1)
+        res["uncertainty"] = unc
+        res["robust_frames"] = len(sub)
+        (out_dir / "robustness.md").write_text(_robust_table(res))
+        res["robustness_table"] = str(out_dir / "robustness.md")
+
+    mcp = Perceptor.from_model(multi.model, threads=threads, mc_samples=mc)
+    f0 = frames[0]
+    panel = render_panel(f0, mcp.predict(f0.rgb, f0.sparse_depth, f0.intrinsics), out_dir / "panel.png",
+                         title="multi-task default, unseen variant", ipbasic=ip_basic(f0.sparse_depth))
+    res["panel"] = str(panel)
+    res["bars"] = {
+        "rmse_le_0.7_ipbasic": res["rmse_m"] <= 0.7 * res["rmse_ipbasic_m"],
+        "rmse_lt_nearest": res["rmse_m"] < res["rmse_nearest_m"],
+        "object_multi_lt_single": res["rmse_object_multi_m"] < res["rmse_object_single_m"],
+        "map50_ge_0.8": res["map50"] >= 0.8,
+        "ms_le_150": res["ms_per_frame"] <= 150.0,
+    }
+    (out_dir / "result.json").write_text(json.dumps(res, indent=2, default=float))
+    return res
+
+
+if __name__ == "__main__":  # pragma: no cover - convenience
+    t = time.perf_counter()
+    print(json.dumps(run(True, [], Path("out/bench/perception"), {}), default=float))
+    print(time.perf_counter() - t)

@@ -1,0 +1,162 @@
+"""The perception entry point the service uses: load weights once, then
+``(rgb, sparse_depth, intrinsics) → completed depth, MC-dropout variance, boxes, labels, scores``.
+
+A Perceptor is thread-safe (one lock around the network) so the service may call it from a thread pool; it
+reads its weights once in the constructor and does no I/O afterwards. An all-empty sparse map is defined,
+not an error: the depth comes back all 0 (= "no return", the dataset convention; variance 0 where asked for),
+and detection still runs on the RGB.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perception.baselines import complete
+from perception.camera import Intrinsics
+from perception.models import DepthDetectNet, NetConfig, build_model
+from perception.uncertainty import mc_depth
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+SHIPPED = {("default", True): WEIGHTS_DIR / "multitask_default.pt",
+           ("default", False): WEIGHTS_DIR / "singletask_default.pt"}
+MIN_SIDE = 16
+
+
+@dataclass
+class Prediction:
+    depth: np.ndarray  # H×W float32 metres
+    variance: np.ndarray | None  # H×W float32 m², MC-dropout variance (None without MC sampling)
+    boxes: np.ndarray  # N×4 float32, x0 y0 x1 y1 pixels
+    labels: np.ndarray  # N int64, CLASS_NAMES index
+    scores: np.ndarray  # N float32
+    ms: float = 0.0  # wall time of this prediction
+
+
+def validate_inputs(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics | None) -> np.ndarray:
+    """Checks shapes, dtypes and values; returns the sparse map as float32. Raises ValueError naming the problem."""
+    if not isinstance(rgb, np.ndarray):
+        raise ValueError(f"rgb must be a numpy array, got {type(rgb).__name__}")
+    if not isinstance(sparse, np.ndarray):
+        raise ValueError(f"sparse_depth must be a numpy array, got {type(sparse).__name__}")
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must be H×W×3, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be uint8, got {rgb.dtype}")
+    if sparse.ndim != 2:
+        raise ValueError(f"sparse_depth must be H×W, got shape {sparse.shape}")
+    if not np.issubdtype(sparse.dtype, np.floating):
+        raise ValueError(f"sparse_depth must be float metres, got {sparse.dtype} "
+                         "(16-bit millimetre PNGs go through perception.frames.png16_to_depth first)")
+    if sparse.shape != rgb.shape[:2]:
+        raise ValueError(f"rgb is {rgb.shape[1]}×{rgb.shape[0]} but sparse_depth is "
+                         f"{sparse.shape[1]}×{sparse.shape[0]}: they must be the same size")
+    if min(sparse.shape) < MIN_SIDE:
+        raise ValueError(f"images must be at least {MIN_SIDE}×{MIN_SIDE}, got {sparse.shape[1]}×{sparse.shape[0]}")
+    if intrinsics is not None and (intrinsics.width, intrinsics.height) != (sparse.shape[1], sparse.shape[0]):
+        raise ValueError(f"intrinsics are for {intrinsics.width}×{intrinsics.height} but the images are "
+                         f"{sparse.shape[1]}×{sparse.shape[0]}")
+    if np.isnan(sparse).any():
+        raise ValueError("sparse_depth contains NaN; mark missing samples with 0")
+    if np.isinf(sparse).any():
+        raise ValueError("sparse_depth contains inf; mark missing samples with 0")
+    if (sparse < 0).any():
+        raise ValueError("sparse_depth contains negative depths")
+    return sparse.astype(np.float32, copy=False)
+
+
+def complete_classical(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics | None = None,
+                       method: str = "ipbasic") -> np.ndarray:
+    """Classical completion for callers without weights (IP-Basic or nearest fill); same input checks."""
+    return complete(validate_inputs(rgb, sparse, intrinsics), method)
+
+
+def load_weights(path: Path, device: str = "cpu") -> DepthDetectNet:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"perception weights not found: {path}")
+    ckpt = torch.load(path, map_location=device, weights_only=True)
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "config" not in ckpt:
+        raise ValueError(f"{path} is not a uavscan perception weights file")
+    model = build_model(NetConfig.from_dict(ckpt["config"]), detection=bool(ckpt.get("detection", True)))
+    model.load_state_dict(ckpt["state_dict"])  # copy_ casts the fp16 file back to fp32
+    return model.to(device).eval()
+
+
+class Perceptor:
+    def __init__(self, weights: str | Path | None = None, config: str = "default", threads: int = 2,
+                 mc_samples: int = 0, device: str = "cpu", detection: bool = True,
+                 model: DepthDetectNet | None = None):
+        if mc_samples < 0:
+            raise ValueError(f"mc_samples must be ≥ 0, got {mc_samples}")
+        if threads < 1:
+            raise ValueError(f"threads must be ≥ 1, got {threads}")
+        torch.set_num_threads(threads)  # process-wide in torch; the service gives perception its own process
+        self.device = device
+        self.mc_samples = mc_samples
+        if model is None:
+            if weights is None:
+                if (config, detection) not in SHIPPED:
+                    raise ValueError(f"no shipped weights for config {config!r}; pass weights=PATH "
+                                     "(train one with `uavscan train perception`)")
+                weights = SHIPPED[(config, detection)]
+            model = load_weights(Path(weights), device)
+            if model.cfg.name != config:
+                raise ValueError(f"{weights} holds config {model.cfg.name!r}, not {config!r}")
+        self.model = model.to(device).eval()
+        self.weights = weights
+        self._lock = threading.Lock()
+
+    @classmethod
+    def from_model(cls, model: DepthDetectNet, threads: int = 2, mc_samples: int = 0) -> Perceptor:
+        return cls(config=model.cfg.name, threads=threads, mc_samples=mc_samples, model=model)
+
+    @property
+    def config(self) -> NetConfig:
+        return self.model.cfg
+
+    def predict(self, rgb: np.ndarray, sparse_depth: np.ndarray, intrinsics: Intrinsics | None = None) -> Prediction:
+        return self.predict_batch([(rgb, sparse_depth, intrinsics)])[0]
+
+    def predict_batch(self, items: list[tuple[np.ndarray, np.ndarray, Intrinsics | None]]) -> list[Prediction]:
+        if not items:
+            return []
+        sparses = [validate_inputs(r, s, k) for r, s, k in items]
+        shapes = {s.shape for s in sparses}
+        if len(shapes) > 1:
+            raise ValueError(f"a batch must share one image size, got {sorted(shapes)}")
+        t0 = time.perf_counter()
+        cfg = self.model.cfg
+        prefill = [complete(s, cfg.prefill) if cfg.prefill != "none" else None for s in sparses]
+        dev = self.device
+        rgb_t = torch.from_numpy(np.stack([r for r, _, _ in items])).to(dev).permute(0, 3, 1, 2).float() / 255.0
+        sp_t = torch.from_numpy(np.stack(sparses))[:, None].to(dev)
+        pf_t = torch.from_numpy(np.stack(prefill))[:, None].to(dev) if prefill[0] is not None else None
+        hw = sparses[0].shape
+        with self._lock, torch.inference_mode():
+            out = self.model(rgb_t, sp_t, pf_t)
+            depth, var = out["depth"], None
+            if self.mc_samples > 1:
+                depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
+        depth = depth.clamp_min(0.0)[:, 0].cpu().numpy()
+        var = var[:, 0].cpu().numpy() if var is not None else None
+        ms = (time.perf_counter() - t0) * 1000.0 / len(items)
+        preds = []
+        for i, s in enumerate(sparses):
+            det = out["detections"][i] if out["detections"] else None
+            empty = not (s > 0).any()
+            d = np.zeros_like(s) if empty else depth[i].astype(np.float32)
+            v = None if var is None else (np.zeros_like(s) if empty else var[i].astype(np.float32))
+            preds.append(Prediction(
+                depth=d, variance=v,
+                boxes=det["boxes"].cpu().numpy().astype(np.float32) if det else np.zeros((0, 4), np.float32),
+                labels=det["labels"].cpu().numpy().astype(np.int64) if det else np.zeros(0, np.int64),
+                scores=det["scores"].cpu().numpy().astype(np.float32) if det else np.zeros(0, np.float32),
+                ms=ms,
+            ))
+        return preds

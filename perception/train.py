@@ -1,0 +1,185 @@
+"""Training of the multi-task network (and its single-task twin) on rendered data: seeded, checkpointed
+every epoch, resumable, with a JSONL metrics log and a final evaluation on the unseen test variants.
+
+Thesis schedule: Adam 1e-4, ×0.5 every 5 epochs, 20 epochs, batch 1. On a shared 2-core CPU we keep Adam and
+the step halving but run fewer epochs from a higher start (see TrainSpec defaults and docs/perception.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perception.data import FrameSet, build_split, collate
+from perception.losses import LossWeights, total_loss
+from perception.models import DepthDetectNet, build_model, get_config
+from perception.models.metrics import evaluate
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+FINAL = "final.json"
+
+
+@dataclass
+class TrainSpec:
+    config: str = "default"
+    seed: int = 0
+    out: Path = Path("out/perception")
+    epochs: int = 6
+    frames: int = 1200  # training frames (rounded up to whole variants: 6 scenes × frames_per_variant)
+    test_frames: int = 240
+    frames_per_variant: int = 20
+    single_task: bool = False
+    resume: bool = False
+    batch: int = 2
+    lr: float = 4e-4
+    lr_step_epochs: int = 0  # 0: halve at a quarter of the epochs (thesis: every 5 of 20)
+    threads: int = 1
+    data_root: Path = Path("data/perception")
+    train_dirs: list[Path] | None = None  # explicit datasets (tests); None → generate/reuse under data_root
+    test_dirs: list[Path] | None = None
+    log_every: int = 10
+    weights: LossWeights = field(default_factory=LossWeights)
+    max_steps: int = 0  # stop after this many optimiser steps in total (tests); 0 = no limit
+    amp: bool = True  # bf16 autocast for training steps (≈1.8× faster on AMX/AVX-512-BF16 CPUs); eval stays fp32
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k, v in list(d.items()):
+            if isinstance(v, Path):
+                d[k] = str(v)
+            elif isinstance(v, list):
+                d[k] = [str(x) for x in v]
+        return d
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def export_weights(model: DepthDetectNet, path: Path, meta: dict | None = None) -> Path:
+    """Shipped-weights file: config + fp16 state dict (halves the size; fp32 inference after loading)."""
+    sd = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_save({"config": model.cfg.to_dict(), "detection": model.detection, "state_dict": sd,
+                  "meta": meta or {}}, path)
+    return path
+
+
+def _splits(spec: TrainSpec, say: Callable[[str], None]) -> tuple[list[Path], list[Path]]:
+    if spec.train_dirs is not None and spec.test_dirs is not None:
+        return list(spec.train_dirs), list(spec.test_dirs)
+    from flightsim.scenes import SCENE_NAMES
+
+    per = len(SCENE_NAMES) * spec.frames_per_variant
+    n_train = max(1, math.ceil(spec.frames / per))
+    n_test = max(1, math.ceil(spec.test_frames / per))
+    say(f"data: {n_train} train / {n_test} test variants per scene under {spec.data_root}")
+    tr = build_split(spec.data_root, "train", n_train, spec.frames_per_variant, progress=lambda n: say(f"  {n}"))
+    te = build_split(spec.data_root, "test", n_test, spec.frames_per_variant, progress=lambda n: say(f"  {n}"))
+    return tr, te
+
+
+def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = print) -> dict:
+    torch.set_num_threads(spec.threads)
+    out = Path(spec.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = get_config(spec.config)
+    torch.manual_seed(spec.seed)
+    np.random.seed(spec.seed)
+    model = build_model(cfg, detection=not spec.single_task)
+    opt = torch.optim.Adam(model.parameters(), lr=spec.lr)
+    step_epochs = spec.lr_step_epochs or max(1, spec.epochs // 4)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_epochs, gamma=0.5)
+    start_epoch, step = 0, 0
+    ck = out / CHECKPOINT
+    if spec.resume and ck.is_file():
+        state = torch.load(ck, map_location="cpu", weights_only=False)
+        if state["spec"]["config"] != spec.config or state["spec"]["single_task"] != spec.single_task:
+            raise ValueError(f"{ck} was made for config {state['spec']['config']!r} "
+                             f"single_task={state['spec']['single_task']}; refusing to resume with different ones")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        start_epoch, step = state["epoch"] + 1, state["step"]
+        say(f"resumed from {ck} after epoch {state['epoch']} (step {step})")
+    elif not spec.resume:
+        (out / METRICS).write_text("")
+    train_dirs, test_dirs = _splits(spec, say)
+    trainset = FrameSet(train_dirs, prefill=cfg.prefill, flip=True, seed=spec.seed)
+    steps_per_epoch = math.ceil(len(trainset) / spec.batch)
+    (out / "spec.json").write_text(json.dumps(spec.to_dict(), indent=2))
+
+    def log(rec: dict) -> None:
+        with open(out / METRICS, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                   TextColumn("{task.fields[info]}"), disable=not progress)
+    stopped = False
+    t_start = time.perf_counter()
+    with bar:
+        task = bar.add_task("train", total=spec.epochs * steps_per_epoch,
+                            completed=start_epoch * steps_per_epoch, info="")
+        for epoch in range(start_epoch, spec.epochs):
+            model.train()
+            trainset.epoch = epoch
+            order = np.random.default_rng([spec.seed, epoch]).permutation(len(trainset))
+            run: dict[str, float] = {}
+            for b in range(steps_per_epoch):
+                batch = collate([trainset[int(j)] for j in order[b * spec.batch:(b + 1) * spec.batch]])
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=spec.amp):
+                    res = model(batch["rgb"], batch["sparse"], batch["prefill"],
+                                targets=batch["targets"] if model.detection else None)
+                    loss, parts = total_loss(res, batch["depth"], cfg.depth_scale_m, spec.weights)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                step += 1
+                for k, v in parts.items():
+                    run[k] = run.get(k, 0.0) + v
+                if step % spec.log_every == 0:
+                    log({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], **parts})
+                bar.update(task, advance=1, description=f"epoch {epoch + 1}/{spec.epochs}",
+                           info=f"depth {parts['depth_rmse']:.2f} m" + (
+                               f" det {parts['detection']:.3f}" if "detection" in parts else ""))
+                if spec.max_steps and step >= spec.max_steps:
+                    stopped = True
+                    break
+            n = b + 1
+            log({"epoch": epoch, "step": step, "epoch_end": True, "lr": opt.param_groups[0]["lr"],
+                 **{f"mean_{k}": v / n for k, v in run.items()}, "elapsed_s": time.perf_counter() - t_start})
+            sched.step()
+            _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                          "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "epoch": epoch,
+                          "step": step, "spec": spec.to_dict(), "config": cfg.to_dict()}, ck)
+            if stopped:
+                break
+    say(f"training done: {step} steps in {time.perf_counter() - t_start:.0f} s; evaluating on unseen variants")
+    from perception.frames import Dataset
+    from perception.infer import Perceptor
+
+    model.eval()
+    frames = [f for d in test_dirs for f in Dataset(d)]
+    result = evaluate(Perceptor.from_model(model, threads=spec.threads), frames)
+    result.update({"steps": step, "epochs_done": epoch + 1 if spec.epochs > start_epoch else start_epoch,
+                   "train_frames": len(trainset), "test_variants": len(test_dirs),
+                   "single_task": spec.single_task, "config": spec.config, "seed": spec.seed})
+    weights = export_weights(model, out / "model.pt", meta={k: result[k] for k in result if k != "ap50_per_class"})
+    result["weights"] = str(weights)
+    (out / FINAL).write_text(json.dumps(result, indent=2, default=float))
+    log({"final": True, **{k: v for k, v in result.items() if k != "ap50_per_class"}})
+    return result
