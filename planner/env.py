@@ -14,9 +14,11 @@ The camera is teleported (deterministic transitions, as in the thesis) over the 
 - Reward: the BoV reward of eq. 4.23 for the new view (``BagOfViews.update``), plus, only when
   ``path_weight`` > 0 (default 0: the thesis reward), −path_weight × travel / half an orbit.
 - Start: the BoV is initialised from 5 views 5° apart in azimuth and 2° in elevation at a random place.
-- End: ``terminated`` after one full pass around the target (the net azimuth swept reaches 2π);
-  ``truncated`` at the view budget (initial views included) — the budget is not in the observation, so it is
-  a time limit and SAC bootstraps through it.
+- End: ``terminated`` after one full pass around the target — every one of the BoV's azimuth ranges (8 sectors
+  of 45°) has been viewed — ``truncated`` at the view budget (initial views included; the budget is not in the
+  observation, so it is a time limit and SAC bootstraps through it). A pass is counted by sectors, not by the
+  net azimuth swept: with the swept-angle rule a policy making three 120° jumps "completes a pass" having
+  seen three sides, and in our first training runs SAC learnt exactly that (episodes shrank to ~6 views).
 """
 
 from __future__ import annotations
@@ -38,6 +40,22 @@ from planner.base import TWO_PI, PlanContext, bov_initial_views, travel_m, wrap_
 
 N_FRAMES = 5
 ACTION_MODES = ("relative", "absolute")
+PASS_SECTORS = 8
+
+
+class PassTracker:
+    """One full pass around the target = every azimuth sector (the BoV's ranges) has been viewed."""
+
+    def __init__(self, sectors: int = PASS_SECTORS) -> None:
+        self.sectors = int(sectors)
+        self.seen: set[int] = set()
+
+    def add(self, vp: Viewpoint) -> None:
+        self.seen.add(min(int((vp.azimuth % TWO_PI) // (TWO_PI / self.sectors)), self.sectors - 1))
+
+    @property
+    def complete(self) -> bool:
+        return len(self.seen) >= self.sectors
 
 
 class World(Protocol):
@@ -228,7 +246,9 @@ class ViewPlanningEnv(gym.Env):
         self.rewards: list[float] = []
         self.swept = 0.0
         self.path_m = 0.0
+        self.passes = PassTracker(int(self.bov_kwargs.get("n_ranges", PASS_SECTORS)))
         for vp in bov_initial_views(self.ctx, self.np_random):
+            self.passes.add(vp)
             rgb, _, _ = self._capture(vp)
             self.bov.update(rgb, vp, force=True)
             self.builder.push(rgb, vp)
@@ -249,15 +269,17 @@ class ViewPlanningEnv(gym.Env):
         if self.path_weight > 0:
             reward -= self.path_weight * leg / (math.pi * 0.5 * (self.ctx.r_min + self.ctx.r_max))
         self.swept += wrap_angle(vp.azimuth - prev.azimuth)
+        self.passes.add(vp)
         self.builder.push(rgb, vp)
         self.views.append(vp)
         self.rewards.append(float(reward))
-        terminated = abs(self.swept) >= TWO_PI - 1e-9
+        terminated = self.passes.complete
         truncated = not terminated and len(self.views) >= self.budget_views
         # plain values only (no timings) so equal seeds give equal infos, as check_env demands
         info = {"viewpoint": vp.as_array(), "bov_reward": upd.reward, "bov_accepted": upd.accepted,
                 "range_id": upd.range_id, "n_features": upd.n_features, "path_m": self.path_m,
-                "swept": self.swept, "depth": depth, "pose": pose, "rgb": rgb}
+                "swept": self.swept, "sectors_seen": len(self.passes.seen), "depth": depth, "pose": pose,
+                "rgb": rgb}
         return self.builder.observation(), float(reward), bool(terminated), bool(truncated), info
 
 

@@ -85,7 +85,7 @@ def dissimilarity_png(path: Path, views: Sequence[dict], title: str = "") -> Pat
     n = len(views)
     cols = min(5, max(1, n))
     rows = int(np.ceil(n / cols)) or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.7 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.1 * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
     for ax, v in zip(axes.ravel(), views, strict=False):
@@ -99,3 +99,56 @@ def dissimilarity_png(path: Path, views: Sequence[dict], title: str = "") -> Pat
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def training_curves_png(path: Path, runs: Mapping[str, Path]) -> Path:
+    """Mean episode reward and length (SB3's rolling means) against environment steps, one line per run
+    directory (its progress*.csv files, resumes included)."""
+    import csv
+
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for name, d in runs.items():
+        rows = []
+        for p in sorted(Path(d).glob("progress*.csv"), key=lambda q: q.stat().st_mtime):
+            with p.open() as f:
+                rows += [r for r in csv.DictReader(f) if r.get("rollout/ep_rew_mean")]
+        if not rows:
+            continue
+        x = [int(float(r["time/total_timesteps"])) for r in rows]
+        a1.plot(x, [float(r["rollout/ep_rew_mean"]) for r in rows], label=name)
+        a2.plot(x, [float(r["rollout/ep_len_mean"]) for r in rows], label=name)
+    a1.set_xlabel("environment steps (views)")
+    a1.set_ylabel("episode return (BoV reward, eq. 4.23)")
+    a2.set_xlabel("environment steps (views)")
+    a2.set_ylabel("views per episode after the 5 initial")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def bench_markdown(result: dict) -> str:
+    """The planner benchmark's JSON as README tables: means over scenes, then Chamfer / coverage per scene."""
+    names = list(result["planners"])
+    fmt = {"coverage": "{:.3f}", "chamfer_m": "{:.3f}", "hausdorff_m": "{:.2f}", "chamfer_rel": "{:.4f}",
+           "hausdorff_rel": "{:.3f}", "path_m": "{:.0f}", "views": "{:.0f}", "decision_ms": "{:.1f}"}
+
+    def cell(v, k):
+        return "–" if v is None else fmt[k].format(v)
+
+    lines = ["| planner | " + " | ".join(fmt) + " |", "| --- |" + " --- |" * len(fmt)]
+    for n in names:
+        m = result["planners"][n]
+        lines.append(f"| `{n}` | " + " | ".join(cell(m.get(k), k) for k in fmt) + " |")
+    scenes = list(result["per_scene"])
+    for key, title in (("chamfer_m", "Chamfer (m)"), ("coverage", "coverage"), ("hausdorff_m", "Hausdorff (m)")):
+        lines += ["", f"{title} per scene:", "", "| planner | " + " | ".join(scenes) + " |",
+                  "| --- |" + " --- |" * len(scenes)]
+        for n in names:
+            lines.append(f"| `{n}` | " + " | ".join(cell(result["per_scene"][s].get(n, {}).get(key), key)
+                                                    for s in scenes) + " |")
+    return "\n".join(lines)

@@ -139,6 +139,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from flightsim.scenes import SCENE_NAMES, load_scene
+    from flightsim.survey import hemisphere_viewpoints
     from planner.env import scene_shell
     from planner.plots import coverage_curves_png, dissimilarity_png, trajectories_png
 
@@ -180,8 +181,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                 bar.update(task, what=f"{label} {name}")
                 opts: dict[str, Any] = {}
                 pname = name
-                if name == "full":
-                    opts["views"] = full_views
+                if name == "full":  # the thesis's baseline scan, as flightsim's survey flies it
+                    opts["viewpoints"] = hemisphere_viewpoints(scene, full_views, intrinsics=intr)
                 if name == "sac_tavern":
                     pname, opts = "sac", {"weights": "tavern"}
                 if name not in planners and name != "full":

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from perception.camera import Viewpoint
-from planner.base import TWO_PI, Observation, PlanContext, Planner, bov_initial_views, wrap_angle
-from planner.env import N_FRAMES, ObservationBuilder, observation_space
+from planner.base import Observation, PlanContext, Planner, bov_initial_views
+from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 SHIPPED = ("mixed", "tavern")
@@ -64,7 +64,7 @@ class SACPlanner(Planner):
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]
         self.builder = ObservationBuilder(ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]))
-        self.swept = 0.0
+        self.passes = PassTracker(int(self.meta["env"].get("bov", {}).get("n_ranges", 8)))
         self.last_action: np.ndarray | None = None
 
     def _initial_views(self) -> list[Viewpoint]:
@@ -76,8 +76,11 @@ class SACPlanner(Planner):
     def _propose(self) -> Viewpoint | None:
         import torch
 
-        if abs(self.swept) >= TWO_PI - 1e-9:
-            return None  # one full pass around the target: the thesis's termination
+        self.passes.seen.clear()  # recount from the issued views: stays right across load_state
+        for v in self.issued:
+            self.passes.add(v)
+        if self.passes.complete:
+            return None  # one full pass around the target (every azimuth sector seen): the thesis's termination
         if not self.builder.frames:
             raise RuntimeError("the SAC planner needs the initial views observed before it can propose")
         torch.set_num_threads(1)
@@ -85,17 +88,14 @@ class SACPlanner(Planner):
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(self.builder.observation(), deterministic=self.deterministic)
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
-        vp = self.builder.action_to_viewpoint(self.last_action)
-        self.swept += wrap_angle(vp.azimuth - self.issued[-1].azimuth) if self.issued else 0.0
-        return vp
+        return self.builder.action_to_viewpoint(self.last_action)
 
     def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
         views = np.array([v.as_array() for v in self.builder.views]).reshape(-1, 3)
-        return {"swept": self.swept}, {"frames": frames, "views": views}
+        return {}, {"frames": frames, "views": views}
 
     def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
-        self.swept = float(meta["swept"])
         self.builder = ObservationBuilder(self.ctx, self.builder.frame_size, self.builder.action_mode)
         for f, v in zip(arrays["frames"][-N_FRAMES:], arrays["views"][-N_FRAMES:], strict=True):
             self.builder.frames.append(f.astype(np.uint8))

@@ -35,12 +35,12 @@ def test_full_pass_terminates_and_budget_truncates() -> None:
     env = _env(budget_views=15)
     env.reset(seed=0)
     steps, done = 0, False
-    while not done:  # 45° per view: the 8th view closes the circle, before the 15-view budget
+    while not done:  # 45° per view: all 8 sectors seen within 7 steps, before the 15-view budget
         _, r, term, trunc, info = env.step(np.array([0.0, 0.25, 0.0], np.float32))
         steps += 1
         done = term or trunc
-    assert term and not trunc and steps == 8
-    assert info["swept"] == pytest.approx(2 * math.pi)
+    assert term and not trunc and steps <= 7 and info["sectors_seen"] == 8
+    assert info["swept"] <= 2 * math.pi + 1e-9
     env.reset(seed=0)
     steps, done = 0, False
     while not done:  # standing still never completes a pass: the budget ends it
