@@ -2,8 +2,8 @@
 
 From an explicit description (centre + radius/height or footprint) or from a *target detection*: the
 detected box's completed depth, back-projected (perception.camera.backproject), gives the visible face;
-the hidden depth is assumed equal to the visible width (a square footprint), the one assumption a single view
-forces. # TODO(perception): this estimate belongs in perception once it offers one; it is a few
+the footprint is assumed as deep as it is wide (the one assumption a single view forces), so the box
+is extended away from the camera by whatever depth the visible points do not already span. # TODO(perception): this estimate belongs in perception once it offers one; it is a few
 # percentiles, kept here until then.
 """
 
@@ -78,7 +78,9 @@ def detection_target(depth: np.ndarray, pose: np.ndarray, intr: Intrinsics, box:
     d = np.array([lo[0] + hi[0], lo[1] + hi[1]]) / 2 - cam[:2]
     d = d / max(np.linalg.norm(d), 1e-9)
     width = float(np.linalg.norm((hi - lo)[:2] * np.abs(d[::-1])))  # extent across the line of sight
-    back = np.array([*(d * width), 0.0])
+    along = (pts[:, :2] - cam[:2]) @ d
+    seen = float(np.percentile(along, 97) - np.percentile(along, 3))  # depth already visible (roof, sides)
+    back = np.array([*(d * max(0.0, width - seen)), 0.0])
     bbox_f = np.stack([np.minimum(lo, lo + back), np.maximum(hi, hi + back)])
     # re-centre the mission frame on the estimated ground centre, as every mission frame is
     ground = np.array([bbox_f[:, 0].mean(), bbox_f[:, 1].mean(), bbox_f[0, 2]])
