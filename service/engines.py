@@ -155,15 +155,20 @@ class PerceptionEngine:
         return Perceived(_classical(rgb, sparse, intr), None, [], [], [], "classical")
 
 
-def _classical(rgb: np.ndarray, sparse: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    if importlib.util.find_spec("perception.infer") is not None:
-        from perception.infer import complete_classical
+_HAVE = {m: importlib.util.find_spec(m) is not None for m in ("perception.baselines", "perception.infer")}
 
-        return np.asarray(complete_classical(rgb, sparse, intr, method="ipbasic"), np.float32)
-    if importlib.util.find_spec("perception.baselines") is not None:
+
+def _classical(rgb: np.ndarray, sparse: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    # baselines first: perception.infer imports torch, seconds of start-up the classical path does not need
+    # (the wire decoder and decode_npy_depth already guarantee finite, non-negative metres)
+    if _HAVE["perception.baselines"]:
         from perception.baselines import complete
 
         return np.asarray(complete(sparse, method="ipbasic"), np.float32)
+    if _HAVE["perception.infer"]:
+        from perception.infer import complete_classical
+
+        return np.asarray(complete_classical(rgb, sparse, intr, method="ipbasic"), np.float32)
     return np.asarray(sparse, np.float32)  # no completion installed: fuse and store the sensor samples as they are
 
 
