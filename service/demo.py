@@ -119,44 +119,24 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
         health = svc.wait_ready()
         echo(f"service up at {svc.base} (perception: {health['perception']})")
         c = httpx.Client(base_url=svc.base, timeout=120)
-        # 1. the target detection: a frame from take-off height over the pad, looking at the structure
-        cam = home_enu + np.array([0.0, 0.0, 10.0])
-        det = renderer.frame(look_at_pose(cam, center), sensor)
-        from perception.wire import encode_frame
-
-        files, data = encode_frame(det, {"origin": origin})
         mission_opts = {"name": f"demo-{opts.scene}", "budget": {"max_views": opts.views, "max_path_m": 3000.0},
                         "reference_mesh": str(ref_path.resolve()), "seed": opts.seed,
                         "safety": {"standoff_m": 3.0, "min_alt_m": 3.0, "max_alt_m": 120.0,
                                    "geofence_radius_m": 4 * r_start + 50}}
         if opts.planner:
             mission_opts["planner"] = opts.planner
-        udp = free_port(socket.SOCK_DGRAM)
-        if not opts.teleport:
-            mission_opts["vehicle_url"] = f"udpin://127.0.0.1:{udp}"
-        data["mission"] = json.dumps(mission_opts)
-        if health["perception"] != "network" and det.boxes:
-            # no detector weights in this build: name the target with the simulator's ground-truth box
-            tid = {o.instance_id for o in scene.annotated}
-            b = next((b for b in det.boxes if b.instance_id in tid), det.boxes[0])
-            data["box"] = json.dumps([b.x0, b.y0, b.x1, b.y1])
-            data["label"] = "building"
-        r = c.post("/v1/missions/from-detection", files=files, data=data)
-        if r.status_code != 201:
-            raise RuntimeError(f"mission creation failed: {r.status_code} {r.text[:500]}")
-        mission = r.json()
+        if opts.teleport:
+            # the detection: a frame from take-off height over the pad, looking at the structure
+            cam = home_enu + np.array([0.0, 0.0, 10.0])
+            det = renderer.frame(look_at_pose(cam, center), sensor)
+            mission = _create_from_detection(c, det, {"origin": origin}, mission_opts, health, scene, echo)
+            _fly_teleport(c, mission["id"], renderer, sensor, origin, opts, progress)
+        else:
+            mission = _fly_vehicle(c, opts, home_enu, center, mission_opts, health, scene, progress, echo,
+                                   svc.base)
         mid = mission["id"]
         t = mission["target"]
-        echo(f"mission {mid}: planner {mission['planner']}, target from {t['source']} "
-             f"(box {t['detection']['box'] if t['detection'] else '-'}, "
-             f"{t['detection']['points'] if t['detection'] else 0} points): centre "
-             f"{t['center']['lat_deg']:.6f}, {t['center']['lon_deg']:.6f}, radius {t['radius_m']:.1f} m, "
-             f"height {t['height_m']:.1f} m")
         shift = geodetic_to_enu(origin["lat_deg"], origin["lon_deg"], origin["alt_m"], t["origin"])
-        if opts.teleport:
-            _fly_teleport(c, mid, renderer, sensor, origin, opts, progress)
-        else:
-            _fly_vehicle(c, mid, opts, udp, home_enu, progress, svc.base)
         mission = c.get(f"/v1/missions/{mid}").json()
         echo(f"mission {mission['state']}: {mission['frames']} frames, {mission['accepted']} accepted, "
              f"path {mission['path_m']:.0f} m ({mission['end_reason']})")
@@ -186,6 +166,54 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
         return summary
     finally:
         svc.stop()
+
+
+def _create_from_detection(c: httpx.Client, det, meta: dict, mission_opts: dict, health: dict, scene,
+                           echo) -> dict:
+    from perception.wire import encode_frame
+
+    files, data = encode_frame(det, meta)
+    data["mission"] = json.dumps(mission_opts)
+    if health["perception"] != "network" and det.boxes:
+        # no detector weights in this build: name the target with the simulator's ground-truth box
+        tid = {o.instance_id for o in scene.annotated}
+        b = next((b for b in det.boxes if b.instance_id in tid), det.boxes[0])
+        data["box"] = json.dumps([b.x0, b.y0, b.x1, b.y1])
+        data["label"] = "building"
+    r = c.post("/v1/missions/from-detection", files=files, data=data)
+    if r.status_code != 201:
+        raise RuntimeError(f"mission creation failed: {r.status_code} {r.text[:500]}")
+    mission = r.json()
+    t = mission["target"]
+    echo(f"mission {mission['id']}: planner {mission['planner']}, target from {t['source']} "
+         f"(box {t['detection']['box'] if t['detection'] else '-'}, "
+         f"{t['detection']['points'] if t['detection'] else 0} points): centre "
+         f"{t['center']['lat_deg']:.6f}, {t['center']['lon_deg']:.6f}, radius {t['radius_m']:.1f} m, "
+         f"height {t['height_m']:.1f} m")
+    return mission
+
+
+class _RouterSink:
+    """The vehicle's camera: frames go to the demo until a mission exists, then to its frames endpoint."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.url: str | None = None
+        self._http = None
+        self.captured: list = []
+        self.event = threading.Event()
+
+    def __call__(self, frame, meta: dict) -> None:
+        if self.url is None:
+            self.captured.append((frame, meta))
+            self.event.set()
+            return
+        if self._http is None:
+            from flightsim.frame_sink import HttpSink
+
+            self._http = HttpSink(self.url)
+        self._http.deliver(frame, meta)
 
 
 def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: DemoOptions, progress) -> None:
@@ -218,22 +246,81 @@ def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: Dem
             break
 
 
-def _fly_vehicle(c: httpx.Client, mid: str, opts: DemoOptions, udp: int, home_enu: np.ndarray, progress,
-                 base: str) -> None:
+def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, center: np.ndarray, mission_opts: dict,
+                 health: dict, scene, progress, echo, base: str) -> dict:
+    """Vehicle up; a scout ground station (the demo) takes off and steps towards the structure until it is in
+    view, the frame becomes the detection, the service takes over the vehicle for the mission."""
     from flightsim.autopilot import Autopilot, scene_render_fn
     from flightsim.geo import DEFAULT_HOME, GeoPoint
-    from service.geo import enu_to_geodetic
+    from service.geo import enu_to_geodetic, enu_yaw_to_heading_deg
 
     render_fn = scene_render_fn(opts.scene, seed=opts.seed)
+    origin = {"lat_deg": DEFAULT_HOME[0], "lon_deg": DEFAULT_HOME[1], "alt_m": DEFAULT_HOME[2]}
     # the pad's geodetic position such that the vehicle's scene origin is the demo's origin (DEFAULT_HOME)
-    pad = GeoPoint(*enu_to_geodetic(home_enu, {"lat_deg": DEFAULT_HOME[0], "lon_deg": DEFAULT_HOME[1],
-                                               "alt_m": DEFAULT_HOME[2]}))
+    pad = GeoPoint(*enu_to_geodetic(home_enu, origin))
+    svc_udp, scout_udp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
+    sink = _RouterSink()
+    tid = {o.instance_id for o in scene.annotated}
 
-    async def main() -> None:
-        ap = Autopilot(f"udpout://127.0.0.1:{udp}", render_fn=render_fn, sink=f"{base}/v1/missions/{mid}/frames",
-                       speedup=opts.speedup, home=pad, home_enu=tuple(home_enu), seed=opts.seed)
+    async def scout() -> tuple:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mission import MissionAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.plugins.mission import MissionItem, MissionPlan
+
+        gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await gcs.add_any_connection(f"udpin://127.0.0.1:{scout_udp}")
+            drone = await gcs.first_autopilot(timeout_s=30)
+            if drone is None:
+                raise RuntimeError("the scout ground station heard no autopilot")
+            action, mission, tel = ActionAsync(drone), MissionAsync(drone), TelemetryAsync(drone)
+            await action.arm()
+            await action.set_takeoff_altitude(10.0)
+            await action.takeoff()
+            while not await tel.in_air():
+                await asyncio.sleep(0.1)
+            nan = math.nan
+            for step in range(6):  # fly towards the structure until the camera sees it
+                p = home_enu + (center - home_enu) * np.array([0.15 * step, 0.15 * step, 0.0])
+                p[2] = 10.0
+                lat, lon, _ = enu_to_geodetic(p, origin)
+                d = center - p
+                pitch = math.degrees(math.atan2(d[2], float(np.linalg.norm(d[:2]))))  # negative: down
+                heading = enu_yaw_to_heading_deg(math.atan2(d[1], d[0]))
+                item = MissionItem(lat, lon, 10.0, 4.0, False, pitch, nan,
+                                   MissionItem.CameraAction.TAKE_PHOTO, 1.0, nan, 0.7, heading, nan,
+                                   MissionItem.VehicleAction.NONE)
+                n0 = len(sink.captured)
+                sink.event.clear()
+                await mission.upload_mission(MissionPlan([item]))
+                await mission.start_mission()
+                for _ in range(600):
+                    if len(sink.captured) > n0:
+                        break
+                    await asyncio.sleep(0.1)
+                frame, meta = sink.captured[-1]
+                seen = [b for b in frame.boxes if b.instance_id in tid and (b.x1 - b.x0) * (b.y1 - b.y0) > 400]
+                echo(f"scout step {step}: {'target in view' if seen else 'target not in view yet'}")
+                if seen:
+                    return frame, meta
+            raise RuntimeError("the scout never saw the target")
+        finally:
+            gcs.destroy()
+
+    async def main() -> dict:
+        ap = Autopilot(f"udpout://127.0.0.1:{svc_udp}", extra_connections=(f"udpout://127.0.0.1:{scout_udp}",),
+                       render_fn=render_fn, sink=sink, speedup=opts.speedup, home=pad, home_enu=tuple(home_enu),
+                       seed=opts.seed)
         await ap.start()
         try:
+            det, meta = await scout()
+            mopts = {**mission_opts, "vehicle_url": f"udpin://127.0.0.1:{svc_udp}"}
+            mission = await asyncio.to_thread(_create_from_detection, c, det, {"origin": meta["origin"]}, mopts,
+                                              health, scene, echo)
+            mid = mission["id"]
+            sink.url = f"{base}/v1/missions/{mid}/frames"
             r = await asyncio.to_thread(c.post, f"/v1/missions/{mid}/start")
             if r.status_code != 200:
                 raise RuntimeError(f"start refused: {r.status_code} {r.text[:300]}")
@@ -246,14 +333,14 @@ def _fly_vehicle(c: httpx.Client, mid: str, opts: DemoOptions, udp: int, home_en
                 if m["state"] in ("completed", "aborted", "failed"):
                     if m["state"] == "failed":
                         raise RuntimeError(f"mission failed: {m['end_reason']}")
-                    return
+                    return m
                 await asyncio.sleep(0.5)
             await asyncio.to_thread(c.post, f"/v1/missions/{mid}/abort")
             raise TimeoutError(f"the flight did not finish within {limit} s")
         finally:
             await ap.stop()
 
-    asyncio.run(main())
+    return asyncio.run(main())
 
 
 def _wait_job(c: httpx.Client, mid: str, timeout: float = 300) -> dict:

@@ -72,8 +72,12 @@ def detection_target(depth: np.ndarray, pose: np.ndarray, intr: Intrinsics, box:
     pts = backproject(masked, intr, pose)
     if len(pts) < 20:
         raise ValueError(f"box: only {len(pts)} depth points inside the box; cannot estimate the target")
+    floor = float(np.percentile(pts[:, 2], 1))
+    above = pts[pts[:, 2] > floor + 0.5]  # the box's lower edge shows ground in front: not the target's extent
+    if len(above) >= 20:
+        pts = above
     lo, hi = np.percentile(pts, 3, axis=0), np.percentile(pts, 97, axis=0)
-    lo[2] = min(lo[2], float(np.percentile(pts[:, 2], 1)))
+    lo[2] = floor
     cam = pose[:3, 3]
     d = np.array([lo[0] + hi[0], lo[1] + hi[1]]) / 2 - cam[:2]
     d = d / max(np.linalg.norm(d), 1e-9)
