@@ -32,7 +32,7 @@ from perception.camera import Viewpoint
 EXTRACTORS: dict[str, int] = {"sift": 128, "orb": 256, "akaze": 488, "brisk": 512, "kaze": 64}
 _BINARY = {"orb", "akaze", "brisk"}
 _MAGIC = b"UAVBOV1\n"
-_KMEANS_MAX_ITER = 20
+_KMEANS_MAX_ITER = 10  # warm-started: the codebook moves little per view, and this bounds the cost
 
 
 @dataclass
@@ -250,9 +250,9 @@ class BagOfViews:
             # grow the codebook with held descriptors farthest from it (k-means++-like, deterministic)
             fill = r.held[np.argsort(_max_cos(r.held, init), kind="stable")[: k - len(init)]]
             init = np.concatenate([init, fill], axis=0) if len(init) else fill
-        km = KMeans(n_clusters=k, init=init.astype(np.float64), n_init=1, max_iter=_KMEANS_MAX_ITER,
+        km = KMeans(n_clusters=k, init=init.astype(np.float32), n_init=1, max_iter=_KMEANS_MAX_ITER,
                     random_state=int(self._rng.integers(2**31 - 1)))
-        km.fit(r.held.astype(np.float64))
+        km.fit(r.held)
         r.codebook = _normalise(km.cluster_centers_)
 
     # ---- summaries ------------------------------------------------------------------------------------------
