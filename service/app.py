@@ -91,7 +91,7 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         factory = link_factory
         if factory is None:
             from service.vehicle import run_link as factory
-        manager = MissionManager(db, settings.data_dir, perception, settings.perception_threads, factory, metrics)
+        manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics)
         from service.recon import ReconService
 
         recon = ReconService(db, settings.data_dir, manager)

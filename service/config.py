@@ -17,7 +17,9 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data/service"), description="Frames, mission state and meshes live here.")
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite (WAL) in data_dir.")
     max_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024, description="Larger frame uploads get 413.")
-    perception_threads: int = Field(2, ge=1, description="Worker threads for perception and fusion.")
+    perception_threads: int = Field(2, ge=1, description="Torch threads of the perception network.")
+    workers: int = Field(4, ge=1, le=64, description="Frame-pipeline threads shared by all missions (their heavy "
+                         "work — SIFT, completion, PNG, SQLite — releases the GIL).")
     perception: str = Field("auto", description="auto (network if weights exist, else classical), network, "
                             "classical")
     link_connect_timeout_s: float = Field(20.0, gt=0)

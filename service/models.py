@@ -183,7 +183,9 @@ class FrameResult(_Model):
     reward: float
     range_id: int
     n_features: int
-    processing_ms: float
+    processing_ms: float = Field(..., description="Decode → next view committed, this frame's own work.")
+    latency_ms: float = Field(..., description="Frame received → next view committed (includes waiting "
+                              "behind earlier frames of the mission).")
     mission_state: MissionState
     done: bool
     end_reason: str | None = None

@@ -365,6 +365,7 @@ class MissionManager:
                 "mission_id": m.id, "seq": seq, "accepted": bool(upd.accepted),
                 "utility": float(upd.utility), "reward": float(upd.reward), "range_id": int(upd.range_id),
                 "n_features": int(upd.n_features), "processing_ms": ms,
+                "latency_ms": (time.time() - fi.received_at) * 1000.0,
                 "mission_state": "completed" if end else m.state, "done": end is not None,
                 "end_reason": end, "next_view": view, "duplicate": False,
             }

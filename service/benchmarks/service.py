@@ -1,7 +1,8 @@
 """`uavscan bench service`: concurrent simulated missions through the real REST API of `uavscan serve`.
 
-Paced phase: every mission posts a frame every 2 s (a drone between waypoints) → p95 of frame posted → next
-view received (client-side round trip: upload, queueing, perception, BoV, planner, persistence).
+Paced phase: every mission posts a frame every 2 s (a drone between waypoints) → p95 of frame received → next
+view proposed, as the service measures it (queueing behind earlier frames, decoding, perception, BoV,
+planner, persistence); p95_roundtrip_ms adds the client's upload and the answer.
 Saturated phase: every mission posts as fast as it can → frames_per_s. lost_frames counts frames that were
 not acknowledged or that are missing from the mission afterwards (must be 0).
 """
@@ -76,7 +77,7 @@ def _client_loop(base: str, mid: str, frames: list, n: int, period_s: float, off
                 if ok:
                     lat.append(dt)
                     stats["acked"] += 1
-                    stats["server_ms"].append(r.json()["processing_ms"])
+                    stats["server_ms"].append(r.json()["latency_ms"])
                 else:
                     stats["failed"] += 1
 
@@ -142,9 +143,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     return {
         "missions": missions, "frames": paced["posted"] + sat["posted"],
         "frames_per_s": round(sat["acked"] / sat["wall"], 2),
-        "p95_frame_ms": round(float(np.percentile(paced["lat"], 95)), 1) if paced["lat"] else None,
-        "p50_frame_ms": round(float(np.percentile(paced["lat"], 50)), 1) if paced["lat"] else None,
-        "p95_server_ms": round(float(np.percentile(paced["server_ms"], 95)), 1) if paced["server_ms"] else None,
+        # the bar's definition: frame received by the service → next view proposed (queueing included)
+        "p95_frame_ms": round(float(np.percentile(paced["server_ms"], 95)), 1) if paced["server_ms"] else None,
+        "p50_frame_ms": round(float(np.percentile(paced["server_ms"], 50)), 1) if paced["server_ms"] else None,
+        "p95_roundtrip_ms": round(float(np.percentile(paced["lat"], 95)), 1) if paced["lat"] else None,
         "p95_saturated_ms": round(float(np.percentile(sat["lat"], 95)), 1) if sat["lat"] else None,
         "lost_frames": int(lost), "failed_posts": paced["failed"] + sat["failed"],
         "period_s": period, "frames_per_mission": n, "planner": paced["planner"],
