@@ -170,3 +170,36 @@ def train(spec: TrainSpec, progress: bool = True, world_factory: Callable | None
     save_policy(model, spec, out, {"result": result})
     env.close()
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in result.items()}
+
+
+def evaluate(weights: str | Path | None, scenes: Sequence[str], variants: Sequence[int], episodes: int = 4,
+             seed: int = 0, world_factory: Callable | None = None) -> dict:
+    """Mean episode return (BoV reward) of a trained policy's deterministic actions on the given scenes
+    and variants, or of uniform random actions when ``weights`` is None (the reference every policy must beat)."""
+    from planner.env import ViewPlanningEnv
+
+    policy, env_cfg = None, TrainSpec().env_config()
+    if weights is not None:
+        from planner.planners.sac import load_policy, weights_path
+
+        policy, meta = load_policy(str(weights_path(weights)))
+        env_cfg = meta["env"]
+    env = ViewPlanningEnv(scenes=list(scenes), variants=list(variants), budget_views=env_cfg["budget_views"],
+                          frame_size=env_cfg["frame_size"], render_size=tuple(env_cfg["render_size"]),
+                          bov=dict(env_cfg["bov"]), action_mode=env_cfg["action_mode"],
+                          world_factory=world_factory)
+    env.action_space.seed(seed)
+    returns, lengths = [], []
+    for ep in range(episodes * len(scenes) * len(variants)):
+        scene = scenes[ep % len(scenes)]
+        variant = variants[(ep // len(scenes)) % len(variants)]
+        obs, _ = env.reset(seed=seed + ep, options={"scene": scene, "variant": variant})
+        total, n, done = 0.0, 0, False
+        while not done:
+            a = env.action_space.sample() if policy is None else policy.predict(obs, deterministic=True)[0]
+            obs, r, term, trunc, _ = env.step(a)
+            total, n, done = total + r, n + 1, term or trunc
+        returns.append(total)
+        lengths.append(n)
+    return {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+            "steps_mean": float(np.mean(lengths)), "episodes": len(returns)}

@@ -5,7 +5,8 @@ every planner of a scene).
 
 Options (``--set K=V``): ``depth`` = dense (rendered depth, default: isolates the planner, as the thesis did)
 | completed (perception's completion of the sparse sensor); ``budget`` (15); ``planners`` (comma list;
-default all, plus ``sac_tavern``: the tavern-only policy, the thesis's generalisation test); ``scenes``.
+default all, plus ``sac_mixed``: the policy trained on all scenes; ``sac`` is the default tavern-only policy,
+the thesis's generalisation test); ``scenes``.
 Decision time is the wall time a planner spends per view in ``observe`` + ``next_view`` (IG's map update
 included, since its decision needs it; rendering and fusion excluded).
 """
@@ -23,7 +24,7 @@ from perception.camera import Intrinsics, viewpoint_pose
 from planner.base import Observation, PlanContext, make_planner, path_length_m
 
 KEYS = ("coverage", "chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel", "path_m", "views", "decision_ms")
-DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_tavern")
+DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_mixed")
 THESIS_TAVERN = {"chamfer_m": 0.0080, "hausdorff_m": 0.0278, "coverage": 0.946}
 
 
@@ -183,8 +184,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                 pname = name
                 if name == "full":  # the thesis's baseline scan, as flightsim's survey flies it
                     opts["viewpoints"] = hemisphere_viewpoints(scene, full_views, intrinsics=intr)
-                if name == "sac_tavern":
-                    pname, opts = "sac", {"weights": "tavern"}
+                if name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
+                    pname, opts = "sac", {"weights": name[4:]}
                 if name not in planners and name != "full":
                     continue
                 r = _fly(pname, ctx, sensor, seed=variant, options=opts)

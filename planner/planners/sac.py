@@ -5,7 +5,8 @@ viewpoint; it needs no 3D model and no BoV at decision time (the BoV shaped the 
 It flies the BoV initialisation views first (5 views 5° / 2° apart) and stops after one full pass around the
 target or at the budget.
 
-Options: ``weights`` ("mixed" (default), "tavern", or a directory holding policy.pt + policy.json),
+Options: ``weights`` ("tavern" (default: the better of the two shipped policies on held-out scene seeds
+2000+, by mean episode return — docs/planner.md), "mixed", or a directory holding policy.pt + policy.json),
 ``deterministic`` (True: the actor's mean action; False samples from the policy, seeded).
 """
 
@@ -23,7 +24,7 @@ from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED = ("mixed", "tavern")
+SHIPPED = ("tavern", "mixed")
 
 
 def weights_path(weights: str | Path) -> Path:
@@ -59,7 +60,7 @@ class SACPlanner(Planner):
 
     def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
         super().__init__(ctx, seed, **options)
-        self.weights = str(options.get("weights", "mixed"))
+        self.weights = str(options.get("weights", "tavern"))
         self.deterministic = bool(options.get("deterministic", True))
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]

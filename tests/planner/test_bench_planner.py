@@ -20,17 +20,17 @@ def test_bench_planner_quick_on_mesh(tmp_path: Path) -> None:
     path = tmp_path / "house.ply"
     o3d.io.write_triangle_mesh(str(path), mesh)
     res = run(quick=True, meshes=[path], out_dir=tmp_path / "out",
-              options={"full_views": "24", "points": "1500", "budget": "7"})
-    assert res["budget"] == 7 and res["scenes"] == ["house"]
-    for name in ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_tavern"):
+              options={"full_views": "16", "points": "1000", "budget": "6"})
+    assert res["budget"] == 6 and res["scenes"] == ["house"]
+    for name in ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_mixed"):
         m = res["planners"][name]
         assert set(KEYS) <= set(m), name
         assert 0.0 <= m["coverage"] <= 1.0
         scene = res["per_scene"]["house"][name]
-        assert scene["views"] == (24 if name == "full" else scene["views"])
-        if name not in ("full", "sac", "sac_tavern"):
-            assert scene["views"] == 7 and scene["path_m"] > 0
-    assert res["planners"]["full"]["coverage"] > 0.5  # 24 views around a box see most of it
+        assert scene["views"] == (16 if name == "full" else scene["views"])
+        if name not in ("full", "sac", "sac_mixed"):
+            assert scene["views"] == 6 and scene["path_m"] > 0
+    assert res["planners"]["full"]["coverage"] > 0.5  # 16 views around a box see most of it
     assert res["planners"]["ig"]["decision_ms"] > res["planners"]["orbit"]["decision_ms"]
     pngs = res["pngs"]
     assert Path(pngs["coverage_vs_views"]).stat().st_size > 1000
