@@ -67,17 +67,22 @@ class TSDFFusion:
     def crop_depth(self, depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """Depth with every pixel whose point falls outside the target box (+ margin) set to 0."""
         d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        h, w = d.shape
-        v, u = np.mgrid[0:h, 0:w]
-        x = (u - intrinsics.cx) / intrinsics.fx * d
-        y = (v - intrinsics.cy) / intrinsics.fy * d
+        rays = self._rays(intrinsics)
         R, t = pose[:3, :3], pose[:3, 3]
-        pw = np.stack([x, y, d], axis=-1) @ R.T.astype(np.float32) + t.astype(np.float32)
+        pw = (rays * d[..., None]) @ R.T.astype(np.float32) + t.astype(np.float32)
         lo, hi = self.bbox[0] - self.margin, self.bbox[1] + self.margin
         inside = np.all((pw >= lo) & (pw <= hi), axis=-1) & (d > 0)
         if self.depth_max is not None:
             inside &= d <= self.depth_max
         return np.where(inside, d, 0.0).astype(np.float32)
+
+    def _rays(self, intr: Intrinsics) -> np.ndarray:
+        """Per-pixel camera rays with z = 1 (cached per intrinsics: the same for every frame)."""
+        if getattr(self, "_rays_for", None) != intr:
+            v, u = np.mgrid[0:intr.height, 0:intr.width].astype(np.float32)
+            self._rays_cache = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], axis=-1)
+            self._rays_for = intr
+        return self._rays_cache
 
     def integrate(self, depth: np.ndarray | None, pose: np.ndarray, intrinsics: Intrinsics,
                   rgb: np.ndarray | None = None) -> bool:

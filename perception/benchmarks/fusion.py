@@ -38,11 +38,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             bbox = target_bbox_of(ds)
             fusion = TSDFFusion(bbox, voxel_size=voxel)
             bar.update(task, description=f"{tag}: fusing", total=len(frames), completed=0)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for i in range(len(frames)):
                 fusion.integrate(frames.depth[i], frames.poses[i], ds.intrinsics, frames.rgb[i])
                 bar.update(task, completed=i + 1)
             integrate_s = time.perf_counter() - t0
+            # CPU seconds of all threads: the machine is shared, so wall time alone overstates the cost
+            integrate_cpu_s = time.process_time() - c0
             t0 = time.perf_counter()
             mesh = fusion.mesh()
             extract_s = time.perf_counter() - t0
@@ -56,6 +58,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             per_scene[tag] = {
                 "frames": len(frames), "frames_integrated": fusion.frames_integrated,
                 "fps": len(frames) / integrate_s, "ms_per_frame": 1e3 * integrate_s / len(frames),
+                "fps_cpu": len(frames) / integrate_cpu_s, "cpu_ms_per_frame": 1e3 * integrate_cpu_s / len(frames),
                 "extract_s": extract_s, "voxel_m": fusion.voxel_size, "triangles": len(mesh.triangles),
                 "width": ds.intrinsics.width, "height": ds.intrinsics.height,
                 **{k: finite(m[k]) for k in KEYS}}
@@ -67,7 +70,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         vals = [r[k] for r in rows if r[k] is not None]
         return sum(vals) / len(vals) if vals else None
 
-    out = {"frames": sum(r["frames"] for r in rows), "fps": mean("fps"), "use": use, "scenes": list(per_scene),
+    out = {"frames": sum(r["frames"] for r in rows), "fps": mean("fps"), "fps_cpu": mean("fps_cpu"),
+           "use": use, "scenes": list(per_scene),
            **{k: mean(k) for k in KEYS}, "voxel_m": mean("voxel_m"), "per_scene": per_scene}
     out["fps_bar"] = 15.0
     out["fps_ok"] = bool(out["fps"] is not None and out["fps"] >= 15.0) if n else False
