@@ -44,8 +44,9 @@ def drop_boxes(sparse: np.ndarray, rng: np.random.Generator, n: int = 3, frac: t
     return out, hole
 
 
-def _time_model(perceptor, frame, n: int) -> float:
-    perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics)  # warm-up: allocator, oneDNN kernels
+def _time_model(perceptor, frame, n: int, warmup: bool = True) -> float:
+    if warmup:  # allocator, oneDNN kernel selection
+        perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics)
     ts = [perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics).ms for _ in range(n)]
     return float(np.median(ts))
 
@@ -124,7 +125,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "ms_per_frame": float(np.median(ms)), "threads": threads,
     }
     r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
-    res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3)
+    res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
     del r34
 
