@@ -103,7 +103,12 @@ class DetectionInfo(_Model):
     box: list[float] = Field(..., description="x0, y0, x1, y1 (pixels) of the box used.")
     label: str
     score: float
-    points: int = Field(..., description="Completed-depth points inside the box that made the estimate.")
+    points: int = Field(..., description="Completed-depth points inside the box that made the estimate "
+                        "(ground and background removed).")
+    seen_depth_m: float | None = Field(None, description="Target depth along the line of sight the view shows.")
+    assumed_depth_m: float | None = Field(None, description="Depth used: the seen one, or the width when the view "
+                                          "shows less (single-view square-footprint assumption).")
+    notes: list[str] = Field(default_factory=list, description="What the estimate dropped or assumed.")
 
 
 class TargetOut(_Model):

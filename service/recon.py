@@ -16,6 +16,7 @@ from sqlalchemy import select
 
 from perception.camera import Intrinsics, Viewpoint
 from perception.frames import png16_to_depth, read_png, write_png
+from perception.target import crop_to_range
 from service.db import Database, Mission, ReconJob
 from service.store import MissionFiles, add_event, frames_of
 
@@ -56,6 +57,8 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
     fusion = TSDFFusion(bbox, voxel_size=params.get("voxel_size_m"))
     kind = "completed" if params.get("use", "completed") == "completed" else "sparse"
+    center = np.asarray(target["center_enu"], dtype=np.float64)
+    radius = 0.5 * float(np.linalg.norm(bbox[1] - bbox[0]))
     t0 = time.perf_counter()
     poses = []
     for f in frames:
@@ -64,6 +67,8 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         depth = png16_to_depth(read_png(files.path(f.files[kind])))
         rgb = read_png(files.path(f.files["rgb"]), rgb=True)
         pose = np.asarray(f.pose, dtype=np.float64)
+        if kind == "completed":  # what completion filled beyond the target's far side (sky, far ground)
+            depth = crop_to_range(depth, pose, center, radius)
         fusion.integrate(depth, pose, Intrinsics.from_dict(f.intrinsics), rgb)
         poses.append(pose)
     fuse_s = time.perf_counter() - t0
@@ -74,7 +79,6 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     out_dir.mkdir(parents=True, exist_ok=True)
     export_mesh(mesh, out_dir / "mesh.ply")
     export_mesh(mesh, out_dir / "mesh.glb")
-    center = np.asarray(target["center_enu"], dtype=np.float64)
     img = render_mesh(mesh, Viewpoint(0.0, math.radians(35), math.radians(30)), centre=center)
     write_png(out_dir / "preview.png", (np.clip(img, 0, 1) * 255).astype(np.uint8))
     verts = np.asarray(mesh.vertices)

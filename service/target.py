@@ -1,19 +1,16 @@
 """Mission targets in the mission's ENU frame (origin at the target's ground centre, DESIGN.md).
 
-From an explicit description (centre + radius/height or footprint) or from a *target detection*: the
-detected box's completed depth, back-projected (perception.camera.backproject), gives the visible face;
-the footprint is assumed as deep as it is wide (the one assumption a single view forces), so the box
-is extended away from the camera by whatever depth the visible points do not already span. # TODO(perception): this estimate belongs in perception once it offers one; it is a few
-# percentiles, kept here until then.
+From an explicit description (centre + radius/height or footprint), or from a *target detection*: the
+estimate itself (ground and background rejection, robust percentiles, the single-view depth assumption) is
+perception.target.estimate_target; this module only picks the box and places the result on the map.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from perception.camera import Intrinsics, backproject
+from perception.camera import Intrinsics
+from perception.target import estimate_target
 from service.geo import enu_to_geodetic, geodetic_to_enu
 
 
@@ -62,35 +59,13 @@ def pick_box(boxes: list[list[float]], labels: list[str], scores: list[float], b
 
 def detection_target(depth: np.ndarray, pose: np.ndarray, intr: Intrinsics, box: list[float],
                      frame_origin: dict, label: str, score: float) -> dict:
-    h, w = depth.shape
-    x0, y0 = max(0, int(math.floor(box[0]))), max(0, int(math.floor(box[1])))
-    x1, y1 = min(w, int(math.ceil(box[2]))), min(h, int(math.ceil(box[3])))
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        raise ValueError(f"box: {box} is empty inside the {w}×{h} image")
-    masked = np.zeros_like(depth)
-    masked[y0:y1, x0:x1] = depth[y0:y1, x0:x1]
-    pts = backproject(masked, intr, pose)
-    if len(pts) < 20:
-        raise ValueError(f"box: only {len(pts)} depth points inside the box; cannot estimate the target")
-    floor = float(np.percentile(pts[:, 2], 1))
-    above = pts[pts[:, 2] > floor + 0.5]  # the box's lower edge shows ground in front: not the target's extent
-    if len(above) >= 20:
-        pts = above
-    lo, hi = np.percentile(pts, 3, axis=0), np.percentile(pts, 97, axis=0)
-    lo[2] = floor
-    cam = pose[:3, 3]
-    d = np.array([lo[0] + hi[0], lo[1] + hi[1]]) / 2 - cam[:2]
-    d = d / max(np.linalg.norm(d), 1e-9)
-    width = float(np.linalg.norm((hi - lo)[:2] * np.abs(d[::-1])))  # extent across the line of sight
-    along = (pts[:, :2] - cam[:2]) @ d
-    seen = float(np.percentile(along, 97) - np.percentile(along, 3))  # depth already visible (roof, sides)
-    back = np.array([*(d * max(0.0, width - seen)), 0.0])
-    bbox_f = np.stack([np.minimum(lo, lo + back), np.maximum(hi, hi + back)])
-    # re-centre the mission frame on the estimated ground centre, as every mission frame is
-    ground = np.array([bbox_f[:, 0].mean(), bbox_f[:, 1].mean(), bbox_f[0, 2]])
+    """The mission target from a detection (perception.target.estimate_target), re-centred: the mission frame's
+    origin is the estimated ground centre, geodetic through the frame's own origin."""
+    est = estimate_target(depth, pose, intr, box)
+    ground = est.ground_center
     lat, lon, alt = enu_to_geodetic(ground, frame_origin)
     origin = {"lat_deg": lat, "lon_deg": lon, "alt_m": alt}
-    bbox = bbox_f - ground
-    return _out(origin, bbox, "detection",
-                {"box": [float(x0), float(y0), float(x1), float(y1)], "label": label, "score": score,
-                 "points": int(len(pts))})
+    return _out(origin, est.bbox_enu - ground, "detection",
+                {"box": [float(x) for x in est.box], "label": label, "score": score, "points": est.n_points,
+                 "seen_depth_m": round(est.seen_depth_m, 2), "assumed_depth_m": round(est.depth_m, 2),
+                 "notes": est.notes})
