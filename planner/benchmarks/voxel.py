@@ -107,6 +107,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     per_obj: list[dict] = []
     pictures: dict[str, dict] = {}
+    firsts = [int(np.flatnonzero(test.labels == c)[0]) for c in dict.fromkeys(test.labels.tolist())]
+    picture_idx = set(firsts[::2][: 3 if quick else 6])  # the first variant of every other class
     with Progress(transient=True) as bar:
         task = bar.add_task("voxel bench", total=len(test))
         for i in range(len(test)):
@@ -124,7 +126,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                             "filled": sel.filled, "out_sel": float(test.outlier[i][sel.indices].mean()),
                             "out_rnd": float(np.mean([test.outlier[i][s].mean() for s in rnd_sets])),
                             "sae_iou": float(util.mean())})
-            if label not in pictures and len(pictures) < (3 if quick else 6):
+            if i in picture_idx:
                 th = vae_meta["theta"]
                 pictures[label] = {"label": label, "gt": _voxel_picture(gt), "sel": _voxel_picture(prob[0] > th),
                                    "rnd": _voxel_picture(prob[1] > th), "iou_sel": float(ious[0]),
@@ -136,6 +138,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     classes = {c: {"iou_selective": round(float(np.mean([o["sel"] for o in per_obj if o["label"] == c])), 4),
                    "iou_random": round(float(np.mean([o["rnd"] for o in per_obj if o["label"] == c])), 4)}
                for c in labels}
+    gain = np.array([o["sel"] - o["rnd"] for o in per_obj])
     png = out_dir / ("voxel_quick.png" if quick else "voxel.png")
     _figure(list(pictures.values()), png)
     return {
@@ -144,6 +147,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "classes": classes,
         "classes_selective_better": sum(v["iou_selective"] > v["iou_random"] for v in classes.values()),
         "objects": len(per_obj),
+        "objects_selective_better": sum(o["sel"] > o["rnd"] for o in per_obj),
+        # paired per-object difference selective − random and its standard error: is the gap beyond noise?
+        "gain_mean": round(float(np.mean(gain)), 4),
+        "gain_sem": round(float(np.std(gain, ddof=1) / np.sqrt(len(gain))) if len(gain) > 1 else 0.0, 4),
         "random_draws": draws,
         "orb_threshold": threshold,
         "theta": vae_meta["theta"],

@@ -86,16 +86,24 @@ def random_sample(n: int, k: int, rng: np.random.Generator) -> list[int]:
     return [int(i) for i in rng.choice(n, k, replace=False)]
 
 
-def calibrate_threshold(view_sets: list[np.ndarray], quantile: float = 0.5, pairs_per_set: int = 30,
-                        seed: int = 0) -> int:
-    """A threshold from training objects only: the ``quantile`` of ORB match counts between random pairs of
-    views of the same object (so a view is admitted when it resembles each admitted view less than a typical
-    pair does)."""
+def calibrate_threshold(view_sets: list[np.ndarray], azimuths: list[np.ndarray], outliers: list[np.ndarray],
+                        same_side: float = np.radians(30.0), pairs_per_set: int = 40, seed: int = 0) -> int:
+    """A threshold from training objects only: the median ORB match count between two ordinary views of the
+    same object less than ``same_side`` apart in azimuth. A candidate matching an admitted view that much
+    shows the same side of the target (§2.3.2: "images … referring to different sides of the target").
+
+    (A first version took the median over all view pairs; at 8 matches it rejected most ordinary views, so
+    52 of 60 test sets could not admit 10 and ORB-poor extra-zoomed outliers were admitted in their place.)
+    """
     rng = np.random.default_rng(seed)
     counts = []
-    for views in view_sets:
+    for views, az, out in zip(view_sets, azimuths, outliers, strict=True):
         des = [orb_descriptors(v) for v in views]
         for _ in range(pairs_per_set):
             a, b = rng.choice(len(views), 2, replace=False)
-            counts.append(count_matches(des[a], des[b]))
-    return max(1, int(np.ceil(np.quantile(counts, quantile))))
+            d = abs((az[a] - az[b] + np.pi) % (2 * np.pi) - np.pi)
+            if not (out[a] or out[b]) and d < same_side:
+                counts.append(count_matches(des[a], des[b]))
+    if not counts:
+        return DEFAULT_THRESHOLD
+    return max(1, int(np.ceil(np.median(counts))))

@@ -154,15 +154,30 @@ def structures_available() -> bool:
     return True
 
 
+def _structure_mesh(cls: str, variant: int):
+    """``load_scene(cls, variant, clutter=False).reference_mesh()``: the world's structure, target only.
+
+    The per-seed texture atlas is ~95% of a scene build and has no effect on geometry (it draws from its own
+    generator), so the seed-0 atlas stands in for it here; the vertices equal those of an unmodified
+    ``load_scene`` (tests/planner/test_voxel_data.py checks that).
+    """
+    from flightsim.scenes import load_scene, procedural
+
+    real = procedural.build_atlas
+    procedural.build_atlas = lambda seed: real(0)
+    try:
+        return load_scene(cls, variant, clutter=False).reference_mesh()
+    finally:
+        procedural.build_atlas = real
+
+
 def make_object(cls: str, variant: int) -> trimesh.Trimesh:
     """The mesh of variant ``variant`` of class ``cls``, randomly yawed, resting on z = 0 (not normalised)."""
     rng = np.random.default_rng([variant, sum(map(ord, cls))])
     if cls in OBJECT_GENERATORS:
         mesh = trimesh.util.concatenate(OBJECT_GENERATORS[cls](rng))
     elif cls in STRUCTURE_CLASSES:
-        from flightsim.scenes import load_scene  # the world's structures: target only, no clutter
-
-        o3d_mesh = load_scene(cls, variant, clutter=False).reference_mesh()
+        o3d_mesh = _structure_mesh(cls, variant)
         mesh = trimesh.Trimesh(np.asarray(o3d_mesh.vertices), np.asarray(o3d_mesh.triangles), process=False)
     else:
         raise ValueError(f"unknown class {cls!r}; known: {OBJECT_CLASSES + STRUCTURE_CLASSES}")

@@ -197,8 +197,8 @@ def default_data_config(seed: int, quick: bool) -> DataConfig:
 
 
 DEFAULTS = {  # model → (epochs, samples_per_object) of the committed weights
-    "sae": (8, 4),
-    "vae": (14, 2),
+    "sae": (30, 3),
+    "vae": (40, 1),
 }
 
 
@@ -213,7 +213,9 @@ def run(models: list[str], seed: int, out: Path, epochs: int | None = None, resu
     torch.set_num_threads(min(2, torch.get_num_threads()))
     dcfg = data_cfg or default_data_config(seed, quick)
     train_set = build(dcfg, cache_dir, progress=progress, splits=("train",))["train"]
-    threshold = calibrate_threshold(list(train_set.views[: min(len(train_set), 60)]), seed=seed)
+    cal = np.random.default_rng(seed).choice(len(train_set), min(len(train_set), 60), replace=False)
+    threshold = calibrate_threshold(list(train_set.views[cal]), list(train_set.viewpoints[cal][:, :, 1]),
+                                    list(train_set.outlier[cal]), seed=seed)
     results = {}
     for name in models:
         ep, spo = DEFAULTS[name]
@@ -229,4 +231,27 @@ def run(models: list[str], seed: int, out: Path, epochs: int | None = None, resu
                 "orb_threshold": threshold, "metrics": metrics}
         export_weights(model, out / f"{name}.pt", meta)
         results[name] = metrics | {"theta": theta, "orb_threshold": threshold}
+    plot_metrics(out, out / "training.png")
     return results
+
+
+def plot_metrics(out: Path, png: Path) -> None:
+    """Loss and training IoU per epoch of every ``<model>_metrics.jsonl`` in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for log in sorted(out.glob("*_metrics.jsonl")):
+        rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        ep = [r["epoch"] for r in rows]
+        a.plot(ep, [r["loss"] for r in rows], label=rows[0]["model"] if rows else log.stem)
+        b.plot(ep, [r["train_iou"] for r in rows], label=rows[0]["model"] if rows else log.stem)
+    a.set(xlabel="epoch", ylabel="loss (BCE + regulariser)", title="training loss")
+    b.set(xlabel="epoch", ylabel="IoU at θ = 0.5", title="training-batch IoU")
+    a.legend()
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)

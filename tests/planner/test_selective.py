@@ -63,3 +63,20 @@ def test_duplicates_rejected_and_fallback_fill(views):
 def test_random_sample_distinct():
     s = random_sample(40, 10, np.random.default_rng(0))
     assert len(set(s)) == 10 and all(0 <= i < 40 for i in s)
+
+
+def test_bench_voxel_quick_contract(tmp_path):
+    from planner.benchmarks.voxel import run
+    from planner.voxel.train import WEIGHTS_DIR
+
+    if not (WEIGHTS_DIR / "vae.pt").exists():
+        pytest.skip("no committed weights")
+    r = run(quick=True, meshes=[], out_dir=tmp_path, options={"cache": str(tmp_path / "cache")})
+    assert {"iou_selective", "iou_random", "classes"} <= r.keys()
+    assert 0.0 <= r["iou_selective"] <= 1.0 and 0.0 <= r["iou_random"] <= 1.0
+    assert r["objects"] == len(r["classes"]) >= 6  # quick: one unseen variant per class
+    for v in r["classes"].values():
+        assert 0.0 <= v["iou_selective"] <= 1.0 and 0.0 <= v["iou_random"] <= 1.0
+    assert (tmp_path / "voxel_quick.png").stat().st_size > 10_000
+    # trained weights reconstruct far better than the trivial empty prediction (IoU 0)
+    assert r["iou_random"] > 0.1

@@ -90,3 +90,18 @@ def test_split_has_no_variant_overlap(tmp_path):
     again = build(cfg, tmp_path, progress=False)  # served from the cache, identical
     assert np.array_equal(again["test"].grids, d["test"].grids)
     assert np.array_equal(again["train"].views, d["train"].views)
+
+
+def test_structure_geometry_equals_scene_generator():
+    from planner.voxel.shapes import _structure_mesh, structures_available
+
+    if not structures_available():
+        pytest.skip("flightsim.scenes is not in this build")
+    from flightsim.scenes import load_scene
+
+    ours = _structure_mesh("bridge", 12)
+    ref = load_scene("bridge", 12, clutter=False).reference_mesh()
+    assert np.array_equal(np.asarray(ours.vertices), np.asarray(ref.vertices))
+    assert np.array_equal(np.asarray(ours.triangles), np.asarray(ref.triangles))
+    g = make_item("bridge", 12, DataConfig(classes=("bridge",), views=2))["grid"]
+    assert 0.003 < g.mean() < 0.4
