@@ -37,7 +37,7 @@ class TSDFFusion:
         trunc: float | None = None,
         depth_max: float | None = None,
         margin: float | None = None,
-        weight_threshold: float = 1.0,
+        weight_threshold: float = 0.5,
         ground_clearance: float | None = None,
     ):
         import open3d as o3d
@@ -53,6 +53,8 @@ class TSDFFusion:
         self.trunc = float(trunc) if trunc else TRUNC_VOXELS * self.voxel_size
         self.depth_max = float(depth_max) if depth_max else None
         self.margin = float(margin) if margin is not None else self.trunc + 2.0 * self.voxel_size
+        # Open3D keeps voxels with weight > threshold and one frame adds weight 1: 0.5 keeps surfaces seen once
+        # (its default 3.0, or 1.0, silently drops everything a small refined view set saw only once)
         self.weight_threshold = float(weight_threshold)
         # extraction cuts everything below the box's floor + this (the ground the target stands on)
         self.ground_clearance = float(ground_clearance) if ground_clearance is not None else self.voxel_size

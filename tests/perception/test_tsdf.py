@@ -63,6 +63,14 @@ def test_fusion_reconstructs_box_and_crops_ground():
     assert len(pc.points) > 1000
 
 
+def test_surface_seen_by_one_frame_is_extracted():
+    box, ground = scene_meshes()
+    f = TSDFFusion(BBOX, voxel_size=0.05)
+    T = ring_poses()[0]
+    assert f.integrate(raycast([box, ground], T), T, INTR)
+    assert len(f.mesh().triangles) > 500 and len(f.point_cloud().points) > 500
+
+
 def test_frames_without_depth_are_skipped():
     f = TSDFFusion(BBOX)
     T = ring_poses()[0]
