@@ -87,7 +87,9 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         db = Database(settings.resolved_database_url())
         metrics = Metrics()
-        perception = PerceptionEngine(settings.perception, settings.perception_threads)
+        perception = PerceptionEngine(settings.perception, settings.perception_threads,
+                                      settings.perception_mc_samples, settings.perception_weights,
+                                      settings.perception_config)
         factory = link_factory
         if factory is None:
             from service.vehicle import run_link as factory

@@ -17,11 +17,17 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data/service"), description="Frames, mission state and meshes live here.")
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite (WAL) in data_dir.")
     max_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024, description="Larger frame uploads get 413.")
-    perception_threads: int = Field(2, ge=1, description="Torch threads of the perception network.")
+    perception_threads: int = Field(2, ge=1, description="Torch threads of the perception network (capped at "
+                                    "the CPU count; torch's setting is process-wide).")
+    perception_mc_samples: int = Field(4, ge=0, le=32, description="MC-dropout decoder passes per frame for the "
+                                       "depth uncertainty (uncertainty.png); 0 or 1 = none.")
     workers: int = Field(4, ge=1, le=64, description="Frame-pipeline threads shared by all missions (their heavy "
                          "work — SIFT, completion, PNG, SQLite — releases the GIL).")
     perception: str = Field("auto", description="auto (network if weights exist, else classical), network, "
                             "classical")
+    perception_weights: Path | None = Field(None, description="Network weights file (default: the shipped "
+                                            "perception/weights/ for perception_config).")
+    perception_config: str = Field("default", max_length=64, description="Network configuration name of the weights.")
     link_connect_timeout_s: float = Field(20.0, gt=0)
     link_reconnect_s: float = Field(2.0, gt=0)
 

@@ -7,7 +7,7 @@ import importlib.util
 import json
 import logging
 import math
-import threading
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,16 +113,19 @@ class Perceived:
 
 
 class PerceptionEngine:
-    """Network perception when perception.infer and its weights exist, else classical completion (IP-Basic)
-    with no detections. Shared by all missions; torch inference is serialised by a lock, the classical path
-    runs concurrently."""
+    """Network perception when perception.infer and its weights exist (mode auto or network), else classical
+    completion (IP-Basic) with no detections. Shared by all missions: the Perceptor serialises the network
+    under its own lock, so input checks and the prefill of concurrent frames still overlap; the classical
+    path runs fully concurrently. ``mc_samples`` > 1 adds the MC-dropout depth variance."""
 
-    def __init__(self, mode: str = "auto", threads: int = 2):
+    def __init__(self, mode: str = "auto", threads: int = 2, mc_samples: int = 4, weights=None,
+                 config: str = "default"):
         self.mode = mode
-        self.threads = threads
+        # torch's thread count is process-wide and the pipeline's other workers need cores too
+        self.threads = max(1, min(threads, os.cpu_count() or 1))
+        self.mc_samples = mc_samples
+        self.weights, self.config = weights, config
         self._net = None
-        self._lock = threading.Lock()
-        self._tried = False
         self.method = "classical"
         if mode in ("auto", "network"):
             self._load()
@@ -135,7 +138,8 @@ class PerceptionEngine:
         try:
             from perception.infer import Perceptor
 
-            self._net = Perceptor(threads=self.threads)
+            self._net = Perceptor(self.weights, config=self.config, threads=self.threads,
+                                  mc_samples=self.mc_samples)
             self.method = "network"
         except Exception as e:  # missing weights or torch trouble: classical completion still serves
             log.warning("network perception unavailable (%s); using classical completion", e)
@@ -145,8 +149,7 @@ class PerceptionEngine:
         if sparse is None:
             sparse = np.zeros((intr.height, intr.width), np.float32)
         if self._net is not None:
-            with self._lock:
-                p = self._net.predict(rgb, sparse, intr)
+            p = self._net.predict(rgb, sparse, intr)
             from perception.frames import CLASS_NAMES
 
             labels = [CLASS_NAMES[int(x)] if 0 <= int(x) < len(CLASS_NAMES) else str(int(x)) for x in p.labels]

@@ -22,7 +22,7 @@ from service.db import Database, FrameRecord, Mission, ViewRecord
 from service.geo import enu_to_geodetic, enu_yaw_to_heading_deg, geodetic_to_enu, origin_offset
 from service.models import FINISHED_STATES
 from service.safety import SafetyGate
-from service.store import MissionFiles, add_event, default_intrinsics
+from service.store import MissionFiles, add_event, default_intrinsics, image_kinds
 
 log = logging.getLogger(__name__)
 
@@ -346,7 +346,8 @@ class MissionManager:
             seq = m.frames
             kind = "jpg" if fi.rgb[:3] == b"\xff\xd8\xff" else "png"
             files = MissionFiles(self.data_dir, rt.id).write_frame(
-                seq, fi.rgb, kind, fi.depth if fi.depth_kind == "png" else None, sparse, perceived.depth)
+                seq, fi.rgb, kind, fi.depth if fi.depth_kind == "png" else None, sparse, perceived.depth,
+                perceived.variance)
             leg = float(np.linalg.norm(pos - np.asarray(m.last_position))) if m.last_position else 0.0
             m.path_m += leg
             m.frames += 1
@@ -373,13 +374,15 @@ class MissionManager:
             s.add(FrameRecord(
                 mission_id=m.id, seq=seq, client_seq=cseq, received_at=fi.received_at,
                 timestamp=float(frame.timestamp), pose=pose.tolist(), intrinsics=frame.intrinsics.to_dict(),
-                    viewpoint=vp.as_array().tolist(),
+                viewpoint=vp.as_array().tolist(),
                 geo={"lat_deg": lat, "lon_deg": lon, "alt_m": alt}, accepted=bool(upd.accepted),
                 utility=float(upd.utility), reward=float(upd.reward), range_id=int(upd.range_id),
                 n_features=int(upd.n_features), processing_ms=ms,
                 files={**files, "perception": perceived.method}, result=result))
-            add_event(s, m.id, "frame", {k: result[k] for k in
-                                         ("seq", "accepted", "utility", "reward", "range_id")})
+            add_event(s, m.id, "frame", {**{k: result[k] for k in ("seq", "accepted", "utility", "reward",
+                                                                   "range_id")},
+                                         "viewpoint": vp.as_array().tolist(), "position_enu": pos.tolist(),
+                                         "files": image_kinds(files), "perception": perceived.method})
             add_event(s, m.id, "progress", {"frames": m.frames, "max_views": m.spec["budget"]["max_views"],
                                             "accepted": m.accepted, "path_m": m.path_m})
             self._store_proposal(s, m, brain, view, rejected, end)

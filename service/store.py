@@ -71,20 +71,33 @@ def latest_job(s: Session, mission_id: str) -> ReconJob | None:
                     .order_by(ReconJob.created_at.desc()).limit(1))
 
 
+IMAGE_KINDS = ("rgb", "sparse", "completed", "uncertainty")
+
+
+def image_kinds(files: dict) -> list[str]:
+    """The image kinds a frame has stored (downloadable from /frames/{seq}/{kind}.png)."""
+    return [k for k in IMAGE_KINDS if k in files]
+
+
 class MissionFiles:
-    """data_dir/missions/<id>/{rgb,sparse,completed}/NNNNNN.png (depth as 16-bit millimetres) + recon/."""
+    """data_dir/missions/<id>/{rgb,sparse,completed,uncertainty}/NNNNNN.png (depth as 16-bit millimetres) + recon/."""
 
     def __init__(self, data_dir: Path, mission_id: str):
         self.root = Path(data_dir) / "missions" / mission_id
 
     def write_frame(self, seq: int, rgb_upload: bytes, rgb_kind: str, sparse_upload: bytes | None,
-                    sparse: np.ndarray | None, completed: np.ndarray) -> dict:
+                    sparse: np.ndarray | None, completed: np.ndarray, variance: np.ndarray | None = None) -> dict:
         """The uploaded images are kept byte for byte (no re-encoding: it was the costliest write); a .npy
-        sparse map is stored as the 16-bit millimetre PNG of the dataset format."""
+        sparse map is stored as the 16-bit millimetre PNG of the dataset format. The MC-dropout variance (m²)
+        is stored as its standard deviation σ, 16-bit PNG in millimetres like depth (uncertainty/)."""
         name = f"{seq:06d}"
         files = {"rgb": f"rgb/{name}.{rgb_kind}", "completed": f"completed/{name}.png"}
         atomic_write(self.root / files["rgb"], rgb_upload)
         write_png(self.root / files["completed"], depth_to_png16(completed))
+        if variance is not None:
+            files["uncertainty"] = f"uncertainty/{name}.png"
+            sigma = np.sqrt(np.clip(np.nan_to_num(np.asarray(variance, np.float64)), 0.0, None))
+            write_png(self.root / files["uncertainty"], depth_to_png16(sigma))
         if sparse is not None:
             files["sparse"] = f"sparse/{name}.png"
             if sparse_upload is not None:

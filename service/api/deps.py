@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from fastapi import Depends, HTTPException, Request, Security
+from fastapi import Depends, HTTPException, Query, Request, Security
 from fastapi.security import APIKeyHeader
 
 from service import apikeys
@@ -43,8 +43,23 @@ def owner(c: AppContext = Depends(ctx), key: str | None = Security(_key_header))
     return apikeys.LOCAL_OWNER
 
 
+def owner_or_query(c: AppContext = Depends(ctx), key: str | None = Security(_key_header),
+                   api_key: str | None = Query(None, max_length=200, description="The API key, for clients that "
+                                               "cannot set headers (browser EventSource); X-API-Key wins.")) -> str:
+    return owner(c, key or api_key)
+
+
 def owned_mission(mission_id: str, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> Mission:
     """The caller's mission; another key's mission is indistinguishable from a missing one (404)."""
+    return _owned(c, mission_id, who)
+
+
+def owned_mission_q(mission_id: str, who: str = Depends(owner_or_query), c: AppContext = Depends(ctx)) -> Mission:
+    """owned_mission, with the key also accepted as ``?api_key=``."""
+    return _owned(c, mission_id, who)
+
+
+def _owned(c: AppContext, mission_id: str, who: str) -> Mission:
     with c.db.session() as s:
         m = get_owned(s, mission_id, who)
     if m is None:

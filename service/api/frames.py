@@ -23,12 +23,12 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import ValidationError
 
 from service import apikeys
-from service.api.deps import AppContext, ctx, owned_mission
+from service.api.deps import AppContext, ctx, owned_mission, owned_mission_q
 from service.api.errors import unprocessable
 from service.db import Mission
 from service.models import FINISHED_STATES, FrameList, FrameMeta, FrameResult, NextView
 from service.runner import FrameIn, FrameRejected, MissionConflict
-from service.store import MissionFiles, events_after, frames_of, get_owned
+from service.store import MissionFiles, events_after, frames_of, get_owned, image_kinds
 
 router = APIRouter(prefix="/v1", tags=["frames"])
 NOT_FOUND = {404: {"description": "No such mission for this API key"}}
@@ -98,16 +98,17 @@ def list_frames(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx
         "utility": f.utility, "reward": f.reward, "range_id": f.range_id, "viewpoint": f.viewpoint,
         "position_enu": [row[3] for row in f.pose[:3]], "lat_deg": f.geo["lat_deg"], "lon_deg": f.geo["lon_deg"],
         "alt_m": f.geo["alt_m"], "processing_ms": f.processing_ms, "perception": f.files.get("perception", ""),
-        "files": [k for k in ("rgb", "sparse", "completed") if k in f.files]} for f in rows]}
+        "files": image_kinds(f.files)} for f in rows]}
 
 
 @router.get("/missions/{mission_id}/frames/{seq}/{kind}.png", response_class=FileResponse,
             responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}},
-            summary="A stored image: rgb (as uploaded, PNG or JPEG), sparse (16-bit mm) or completed depth (16-bit mm)")
+            summary="A stored image: rgb (as uploaded, PNG or JPEG), sparse or completed depth (16-bit mm), "
+            "uncertainty (MC-dropout σ of the completed depth, 16-bit mm; network perception only)")
 def frame_image(seq: int, kind: str, m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)):
     with c.db.session() as s:
         rows = [f for f in frames_of(s, m.id) if f.seq == seq]
-    if not rows or kind not in rows[0].files or kind == "perception":
+    if not rows or kind not in image_kinds(rows[0].files):
         raise HTTPException(404, f"frame {seq} has no {kind!r} image")
     path = MissionFiles(c.settings.data_dir, m.id).path(rows[0].files[kind])
     return FileResponse(path, media_type="image/jpeg" if path.suffix == ".jpg" else "image/png")
@@ -116,7 +117,7 @@ def frame_image(seq: int, kind: str, m: Mission = Depends(owned_mission), c: App
 @router.get("/missions/{mission_id}/events", response_class=EventSourceResponse, responses=NOT_FOUND,
             summary="Server-Sent Events: state changes, frames, proposed views, progress, link, reconstruction")
 async def events(
-    m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
+    m: Mission = Depends(owned_mission_q), c: AppContext = Depends(ctx),
     after: int = Query(0, ge=0, description="Replay events after this id (Last-Event-ID works too)"),
     follow: bool = Query(True, description="Keep streaming until the mission finishes"),
 ) -> AsyncIterable[ServerSentEvent]:
