@@ -8,7 +8,9 @@ same pool (averaged over several draws). Full: all test variants; ``--quick``: t
 class (same weights; if no weights exist, two tiny quickly-trained models on tiny data).
 
 Options (``--set``): ``weights=DIR`` (default planner/voxel/weights), ``draws=N`` random sets per object,
-``threshold=N`` ORB match threshold (default: calibrated on training objects at training time).
+``threshold=N`` ORB match threshold (default: calibrated on training objects at training time),
+``min_keypoints=N`` keypoint floor for admission (default: calibrated here on training objects, never on the
+test split; ``0`` restores the plain match-count test).
 """
 
 from __future__ import annotations
@@ -79,7 +81,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     from planner.voxel.data import build, downsample
     from planner.voxel.models import iou
-    from planner.voxel.selective import orb_descriptors, random_sample, selective_sample
+    from planner.voxel.selective import (
+        calibrate_min_keypoints,
+        orb_descriptors,
+        random_sample,
+        selective_sample,
+    )
     from planner.voxel.train import WEIGHTS_DIR, data_config, load_weights, predict
     from planner.voxel.train import run as train_run
 
@@ -102,6 +109,15 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     cache = Path(options["cache"]) if "cache" in options else (out_dir / "cache" if trained_here else None)
     test = build(dcfg, cache, progress=True, splits=("test",))["test"]
     threshold = int(options.get("threshold", vae_meta["orb_threshold"]))
+    if "min_keypoints" in options:
+        min_kp, min_kp_source = int(options["min_keypoints"]), "option"
+    else:
+        # training split only; --quick calibrates on the first training variant of each class to stay fast
+        tcfg = replace(dcfg, train_variants=1) if quick and not trained_here else dcfg
+        train = build(tcfg, cache, progress=True, splits=("train",))["train"]
+        cal = np.random.default_rng(0).choice(len(train), min(len(train), 60), replace=False)
+        min_kp = calibrate_min_keypoints(list(train.views[cal]), list(train.outlier[cal]))
+        min_kp_source = f"train split, {len(cal)} objects"
     draws = int(options.get("draws", 2 if quick else 5))
     rng = np.random.default_rng(int(options.get("seed", 0)))
 
@@ -116,7 +132,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             util = np.asarray(iou(predict(sae, views), np.broadcast_to(gt, (len(views),) + gt.shape),
                                   sae_meta["theta"]))
             des = [orb_descriptors(v) for v in views]
-            sel = selective_sample(views, util, 10, threshold, descriptors=des)
+            sel = selective_sample(views, util, 10, threshold, descriptors=des, min_keypoints=min_kp)
             rnd_sets = [random_sample(len(views), 10, rng) for _ in range(draws)]
             batch = np.stack([views[sel.indices]] + [views[s] for s in rnd_sets])
             prob = predict(vae, batch)
@@ -125,7 +141,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             per_obj.append({"label": label, "sel": float(ious[0]), "rnd": float(np.mean(ious[1:])),
                             "filled": sel.filled, "out_sel": float(test.outlier[i][sel.indices].mean()),
                             "out_rnd": float(np.mean([test.outlier[i][s].mean() for s in rnd_sets])),
-                            "sae_iou": float(util.mean())})
+                            "sae_iou": float(util.mean()), "featureless": sel.featureless})
             if i in picture_idx:
                 th = vae_meta["theta"]
                 pictures[label] = {"label": label, "gt": _voxel_picture(gt), "sel": _voxel_picture(prob[0] > th),
@@ -153,6 +169,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "gain_sem": round(float(np.std(gain, ddof=1) / np.sqrt(len(gain))) if len(gain) > 1 else 0.0, 4),
         "random_draws": draws,
         "orb_threshold": threshold,
+        "min_keypoints": min_kp,
+        "min_keypoints_source": min_kp_source,
+        "featureless_refused": sum(o["featureless"] for o in per_obj),
         "theta": vae_meta["theta"],
         "sets_filled": sum(o["filled"] for o in per_obj),
         "outlier_share_selective": round(float(np.mean([o["out_sel"] for o in per_obj])), 4),

@@ -10,6 +10,11 @@ its ``k`` inputs.
 
 ORB needs a 31-px patch plus border, more than a 32×32 thumbnail has, so views are upsampled ×``UPSCALE``
 (bilinear) before detection.
+
+Admission also needs at least ``min_keypoints`` ORB keypoints in the candidate. "Few matches" is evidence that a
+view shows a different side only if the view has features that could have matched; a near-featureless view
+(an extra-zoomed close-up of a flat patch) matches nothing and would otherwise pass the test unconditionally.
+The floor is calibrated on training objects (``calibrate_min_keypoints``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 UPSCALE = 4
 RATIO = 0.75
 DEFAULT_THRESHOLD = 12
+DEFAULT_MIN_KEYPOINTS = 0  # no floor unless one is calibrated and passed in
 
 
 def orb_descriptors(view: np.ndarray, n_features: int = 200) -> np.ndarray | None:
@@ -43,11 +49,17 @@ def count_matches(des_a: np.ndarray | None, des_b: np.ndarray | None, ratio: flo
     return sum(1 for p in pairs if len(p) == 2 and p[0].distance < ratio * p[1].distance)
 
 
+def keypoint_count(des: np.ndarray | None) -> int:
+    """Number of ORB keypoints behind a descriptor set (0 for None)."""
+    return 0 if des is None else len(des)
+
+
 @dataclass
 class Selection:
     indices: list[int]  # chosen views, in admission order
     admitted: int  # how many passed the ORB test (the rest, if any, are utility-ordered fill)
     max_matches: list[int]  # per chosen view, its largest match count with the views admitted before it
+    featureless: int = 0  # candidates refused for having fewer than ``min_keypoints`` keypoints
 
     @property
     def filled(self) -> bool:
@@ -55,9 +67,11 @@ class Selection:
 
 
 def selective_sample(views: np.ndarray, utilities: np.ndarray, k: int = 10,
-                     threshold: int = DEFAULT_THRESHOLD, descriptors: list | None = None) -> Selection:
-    """Pick ``k`` of ``views`` (V, H, W): utility-ordered, each admitted view having < ``threshold`` ORB
-    matches with every previously admitted one; fill from utility order if fewer qualify."""
+                     threshold: int = DEFAULT_THRESHOLD, descriptors: list | None = None,
+                     min_keypoints: int = DEFAULT_MIN_KEYPOINTS) -> Selection:
+    """Pick ``k`` of ``views`` (V, H, W): utility-ordered, each admitted view having at least
+    ``min_keypoints`` ORB keypoints and < ``threshold`` ORB matches with every previously admitted one;
+    fill from utility order if fewer qualify."""
     n = len(views)
     if k > n:
         raise ValueError(f"cannot pick {k} views out of {n}")
@@ -65,9 +79,13 @@ def selective_sample(views: np.ndarray, utilities: np.ndarray, k: int = 10,
     order = [int(i) for i in np.argsort(-np.asarray(utilities, float), kind="stable")]
     chosen: list[int] = []
     worst: list[int] = []
+    featureless = 0
     for i in order:
         if len(chosen) == k:
             break
+        if keypoint_count(des[i]) < min_keypoints:
+            featureless += 1
+            continue
         m = max((count_matches(des[i], des[j]) for j in chosen), default=0)
         if m < threshold:
             chosen.append(i)
@@ -78,8 +96,8 @@ def selective_sample(views: np.ndarray, utilities: np.ndarray, k: int = 10,
             break
         if i not in chosen:
             chosen.append(i)
-            worst.append(max(count_matches(des[i], des[j]) for j in chosen[:admitted]))
-    return Selection(chosen, admitted, worst)
+            worst.append(max((count_matches(des[i], des[j]) for j in chosen[:admitted]), default=0))
+    return Selection(chosen, admitted, worst, featureless)
 
 
 def random_sample(n: int, k: int, rng: np.random.Generator) -> list[int]:
@@ -107,3 +125,15 @@ def calibrate_threshold(view_sets: list[np.ndarray], azimuths: list[np.ndarray],
     if not counts:
         return DEFAULT_THRESHOLD
     return max(1, int(np.ceil(np.median(counts))))
+
+
+def calibrate_min_keypoints(view_sets: list[np.ndarray], outliers: list[np.ndarray],
+                            quantile: float = 0.10) -> int:
+    """A keypoint floor from training objects only: the ``quantile`` of the ORB keypoint counts of their
+    ordinary (not extra-zoomed) views, so that 90% of ordinary views can be admitted; views with less texture
+    than that carry too few features for "few matches" to mean "a different side"."""
+    counts = [keypoint_count(orb_descriptors(v)) for views, out in zip(view_sets, outliers, strict=True)
+              for v, o in zip(views, out, strict=True) if not o]
+    if not counts:
+        return DEFAULT_MIN_KEYPOINTS
+    return int(np.floor(np.quantile(counts, quantile)))

@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 
 from planner.voxel.data import DataConfig, make_item
-from planner.voxel.selective import count_matches, orb_descriptors, random_sample, selective_sample
+from planner.voxel.selective import (
+    count_matches,
+    keypoint_count,
+    orb_descriptors,
+    random_sample,
+    selective_sample,
+)
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +86,44 @@ def test_bench_voxel_quick_contract(tmp_path):
     assert (tmp_path / "voxel_quick.png").stat().st_size > 10_000
     # trained weights reconstruct far better than the trivial empty prediction (IoU 0)
     assert r["iou_random"] > 0.1
+
+
+def _featureless() -> np.ndarray:
+    """A smooth grey ramp: like an extra-zoomed close-up of a flat, evenly lit patch."""
+    y, x = np.mgrid[0:32, 0:32]
+    return (90 + 2 * x + y).astype(np.uint8)
+
+
+def test_featureless_view_not_admitted_ahead_of_textured(views):
+    flat = _featureless()
+    assert keypoint_count(orb_descriptors(flat)) < 5 < 20 < keypoint_count(orb_descriptors(views[3]))
+    pool = np.stack([flat, views[3], views[7]])
+    util = np.array([0.9, 0.8, 0.1])  # the featureless view ranks first by utility
+    # the plain match-count test admits it first: it matches nothing, so it always passes
+    assert selective_sample(pool, util, k=1, threshold=13).indices == [0]
+    sel = selective_sample(pool, util, k=2, threshold=10 ** 6, min_keypoints=20)
+    assert sel.indices == [1, 2] and sel.admitted == 2 and sel.featureless == 1
+    # when only it is left it can still enter, but as fill, not as an admitted distinct view
+    sel = selective_sample(pool, util, k=3, threshold=10 ** 6, min_keypoints=20)
+    assert sel.indices == [1, 2, 0] and sel.admitted == 2 and sel.filled
+
+
+def test_all_featureless_is_filled_not_crashing():
+    pool = np.stack([_featureless()] * 3)
+    sel = selective_sample(pool, np.array([0.3, 0.2, 0.1]), k=2, min_keypoints=5)
+    assert sel.admitted == 0 and sel.indices == [0, 1] and sel.max_matches == [0, 0]
+
+
+def test_calibrate_min_keypoints_from_ordinary_views():
+    from planner.voxel.selective import calibrate_min_keypoints
+
+    cfg = DataConfig(views=12, outlier_share=0.25)
+    items = [make_item(c, v, cfg) for c, v in (("chair", 3), ("table", 4))]
+    sets, outs = [i["views"] for i in items], [i["outlier"] for i in items]
+    floor = calibrate_min_keypoints(sets, outs)
+    ordinary = [keypoint_count(orb_descriptors(v)) for s, o in zip(sets, outs, strict=True)
+                for v, x in zip(s, o, strict=True) if not x]
+    assert keypoint_count(orb_descriptors(_featureless())) < floor <= np.median(ordinary)
+    assert np.mean(np.array(ordinary) >= floor) >= 0.85  # ~90% of ordinary views clear the floor
+    # outliers play no part: flagging every view as an outlier leaves nothing to calibrate on
+    assert calibrate_min_keypoints(sets, [np.ones_like(o) for o in outs]) == 0
