@@ -97,7 +97,11 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         # the reference is in the scene's frame; the mission frame differs by the origin offset
         shift = np.asarray(params.get("reference_offset_enu") or [0.0, 0.0, 0.0], dtype=np.float64)
         ref.translate(shift)
-        rm = reconstruction_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox)
+        # measured against the reference's own extent: cropping it to the *estimated* box would score only
+        # the part of the target the estimate happened to cover
+        ab = ref.get_axis_aligned_bounding_box()
+        ref_box = np.array([ab.get_min_bound(), ab.get_max_bound()])
+        rm = reconstruction_metrics(mesh, ref, fusion.voxel_size, target_bbox=ref_box)
         metrics.update({k: v for k, v in rm.items() if isinstance(v, int | float) or v is None})
     return metrics
 

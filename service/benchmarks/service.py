@@ -10,6 +10,7 @@ not acknowledged or that are missing from the mission afterwards (must be 0).
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from pathlib import Path
@@ -127,6 +128,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     import shutil
 
     shutil.rmtree(data_dir, ignore_errors=True)
+    # --set perception=classical|network|auto, mc_samples=N, perception_threads=N configure the served process
+    for opt in ("perception", "perception_mc_samples", "perception_threads", "workers"):
+        if opt in options:
+            os.environ[f"UAVSCAN_{opt.upper()}"] = str(options[opt])
     svc = ServiceProcess(data_dir, out_dir / "service.log")
     try:
         health = svc.wait_ready()
@@ -150,5 +155,6 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "p95_saturated_ms": round(float(np.percentile(sat["lat"], 95)), 1) if sat["lat"] else None,
         "lost_frames": int(lost), "failed_posts": paced["failed"] + sat["failed"],
         "period_s": period, "frames_per_mission": n, "planner": paced["planner"],
-        "perception": health["perception"], "scene": scene,
+        "perception": health["perception"], "mc_samples": int(os.environ.get("UAVSCAN_PERCEPTION_MC_SAMPLES", 4)),
+        "scene": scene,
     }
