@@ -63,6 +63,17 @@ def _sheet(out: Path, c, mid: str, frames: list[dict]) -> None:
         depths.append(cv2.cvtColor(col, cv2.COLOR_BGR2RGB))
     if depths:
         write_png(out / "completed_depth.png", np.hstack(depths))
+    sig = []
+    for f in pick:
+        if "uncertainty" not in f.get("files", []):
+            continue
+        raw = c.get(f"/v1/missions/{mid}/frames/{f['seq']}/uncertainty.png").content
+        s_m = png16_to_depth(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED))
+        hi = max(float(np.percentile(s_m, 99)), 1e-3)
+        col = cv2.applyColorMap((np.clip(s_m / hi, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
+        sig.append(cv2.cvtColor(col, cv2.COLOR_BGR2RGB))
+    if sig:
+        write_png(out / "uncertainty.png", np.hstack(sig))
 
 
 def _fmt(v) -> str:
@@ -88,6 +99,7 @@ def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scen
     img = "".join(f'<h2>{title}</h2><img src="{name}" style="max-width:100%">'
                   for title, name in (("Trajectory", "trajectory.png"), ("Captured views", "contact_sheet.png"),
                                       ("Completed depth (samples)", "completed_depth.png"),
+                                      ("MC-dropout depth σ (same samples, 0 … p99)", "uncertainty.png"),
                                       ("Reconstructed mesh", "preview.png")) if (out / name).is_file())
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>uavscan demo {html.escape(mid)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}td,th{{padding:2px 10px;border-bottom:1px
