@@ -84,7 +84,7 @@ def write_png(path: Path, img: np.ndarray) -> None:
     ok, buf = cv2.imencode(".png", arr)
     if not ok:
         raise OSError(f"could not encode PNG for {path}")
-    _atomic_write(path, buf.tobytes())
+    atomic_write(path, buf.tobytes())
 
 
 def read_png(path: Path, rgb: bool = False) -> np.ndarray:
@@ -98,7 +98,9 @@ def read_png(path: Path, rgb: bool = False) -> np.ndarray:
     return img
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write-then-rename, so a kill never leaves a torn file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -128,7 +130,7 @@ class DatasetWriter:
             "intrinsics": self.intrinsics.to_dict(), "depth_scale": DEPTH_SCALE,
             "class_names": list(CLASS_NAMES), "scene": self.scene, "target": self.target,
         }
-        _atomic_write(self.root / "meta.json", json.dumps(meta, indent=2).encode())
+        atomic_write(self.root / "meta.json", json.dumps(meta, indent=2).encode())
 
     def add(self, frame: Frame) -> str:
         name = f"{self.count:06d}"

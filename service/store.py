@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -13,21 +11,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from perception.camera import Intrinsics
-from perception.frames import depth_to_png16, write_png
+from perception.frames import atomic_write, depth_to_png16, write_png
 from service.db import EventRecord, FrameRecord, Mission, ReconJob
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write-then-rename, so a kill never leaves a torn file (the dataset writer's rule, for raw bytes)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def default_intrinsics() -> dict:
