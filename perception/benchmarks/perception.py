@@ -87,6 +87,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     mc = int(options.get("mc", 4 if quick else 8))
     threads = int(options.get("threads", 2))
 
+    t0 = time.perf_counter()
+    stage_s: dict[str, float] = {}
     dirs = build_split(root, "test", variants, fpv)
     frames = [f for d in dirs for f in Dataset(d)]
     multi = Perceptor(options.get("multi"), threads=threads)
@@ -110,6 +112,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             gb, gl = frame_targets(f)
             det.add(pm.boxes, pm.labels, pm.scores, gb, gl)
             bar.advance(task)
+    stage_s["main"] = time.perf_counter() - t0
     map50, per_class = det.map(0.5)
     from perception.frames import CLASS_NAMES
 
@@ -128,6 +131,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
     del r34
+    stage_s["timing"] = time.perf_counter() - t0 - stage_s["main"]
 
     if robustness:
         sub = frames[:: max(1, len(frames) // robust_frames)][:robust_frames]
@@ -168,6 +172,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         (out_dir / "robustness.md").write_text(_robust_table(res))
         res["robustness_table"] = str(out_dir / "robustness.md")
 
+        stage_s["robustness"] = time.perf_counter() - t0 - stage_s["main"] - stage_s["timing"]
+    res["stage_s"] = stage_s
     mcp = Perceptor.from_model(multi.model, threads=threads, mc_samples=mc)
     f0 = frames[0]
     panel = render_panel(f0, mcp.predict(f0.rgb, f0.sparse_depth, f0.intrinsics), out_dir / "panel.png",
