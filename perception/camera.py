@@ -147,17 +147,48 @@ def gimbal_camera_pose(position: np.ndarray, yaw: float, pitch: float) -> np.nda
     return look_at_pose(np.asarray(position, dtype=np.float64), np.asarray(position, dtype=np.float64) + fwd)
 
 
-def shell_radius_range(
-    bbox: np.ndarray, intr: Intrinsics | None = None, fill_max: float = 0.9, fill_min: float = 0.4
-) -> tuple[float, float]:
-    """Allowed viewpoint radii about a target bbox (2×3): near enough that the target fills at least
-    ``fill_min`` of the narrower FOV, far enough that it fits within ``fill_max`` of it."""
+def radius_for_fill(bbox: np.ndarray, fill: float, intr: Intrinsics | None = None,
+                    center: np.ndarray | None = None) -> float:
+    """Viewpoint radius at which the target bbox (2×3), seen from 48 directions over the hemisphere, fills on
+    average ``fill`` of the frame (the larger of its projected width and height fractions)."""
     intr = intr or Intrinsics.from_hfov()
-    b = np.asarray(bbox, dtype=np.float64)
-    radius = 0.5 * float(np.linalg.norm(b[1] - b[0]))  # bounding-sphere radius: fits from any direction
-    if radius <= 0:
+    lo, hi = np.asarray(bbox, dtype=np.float64)
+    rad = float(np.linalg.norm(hi - lo) / 2)
+    if rad <= 0:
         raise ValueError("target bbox is empty")
-    half_fov = 0.5 * min(intr.hfov, intr.vfov)
-    r_near = radius / math.sin(half_fov * fill_max)
-    r_far = radius / math.sin(half_fov * fill_min)
-    return r_near, r_far
+    if not 0.0 < fill < 1.5:
+        raise ValueError(f"fill must be in (0, 1.5), got {fill}")
+    c = (lo + hi) / 2 if center is None else np.asarray(center, dtype=np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    az, el = np.meshgrid(np.linspace(0, 2 * np.pi, 12, endpoint=False), np.radians([5, 30, 55, 80]))
+    # camera-frame corners at r = 0; moving the camera back by r along its axis adds r to every z
+    q = []
+    for a_, e_ in zip(az.ravel(), el.ravel(), strict=True):
+        d = np.array([math.cos(e_) * math.cos(a_), math.cos(e_) * math.sin(a_), math.sin(e_)])
+        T = np.linalg.inv(look_at_pose(c + d, c))
+        q.append((corners @ T[:3, :3].T + T[:3, 3]) - [0.0, 0.0, 1.0])
+    q = np.asarray(q)
+
+    def mean_fill(r: float) -> float:
+        z = np.maximum(q[..., 2] + r, 1e-3)
+        u, v = intr.fx * q[..., 0] / z, intr.fy * q[..., 1] / z
+        f = np.maximum((u.max(1) - u.min(1)) / intr.width, (v.max(1) - v.min(1)) / intr.height)
+        return float(f.mean())
+
+    a, b = rad * 1.05, rad * 60.0
+    for _ in range(40):  # bisection in log r: the mean fill falls monotonically with r
+        m = math.sqrt(a * b)
+        if mean_fill(m) > fill:
+            a = m
+        else:
+            b = m
+    return math.sqrt(a * b)
+
+
+def shell_radius_range(
+    bbox: np.ndarray, intr: Intrinsics | None = None, fill_max: float = 0.9, fill_min: float = 0.4,
+    center: np.ndarray | None = None,
+) -> tuple[float, float]:
+    """Allowed viewpoint radii about a target bbox (2×3): the target fills ``fill_max`` of the frame at the
+    near end and ``fill_min`` at the far end. The one shell definition shared by scenes, planners and service."""
+    return radius_for_fill(bbox, fill_max, intr, center), radius_for_fill(bbox, fill_min, intr, center)

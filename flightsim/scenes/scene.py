@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,32 +128,6 @@ class Scene:
 
 
 def _radius_for_fill(bbox: np.ndarray, center: np.ndarray, fill: float, intr: Intrinsics) -> float:
-    """Bisection on r: mean over 48 hemisphere directions of max(w/W, h/H) of the projected bbox corners."""
-    from perception.camera import look_at_pose
+    from perception.camera import radius_for_fill
 
-    lo, hi = bbox
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    az, el = np.meshgrid(np.linspace(0, 2 * np.pi, 12, endpoint=False), np.radians([5, 30, 55, 80]))
-    # camera-frame corners at r = 0; moving the camera back by r along its axis adds r to every z
-    q = []
-    for a_, e_ in zip(az.ravel(), el.ravel(), strict=True):
-        d = np.array([math.cos(e_) * math.cos(a_), math.cos(e_) * math.sin(a_), math.sin(e_)])
-        T = np.linalg.inv(look_at_pose(center + d, center))
-        q.append((corners @ T[:3, :3].T + T[:3, 3]) - [0.0, 0.0, 1.0])
-    q = np.asarray(q)
-    rad = float(np.linalg.norm(hi - lo) / 2)
-
-    def mean_fill(r: float) -> float:
-        z = np.maximum(q[..., 2] + r, 1e-3)
-        u, v = intr.fx * q[..., 0] / z, intr.fy * q[..., 1] / z
-        f = np.maximum((u.max(1) - u.min(1)) / intr.width, (v.max(1) - v.min(1)) / intr.height)
-        return float(f.mean())
-
-    a, b = rad * 1.05, rad * 60.0
-    for _ in range(40):
-        m = math.sqrt(a * b)
-        if mean_fill(m) > fill:
-            a = m
-        else:
-            b = m
-    return math.sqrt(a * b)
+    return radius_for_fill(bbox, fill, intr, center)
