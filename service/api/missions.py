@@ -8,7 +8,7 @@ import time
 import uuid
 
 import numpy as np
-from fastapi import APIRouter, Depends, File, Form, HTTPException, Response, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
 from pydantic import ValidationError
 from sqlalchemy import select
 
@@ -18,7 +18,7 @@ from service.api.errors import unprocessable
 from service.db import Mission
 from service.geo import enu_to_geodetic
 from service.models import MissionCreate, MissionList, MissionOptions, MissionOut
-from service.runner import FrameRejected, MissionConflict
+from service.runner import FrameRejected
 from service.store import add_event, default_intrinsics, mission_out
 from service.target import detection_target, explicit_target, pick_box
 
@@ -162,20 +162,14 @@ async def delete_mission(m: Mission = Depends(owned_mission), c: AppContext = De
 @router.post("/missions/{mission_id}/start", response_model=MissionOut, responses={**NOT_FOUND, **CONFLICT},
              summary="Start (or resume) a mission: connects the vehicle when it has one, proposes the first view")
 async def start_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
-    try:
-        await c.manager.start(m.id)
-    except MissionConflict as e:
-        raise HTTPException(409, str(e)) from e
+    await c.manager.start(m.id)  # MissionConflict → 409 by the app's exception handler
     return _fresh(c, m.id)
 
 
 @router.post("/missions/{mission_id}/abort", response_model=MissionOut, responses={**NOT_FOUND, **CONFLICT},
              summary="Abort: the vehicle returns to launch")
 async def abort_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
-    try:
-        await c.manager.abort(m.id)
-    except MissionConflict as e:
-        raise HTTPException(409, str(e)) from e
+    await c.manager.abort(m.id)  # MissionConflict → 409 by the app's exception handler
     return _fresh(c, m.id)
 
 
