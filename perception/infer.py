@@ -139,9 +139,11 @@ class Perceptor:
         pf_t = torch.from_numpy(np.stack(prefill))[:, None].to(dev) if prefill[0] is not None else None
         hw = sparses[0].shape
         with self._lock, torch.inference_mode():
-            out = self.model(rgb_t, sp_t, pf_t)
+            mc = self.mc_samples > 1
+            # under MC dropout the depth is the samples' mean: the deterministic decoder pass is not needed
+            out = self.model(rgb_t, sp_t, pf_t, with_depth=not mc)
             depth, var = out["depth"], None
-            if self.mc_samples > 1:
+            if mc:
                 depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
         depth = depth.clamp_min(0.0)[:, 0].cpu().numpy()
         var = var[:, 0].cpu().numpy() if var is not None else None

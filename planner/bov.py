@@ -240,6 +240,7 @@ class BagOfViews:
 
     def _recluster(self, r: _Range) -> None:
         from sklearn.cluster import KMeans
+        from threadpoolctl import threadpool_limits
 
         if len(r.held) <= self.words:
             r.codebook = r.held.copy()
@@ -252,7 +253,10 @@ class BagOfViews:
             init = np.concatenate([init, fill], axis=0) if len(init) else fill
         km = KMeans(n_clusters=k, init=init.astype(np.float32), n_init=1, max_iter=_KMEANS_MAX_ITER,
                     random_state=int(self._rng.integers(2**31 - 1)))
-        km.fit(r.held)
+        # one thread: sklearn's own OpenMP team kept spinning after each fit and took the cores from the
+        # service's perception network (a frame 117 → 177 ms); a 50-word fit gains little from a second core
+        with threadpool_limits(limits=1, user_api="openmp"):
+            km.fit(r.held)
         r.codebook = _normalise(km.cluster_centers_)
 
     # ---- summaries ------------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 from service.api.deps import AppContext
 from service.config import Settings
 from service.db import Database
-from service.engines import PerceptionEngine
+from service.engines import PerceptionEngine, limit_blas_threads
 from service.metrics import Metrics
 from service.runner import FrameRejected, MissionConflict, MissionManager
 
@@ -85,6 +85,7 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
     async def lifespan(app: FastAPI):
         # per-run state lives in the yielded dict, not app.state (schemathesis runs its own lifespan)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        limit_blas_threads()
         db = Database(settings.resolved_database_url())
         metrics = Metrics()
         perception = PerceptionEngine(settings.perception, settings.perception_threads,
@@ -104,6 +105,7 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         finally:
             await manager.shutdown()
             recon.shutdown()
+            perception.close()
             db.dispose()
 
     app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)

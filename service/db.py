@@ -62,8 +62,9 @@ class Mission(Base):
     pending_views: Mapped[list[Any]] = mapped_column(JSON, default=list)  # initial views not yet flown
     end_reason: Mapped[str | None] = mapped_column(String(200), nullable=True)
     link: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)  # vehicle link status/telemetry
-    planner_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
-    bov_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    # deferred: a BoV state is megabytes, and a status read or a frame's commit must not load it
+    planner_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
+    bov_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
 
 
 class FrameRecord(Base):

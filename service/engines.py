@@ -3,11 +3,15 @@ packages; imports are lazy so `uavscan --help` and the API stay light until a mi
 
 from __future__ import annotations
 
+import collections
 import importlib.util
 import json
 import logging
 import math
 import os
+import queue
+import threading
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,50 +116,121 @@ class Perceived:
     method: str
 
 
+def limit_blas_threads() -> None:
+    """numpy's BLAS on one thread for the whole process: its idle pool threads spin, and on 2 cores they took
+    the perception network's cores (a frame 104 → 190–280 ms); the service's matrix work is small."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 class PerceptionEngine:
     """Network perception when perception.infer and its weights exist (mode auto or network), else classical
-    completion (IP-Basic) with no detections. Shared by all missions: the Perceptor serialises the network
-    under its own lock, so input checks and the prefill of concurrent frames still overlap; the classical
-    path runs fully concurrently. ``mc_samples`` > 1 adds the MC-dropout depth variance."""
+    completion (IP-Basic) with no detections. Shared by all missions. Every network call runs on one
+    dedicated thread: each thread that enters torch gets its own OpenMP team, and on 2 cores two teams
+    spinning against each other made a frame 40–70 % slower (104 ms on one thread, 160–230 ms from the
+    mission pool). Frames that queue up while the network is busy go through it as one batch (up to
+    ``max_batch``), which costs less per frame than one at a time. The classical path runs concurrently in the
+    callers' threads. ``mc_samples`` > 1 adds the MC-dropout depth variance."""
 
     def __init__(self, mode: str = "auto", threads: int = 2, mc_samples: int = 4, weights=None,
-                 config: str = "default"):
+                 config: str = "default", max_batch: int = 4):
         self.mode = mode
         # torch's thread count is process-wide and the pipeline's other workers need cores too
         self.threads = max(1, min(threads, os.cpu_count() or 1))
         self.mc_samples = mc_samples
+        self.max_batch = max(1, int(max_batch))
         self.weights, self.config = weights, config
         self._net = None
+        self._queue: queue.Queue = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self.batches: collections.Counter = collections.Counter()  # batch size → count, for logs and tests
         self.method = "classical"
-        if mode in ("auto", "network"):
-            self._load()
-            if mode == "network" and self._net is None:
-                raise RuntimeError("perception=network but perception.infer.Perceptor is unavailable")
+        if mode in ("auto", "network") and importlib.util.find_spec("perception.infer") is not None:
+            # the network is built on the thread that runs it: built on another, every frame was 30 % slower
+            loaded: Future = Future()
+            self._worker = threading.Thread(target=self._serve, args=(loaded,), name="perception", daemon=True)
+            self._worker.start()
+            self._net = loaded.result()
+            if self._net is None:
+                self._worker = None
+            else:
+                self.method = "network"
+        if mode == "network" and self._net is None:
+            raise RuntimeError("perception=network but perception.infer.Perceptor is unavailable")
 
-    def _load(self) -> None:
-        if importlib.util.find_spec("perception.infer") is None:
-            return
+    def _load(self):
         try:
             from perception.infer import Perceptor
 
-            self._net = Perceptor(self.weights, config=self.config, threads=self.threads,
-                                  mc_samples=self.mc_samples)
-            self.method = "network"
+            return Perceptor(self.weights, config=self.config, threads=self.threads, mc_samples=self.mc_samples)
         except Exception as e:  # missing weights or torch trouble: classical completion still serves
             log.warning("network perception unavailable (%s); using classical completion", e)
-            self._net = None
+            return None
 
     def perceive(self, rgb: np.ndarray, sparse: np.ndarray | None, intr: Intrinsics) -> Perceived:
+        """Blocks the calling thread until its frame has been through the network (or classical completion);
+        a ValueError names what is wrong with this frame's input."""
         if sparse is None:
             sparse = np.zeros((intr.height, intr.width), np.float32)
-        if self._net is not None:
-            p = self._net.predict(rgb, sparse, intr)
-            from perception.frames import CLASS_NAMES
+        if self._net is None:
+            return Perceived(_classical(rgb, sparse, intr), None, [], [], [], "classical")
+        if self._worker is None:
+            raise RuntimeError("the perception engine is closed")
+        fut: Future = Future()
+        self._queue.put((rgb, sparse, intr, fut))
+        p = fut.result()
+        from perception.frames import CLASS_NAMES
 
-            labels = [CLASS_NAMES[int(x)] if 0 <= int(x) < len(CLASS_NAMES) else str(int(x)) for x in p.labels]
-            return Perceived(np.asarray(p.depth, np.float32), p.variance, [list(map(float, b)) for b in p.boxes],
-                             labels, [float(s) for s in p.scores], "network")
-        return Perceived(_classical(rgb, sparse, intr), None, [], [], [], "classical")
+        labels = [CLASS_NAMES[int(x)] if 0 <= int(x) < len(CLASS_NAMES) else str(int(x)) for x in p.labels]
+        return Perceived(np.asarray(p.depth, np.float32), p.variance, [list(map(float, b)) for b in p.boxes],
+                         labels, [float(s) for s in p.scores], "network")
+
+    def close(self) -> None:
+        """Stops the network thread once the frames already queued are done (the service's shutdown)."""
+        if self._worker is not None:
+            if self.batches:
+                log.info("perception batches (size: count): %s", dict(sorted(self.batches.items())))
+            self._queue.put(None)
+            self._worker.join(timeout=30)
+            self._worker = None
+
+    def _serve(self, loaded: Future) -> None:
+        net = self._load()
+        loaded.set_result(net)
+        if net is None:
+            return
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            batch, later = [item], []
+            while len(batch) < self.max_batch:  # only what is already waiting: a batch never waits for frames
+                try:
+                    nxt = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    later.append(nxt)
+                    break
+                (batch if nxt[1].shape == item[1].shape else later).append(nxt)
+            self._run_batch(batch)
+            for it in later:  # another image size (or the stop mark): next round, in arrival order
+                self._queue.put(it)
+
+    def _run_batch(self, batch: list) -> None:
+        self.batches[len(batch)] += 1
+        try:
+            preds = self._net.predict_batch([(r, s, k) for r, s, k, _ in batch])
+        except BaseException as e:
+            if len(batch) == 1:
+                batch[0][3].set_exception(e)
+                return
+            for it in batch:  # one frame's bad input must not fail the others: run them one by one
+                self._run_batch([it])
+            return
+        for it, p in zip(batch, preds, strict=True):
+            it[3].set_result(p)
 
 
 _HAVE = {m: importlib.util.find_spec(m) is not None for m in ("perception.baselines", "perception.infer")}

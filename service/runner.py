@@ -281,13 +281,14 @@ class MissionManager:
         self.wake(rt.id)
         rt.view_changed.set()
 
-    def _store_proposal(self, s, m: Mission, brain: Brain, view, rejected, end) -> None:
+    def _store_proposal(self, s, m: Mission, brain: Brain, view, rejected, end, bov_changed: bool = True) -> None:
         for r in rejected:
             add_event(s, m.id, "view_rejected", r)
         m.next_view = view
         m.pending_views = brain.pending
         m.planner_state = brain.planner.state_bytes()
-        m.bov_state = brain.bov.to_bytes()
+        if bov_changed:  # a rejected view leaves the BoV as it was; its megabytes are not rewritten per frame
+            m.bov_state = brain.bov.to_bytes()
         m.updated_at = time.time()
         if view is not None:
             m.views_proposed += 1
@@ -385,7 +386,7 @@ class MissionManager:
                                          "files": image_kinds(files), "perception": perceived.method})
             add_event(s, m.id, "progress", {"frames": m.frames, "max_views": m.spec["budget"]["max_views"],
                                             "accepted": m.accepted, "path_m": m.path_m})
-            self._store_proposal(s, m, brain, view, rejected, end)
+            self._store_proposal(s, m, brain, view, rejected, end, bov_changed=bool(upd.accepted))
         return result, ms, bool(upd.accepted)
 
     def _reload(self, rt: Runtime) -> None:

@@ -36,7 +36,8 @@ def weights_path(weights: str | Path) -> Path:
 
 @lru_cache(maxsize=4)
 def load_policy(path: str) -> tuple[Any, dict]:
-    """The SB3 policy (actor weights loaded, eval mode, 1 CPU thread) and its training metadata; cached."""
+    """The SB3 policy (actor weights loaded, eval mode) and its training metadata; cached. It leaves torch's
+    process-wide thread count alone: the service's perception network shares that setting."""
     import torch
     from gymnasium import spaces
 
@@ -84,7 +85,6 @@ class SACPlanner(Planner):
             return None  # one full pass around the target (every azimuth sector seen): the thesis's termination
         if not self.builder.frames:
             raise RuntimeError("the SAC planner needs the initial views observed before it can propose")
-        torch.set_num_threads(1)
         if not self.deterministic:
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(self.builder.observation(), deterministic=self.deterministic)

@@ -34,9 +34,12 @@ def free_port() -> int:
 
 
 def dashboard_mounted() -> bool:
+    from fastapi.testclient import TestClient
+
     from service.app import create_app
 
-    return any(getattr(r, "path", "") == "/dashboard" for r in create_app().routes)
+    # asked over HTTP (no lifespan, so no model loads): newer FastAPI lists included routers, not their paths
+    return TestClient(create_app()).get("/dashboard").status_code == 200
 
 
 def create_keys(data_dir: Path, names: list[str]) -> list[str]:
