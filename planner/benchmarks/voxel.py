@@ -8,7 +8,8 @@ same pool (averaged over several draws). Full: all test variants; ``--quick``: t
 class (same weights; if no weights exist, two tiny quickly-trained models on tiny data).
 
 Options (``--set``): ``weights=DIR`` (default planner/voxel/weights), ``draws=N`` random sets per object,
-``threshold=N`` ORB match threshold (default: calibrated on training objects at training time),
+``threshold=N`` ORB match threshold (default: calibrated here on training objects, never on the test split;
+the value stored with the weights at training time is reported beside it),
 ``min_keypoints=N`` keypoint floor for admission (default: calibrated here on training objects, never on the
 test split; ``0`` restores the plain match-count test).
 """
@@ -83,7 +84,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     from planner.voxel.models import iou
     from planner.voxel.selective import (
         calibrate_min_keypoints,
+        calibrate_threshold,
         orb_descriptors,
+        pair_match_counts,
         random_sample,
         selective_sample,
     )
@@ -108,14 +111,29 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         dcfg = replace(dcfg, test_variants=1)  # the first unseen variant of each class
     cache = Path(options["cache"]) if "cache" in options else (out_dir / "cache" if trained_here else None)
     test = build(dcfg, cache, progress=True, splits=("test",))["test"]
-    threshold = int(options.get("threshold", vae_meta["orb_threshold"]))
-    if "min_keypoints" in options:
-        min_kp, min_kp_source = int(options["min_keypoints"]), "option"
-    else:
-        # training split only; --quick calibrates on the first training variant of each class to stay fast
+    # both calibrations on the training split only; --quick uses the first training variant of each class
+    need_train = "min_keypoints" not in options or "threshold" not in options
+    if need_train:
         tcfg = replace(dcfg, train_variants=1) if quick and not trained_here else dcfg
         train = build(tcfg, cache, progress=True, splits=("train",))["train"]
         cal = np.random.default_rng(0).choice(len(train), min(len(train), 60), replace=False)
+    orb_auc = None
+    if "threshold" in options:
+        threshold, threshold_source = int(options["threshold"]), "option"
+    else:
+        threshold = calibrate_threshold(list(train.views[cal]), list(train.viewpoints[cal][:, :, 1]),
+                                        list(train.outlier[cal]))
+        threshold_source = f"train split, {len(cal)} objects (5 % false rejection of views > 90° apart)"
+        same, other = pair_match_counts(list(train.views[cal]), list(train.viewpoints[cal][:, :, 1]),
+                                        list(train.outlier[cal]))
+        if same and other:
+            from sklearn.metrics import roc_auc_score
+
+            # how well the match count tells a view < 30° from an admitted one from a view > 90° away
+            orb_auc = round(float(roc_auc_score([1] * len(same) + [0] * len(other), same + other)), 3)
+    if "min_keypoints" in options:
+        min_kp, min_kp_source = int(options["min_keypoints"]), "option"
+    else:
         min_kp = calibrate_min_keypoints(list(train.views[cal]), list(train.outlier[cal]))
         min_kp_source = f"train split, {len(cal)} objects"
     draws = int(options.get("draws", 2 if quick else 5))
@@ -134,19 +152,22 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             des = [orb_descriptors(v) for v in views]
             sel = selective_sample(views, util, 10, threshold, descriptors=des, min_keypoints=min_kp)
             rnd_sets = [random_sample(len(views), 10, rng) for _ in range(draws)]
-            batch = np.stack([views[sel.indices]] + [views[s] for s in rnd_sets])
+            # ablation: the 10 best views by utility with no ORB test, to show what the test itself adds
+            top = [int(j) for j in np.argsort(-util, kind="stable")[:10]]
+            batch = np.stack([views[sel.indices], views[top]] + [views[s] for s in rnd_sets])
             prob = predict(vae, batch)
             ious = np.asarray(iou(prob, np.broadcast_to(gt, (len(batch),) + gt.shape), vae_meta["theta"]))
             label = str(test.labels[i])
-            per_obj.append({"label": label, "sel": float(ious[0]), "rnd": float(np.mean(ious[1:])),
+            per_obj.append({"label": label, "sel": float(ious[0]), "top": float(ious[1]),
+                            "rnd": float(np.mean(ious[2:])),
                             "filled": sel.filled, "out_sel": float(test.outlier[i][sel.indices].mean()),
                             "out_rnd": float(np.mean([test.outlier[i][s].mean() for s in rnd_sets])),
                             "sae_iou": float(util.mean()), "featureless": sel.featureless})
             if i in picture_idx:
                 th = vae_meta["theta"]
                 pictures[label] = {"label": label, "gt": _voxel_picture(gt), "sel": _voxel_picture(prob[0] > th),
-                                   "rnd": _voxel_picture(prob[1] > th), "iou_sel": float(ious[0]),
-                                   "iou_rnd": float(ious[1]), "sel_views": _strip(views[sel.indices]),
+                                   "rnd": _voxel_picture(prob[2] > th), "iou_sel": float(ious[0]),
+                                   "iou_rnd": float(ious[2]), "sel_views": _strip(views[sel.indices]),
                                    "rnd_views": _strip(views[rnd_sets[0]])}
             bar.advance(task)
 
@@ -160,6 +181,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     return {
         "iou_selective": round(float(np.mean([o["sel"] for o in per_obj])), 4),
         "iou_random": round(float(np.mean([o["rnd"] for o in per_obj])), 4),
+        "iou_utility_top10": round(float(np.mean([o["top"] for o in per_obj])), 4),
         "classes": classes,
         "classes_selective_better": sum(v["iou_selective"] > v["iou_random"] for v in classes.values()),
         "objects": len(per_obj),
@@ -167,8 +189,15 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         # paired per-object difference selective − random and its standard error: is the gap beyond noise?
         "gain_mean": round(float(np.mean(gain)), 4),
         "gain_sem": round(float(np.std(gain, ddof=1) / np.sqrt(len(gain))) if len(gain) > 1 else 0.0, 4),
+        # selective − utility top-10 (same utility, no ORB test): what the ORB test itself adds
+        "gain_vs_top10_mean": round(float(np.mean([o["sel"] - o["top"] for o in per_obj])), 4),
+        "gain_vs_top10_sem": round(float(np.std([o["sel"] - o["top"] for o in per_obj], ddof=1)
+                                         / np.sqrt(len(per_obj))) if len(per_obj) > 1 else 0.0, 4),
         "random_draws": draws,
         "orb_threshold": threshold,
+        "orb_threshold_source": threshold_source,
+        "orb_threshold_at_training": vae_meta["orb_threshold"],
+        "orb_same_vs_other_side_auc": orb_auc,
         "min_keypoints": min_kp,
         "min_keypoints_source": min_kp_source,
         "featureless_refused": sum(o["featureless"] for o in per_obj),

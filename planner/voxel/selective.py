@@ -104,27 +104,52 @@ def random_sample(n: int, k: int, rng: np.random.Generator) -> list[int]:
     return [int(i) for i in rng.choice(n, k, replace=False)]
 
 
-def calibrate_threshold(view_sets: list[np.ndarray], azimuths: list[np.ndarray], outliers: list[np.ndarray],
-                        same_side: float = np.radians(30.0), pairs_per_set: int = 40, seed: int = 0) -> int:
-    """A threshold from training objects only: the median ORB match count between two ordinary views of the
-    same object less than ``same_side`` apart in azimuth. A candidate matching an admitted view that much
-    shows the same side of the target (§2.3.2: "images … referring to different sides of the target").
-
-    (A first version took the median over all view pairs; at 8 matches it rejected most ordinary views, so
-    52 of 60 test sets could not admit 10 and ORB-poor extra-zoomed outliers were admitted in their place.)
-    """
+def pair_match_counts(view_sets: list[np.ndarray], azimuths: list[np.ndarray], outliers: list[np.ndarray],
+                      same_side: float = np.radians(30.0), distinct: float = np.radians(90.0),
+                      pairs_per_set: int = 40, seed: int = 0) -> tuple[list[int], list[int]]:
+    """ORB match counts of random pairs of ordinary views of one object: (pairs < ``same_side`` apart in
+    azimuth, pairs > ``distinct`` apart). How far apart the two lists lie is how much the test can tell."""
     rng = np.random.default_rng(seed)
-    counts = []
+    same, other = [], []
     for views, az, out in zip(view_sets, azimuths, outliers, strict=True):
         des = [orb_descriptors(v) for v in views]
         for _ in range(pairs_per_set):
             a, b = rng.choice(len(views), 2, replace=False)
+            if out[a] or out[b]:
+                continue
             d = abs((az[a] - az[b] + np.pi) % (2 * np.pi) - np.pi)
-            if not (out[a] or out[b]) and d < same_side:
-                counts.append(count_matches(des[a], des[b]))
+            if d < same_side:
+                same.append(count_matches(des[a], des[b]))
+            elif d > distinct:
+                other.append(count_matches(des[a], des[b]))
+    return same, other
+
+
+def calibrate_threshold(view_sets: list[np.ndarray], azimuths: list[np.ndarray], outliers: list[np.ndarray],
+                        distinct: float = np.radians(90.0), false_reject: float = 0.05, pairs_per_set: int = 40,
+                        seed: int = 0) -> int:
+    """A threshold from training objects only: the smallest match count that at most ``false_reject`` of the
+    pairs of ordinary views showing *different sides* of one object (more than ``distinct`` apart in azimuth)
+    reach. A candidate admitted while its matches stay below it is then refused for resembling an admitted
+    view in at most 5 % of the cases where it really shows another side (§2.3.2: "images … referring to
+    different sides of the target").
+
+    Why this operating point: on 32×32 thumbnails the ORB match count separates views < 30° apart from views
+    > 90° apart only weakly (ROC AUC ≈ 0.65 on training pairs; medians 13 vs 10 matches), so a threshold near
+    the same-side median — the first rule, 13 — refused about a third of all distinct views and replaced
+    high-utility views with low-utility ones. A weak test has to be run at a low false-rejection rate.
+    (An even earlier rule, the median over all view pairs, gave 8.)
+    """
+    _, counts = pair_match_counts(view_sets, azimuths, outliers, distinct=distinct, pairs_per_set=pairs_per_set,
+                                  seed=seed)
     if not counts:
         return DEFAULT_THRESHOLD
-    return max(1, int(np.ceil(np.median(counts))))
+    c = np.sort(np.asarray(counts))
+    # smallest t with share(counts >= t) <= false_reject
+    for t in range(int(c[0]), int(c[-1]) + 2):
+        if np.mean(c >= t) <= false_reject:
+            return max(1, t)
+    return int(c[-1]) + 1
 
 
 def calibrate_min_keypoints(view_sets: list[np.ndarray], outliers: list[np.ndarray],

@@ -127,3 +127,30 @@ def test_calibrate_min_keypoints_from_ordinary_views():
     assert np.mean(np.array(ordinary) >= floor) >= 0.85  # ~90% of ordinary views clear the floor
     # outliers play no part: flagging every view as an outlier leaves nothing to calibrate on
     assert calibrate_min_keypoints(sets, [np.ones_like(o) for o in outs]) == 0
+
+
+def test_threshold_calibration_bounds_false_rejection():
+    from planner.voxel.selective import calibrate_threshold
+
+    cfg = DataConfig(views=24, outlier_share=0.0)
+    items = [make_item(c, s, cfg) for c, s in (("chair", 1), ("table", 2), ("tent", 3))]
+    views = [i["views"] for i in items]
+    az = [i["viewpoints"][:, 1] for i in items]
+    out = [i["outlier"] for i in items]
+    t = calibrate_threshold(views, az, out, false_reject=0.05, pairs_per_set=200)
+    # recount the pairs it saw: at most 5 % of the different-side pairs reach the threshold, and one less
+    # would exceed 5 % (the smallest such count)
+    rng = np.random.default_rng(0)
+    counts = []
+    for v, a, o in zip(views, az, out, strict=True):
+        des = [orb_descriptors(x) for x in v]
+        for _ in range(200):
+            i, j = rng.choice(len(v), 2, replace=False)
+            d = abs((a[i] - a[j] + np.pi) % (2 * np.pi) - np.pi)
+            if not (o[i] or o[j]) and d > np.radians(90):
+                counts.append(count_matches(des[i], des[j]))
+    c = np.asarray(counts)
+    assert len(c) > 50
+    assert np.mean(c >= t) <= 0.05
+    assert t <= 1 or np.mean(c >= t - 1) > 0.05
+    assert calibrate_threshold(views, az, out, false_reject=0.5, pairs_per_set=200) < t
