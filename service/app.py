@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import fcntl
 import logging
+import os
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
@@ -78,6 +81,33 @@ async def _too_large(send, limit: int) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+class DataDirInUse(RuntimeError):
+    pass
+
+
+def lock_data_dir(data_dir: Path) -> int:
+    """An exclusive flock on data_dir/.serve.lock, held through the returned fd: a second service on the same
+    directory would resume the same missions. The kernel drops it when the process dies, even by SIGKILL, so
+    a stale lock file never blocks a restart."""
+    path = Path(data_dir) / ".serve.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise DataDirInUse(f"data directory {Path(data_dir).resolve()} is in use by another uavscan service "
+                           f"(pid {holder}): two services on one data directory would both resume its missions. "
+                           "Stop the other one, or give this one its own --data-dir / UAVSCAN_DATA_DIR.") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    return fd
+
+
+def unlock_data_dir(fd: int) -> None:
+    os.close(fd)  # closing the only descriptor of the open file releases the flock
+
+
 def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
     settings = settings or Settings()
 
@@ -85,6 +115,15 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
     async def lifespan(app: FastAPI):
         # per-run state lives in the yielded dict, not app.state (schemathesis runs its own lifespan)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        lock_fd = lock_data_dir(settings.data_dir)
+        try:
+            async with _running(app) as state:
+                yield state
+        finally:
+            unlock_data_dir(lock_fd)
+
+    @asynccontextmanager
+    async def _running(app: FastAPI):
         limit_blas_threads()
         db = Database(settings.resolved_database_url())
         metrics = Metrics()
@@ -95,9 +134,9 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         if factory is None:
             from service.vehicle import run_link as factory
         manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics)
-        from service.recon import ReconService
+        from service.recon import ReconService, ReferenceMeshes
 
-        recon = ReconService(db, settings.data_dir, manager)
+        recon = ReconService(db, settings.data_dir, manager, ReferenceMeshes(settings.reference_dir))
         await manager.resume_all()
         await recon.resume()
         try:
@@ -110,9 +149,9 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
 
     app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)
     from service import dashboard
-    from service.api import frames, missions, recon, system
+    from service.api import frames, missions, recon, references, system
 
-    for r in (system.router, missions.router, frames.router, recon.router, dashboard.router):
+    for r in (system.router, missions.router, frames.router, recon.router, references.router, dashboard.router):
         app.include_router(r)
 
     @app.exception_handler(MissionConflict)

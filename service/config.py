@@ -5,7 +5,7 @@ from __future__ import annotations
 import ipaddress
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -16,7 +16,10 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     data_dir: Path = Field(Path("data/service"), description="Frames, mission state and meshes live here.")
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite (WAL) in data_dir.")
-    max_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024, description="Larger frame uploads get 413.")
+    max_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024, description="Larger uploads (frames, reference "
+                                  "meshes) get 413.")
+    reference_dir: Path | None = Field(None, description="Reference meshes by name: the operator's files in it, "
+                                       "API uploads under uploads/<key>/ (default: data_dir/references).")
     perception_threads: int = Field(2, ge=1, description="Torch threads of the perception network (capped at "
                                     "the CPU count; torch's setting is process-wide).")
     perception_mc_samples: int = Field(4, ge=0, le=32, description="MC-dropout decoder passes per frame for the "
@@ -30,6 +33,12 @@ class Settings(BaseSettings):
     perception_config: str = Field("default", max_length=64, description="Network configuration name of the weights.")
     link_connect_timeout_s: float = Field(20.0, gt=0)
     link_reconnect_s: float = Field(2.0, gt=0)
+
+    @model_validator(mode="after")
+    def _default_reference_dir(self) -> Settings:
+        if self.reference_dir is None:
+            self.reference_dir = self.data_dir / "references"
+        return self
 
     def resolved_database_url(self) -> str:
         if self.database_url:

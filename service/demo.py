@@ -119,8 +119,13 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
         health = svc.wait_ready()
         echo(f"service up at {svc.base} (perception: {health['perception']})")
         c = httpx.Client(base_url=svc.base, timeout=120)
+        ref_name = f"demo-{opts.scene}.ply"  # a name: the service reads no client paths, so upload it first
+        r = c.put(f"/v1/reference-meshes/{ref_name}", content=ref_path.read_bytes(),
+                  headers={"content-type": "application/octet-stream"})
+        if r.status_code not in (200, 201):
+            raise RuntimeError(f"reference mesh upload refused: {r.status_code} {r.text[:300]}")
         mission_opts = {"name": f"demo-{opts.scene}", "budget": {"max_views": opts.views, "max_path_m": 3000.0},
-                        "reference_mesh": str(ref_path.resolve()), "seed": opts.seed,
+                        "reference_mesh": ref_name, "seed": opts.seed,
                         "safety": {"standoff_m": 3.0, "min_alt_m": 3.0, "max_alt_m": 120.0,
                                    "geofence_radius_m": 4 * r_start + 50}}
         if opts.planner:

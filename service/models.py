@@ -3,12 +3,43 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 MissionState = Literal["created", "running", "paused", "completed", "aborted", "failed"]
 FINISHED_STATES = ("completed", "aborted", "failed")
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off")
+_ANY_CASE = "|".join("".join(f"[{c}{c.upper()}]" for c in x[1:]) for x in MESH_SUFFIXES)
+REFERENCE_NAME_PATTERN = rf"^(?!.*\.\.)[A-Za-z0-9][A-Za-z0-9._-]{{0,123}}\.({_ANY_CASE})$"
+REFERENCE_NAME_HELP = ("a plain file name such as tavern.ply (letters, digits, '.', '_', '-'; no '/', no '..'; "
+                       f"suffix {', '.join(MESH_SUFFIXES)})")
+
+
+def reference_name_error(name: str) -> str | None:
+    """Why ``name`` cannot name a reference mesh, or None. A name, never a path: the server resolves it in
+    the caller's uploads and the operator's reference directory only."""
+    if re.fullmatch(REFERENCE_NAME_PATTERN, name):
+        return None
+    if "/" in name or "\\" in name or ".." in name or name.startswith("~"):
+        return f"{name[:80]!r} is a path, not a name: use {REFERENCE_NAME_HELP}"
+    if not name.lower().endswith(MESH_SUFFIXES):
+        return f"{name[:80]!r} has no mesh suffix: use {REFERENCE_NAME_HELP}"
+    return f"{name[:80]!r} is not a valid name: use {REFERENCE_NAME_HELP}"
+
+
+def _reference_field(what: str):
+    return Field(None, max_length=128, json_schema_extra={"pattern": REFERENCE_NAME_PATTERN},
+                 description=f"Name of a reference mesh {what}: one uploaded with PUT /v1/reference-meshes/{{name}} "
+                 "or one the operator put in the server's reference directory (GET /v1/reference-meshes lists "
+                 "both).")
+
+
+def _check_reference(v: str | None) -> str | None:
+    if v is not None and (err := reference_name_error(v)) is not None:
+        raise ValueError(err)
+    return v
 
 
 class _Model(BaseModel):
@@ -87,8 +118,12 @@ class MissionOptions(_Model):
                                     description="MAVSDK connection; without it the client flies the drone "
                                     "and reads GET next-view.")
     home: GeoPoint | None = Field(None, description="Launch point; default the vehicle's home or first frame.")
-    reference_mesh: str | None = Field(None, max_length=1000, description="Path (on the server) of a reference "
-                                       "mesh for reconstruction metrics.")
+    reference_mesh: str | None = _reference_field("for reconstruction metrics")
+
+    @field_validator("reference_mesh")
+    @classmethod
+    def _reference(cls, v: str | None) -> str | None:
+        return _check_reference(v)
 
 
 class MissionCreate(MissionOptions):
@@ -266,10 +301,14 @@ class ReconOut(_Model):
 class ReconCreate(_Model):
     voxel_size_m: float | None = Field(None, gt=0.005, le=5.0, description="Default from the target size.")
     use: Literal["completed", "sparse"] = "completed"
-    reference_mesh: str | None = Field(None, max_length=1000, description="Server path of a reference mesh "
-                                       "for Chamfer/Hausdorff/coverage (default: the mission's).")
+    reference_mesh: str | None = _reference_field("for Chamfer/Hausdorff/coverage (default: the mission's)")
     reference_offset_enu: list[float] | None = Field(None, min_length=3, max_length=3, description="Shift (m) "
                                                      "taking the reference mesh into the mission's ENU frame.")
+
+    @field_validator("reference_mesh")
+    @classmethod
+    def _reference(cls, v: str | None) -> str | None:
+        return _check_reference(v)
 
     @field_validator("reference_offset_enu")
     @classmethod
@@ -277,6 +316,21 @@ class ReconCreate(_Model):
         if v is not None and not all(math.isfinite(x) and abs(x) < 1e5 for x in v):
             raise ValueError("reference_offset_enu must be finite")
         return v
+
+
+class ReferenceMeshOut(_Model):
+    name: str
+    source: Literal["upload", "operator"] = Field(..., description="upload: this key's (PUT); operator: the "
+                                                  "server's reference directory, visible to every key.")
+    bytes: int
+    vertices: int | None = Field(None, description="Known for uploads (checked when stored).")
+    triangles: int | None = None
+    modified_at: float
+
+
+class ReferenceMeshList(_Model):
+    meshes: list[ReferenceMeshOut] = Field(..., description="This key's uploads first; an upload shadows an "
+                                           "operator mesh of the same name.")
 
 
 class PlannerList(_Model):

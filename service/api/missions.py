@@ -15,6 +15,7 @@ from sqlalchemy import select
 from service import engines
 from service.api.deps import AppContext, ctx, owned_mission, owner
 from service.api.errors import unprocessable
+from service.api.references import check_reference
 from service.db import Mission
 from service.geo import enu_to_geodetic
 from service.models import MissionCreate, MissionList, MissionOptions, MissionOut
@@ -27,7 +28,8 @@ NOT_FOUND = {404: {"description": "No such mission for this API key"}}
 CONFLICT = {409: {"description": "The mission's state forbids this"}}
 
 
-def _spec(opts: MissionOptions) -> dict:
+def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",)) -> dict:
+    check_reference(c, who, opts.reference_mesh, (*loc, "reference_mesh"))
     spec = opts.model_dump(mode="json")
     spec["planner"] = spec.get("planner") or engines.default_planner()
     try:
@@ -54,7 +56,7 @@ def _insert(c: AppContext, who: str, spec: dict, target: dict) -> dict:
 @router.post("/missions", status_code=201, response_model=MissionOut, summary="Create a mission (explicit target)",
              responses={422: {"description": "Invalid target, budget or planner"}})
 def create_mission(body: MissionCreate, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:
-    spec = _spec(body)
+    spec = _spec(c, who, body)
     try:
         target = explicit_target(body.target.model_dump())
     except ValueError as e:
@@ -79,8 +81,9 @@ async def create_from_detection(
     try:
         opts = MissionOptions.model_validate_json(mission)
     except ValidationError as e:
-        raise unprocessable(("body", "mission"), _first_error(e)) from e
-    spec = _spec(opts)
+        where = [str(x) for x in e.errors()[0]["loc"]]
+        raise unprocessable(("body", "mission", *where), _first_error(e)) from e
+    spec = _spec(c, who, opts, ("body", "mission"))
     from service.api.frames import parse_frame_meta, read_depth_part
 
     meta_d = parse_frame_meta(meta)

@@ -7,6 +7,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query
 from fastapi.responses import FileResponse, Response
 
 from service.api.deps import AppContext, ctx, owned_mission
+from service.api.references import check_reference
 from service.db import Mission, ViewRecord
 from service.geo import enu_to_geodetic
 from service.models import ReconCreate, ReconOut
@@ -19,7 +20,8 @@ NOT_FOUND = {404: {"description": "No such mission (or no reconstruction yet)"}}
 
 
 @router.post("/missions/{mission_id}/reconstruction", status_code=202, response_model=ReconOut,
-             responses={**NOT_FOUND, 409: {"description": "No frames to fuse, or a job is already running"}},
+             responses={**NOT_FOUND, 409: {"description": "No frames to fuse, or a job is already running"},
+                        422: {"description": "Bad parameters, or a reference mesh this key cannot use"}},
              summary="Start a TSDF reconstruction of the mission's completed depth maps")
 def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_mission),
                 c: AppContext = Depends(ctx)) -> dict:
@@ -30,6 +32,10 @@ def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_miss
     if j is not None and j.state in ("queued", "running"):
         raise HTTPException(409, f"reconstruction {j.id} is still {j.state}")
     params = (body or ReconCreate()).model_dump(mode="json")
+    if params.get("reference_mesh"):
+        check_reference(c, m.owner, params["reference_mesh"], ("body", "reference_mesh"))
+    elif m.spec.get("reference_mesh"):  # the mission's own, named at creation: still there for this key?
+        check_reference(c, m.owner, m.spec["reference_mesh"], ("body", "reference_mesh"))
     return c.recon.start(m.id, params)
 
 

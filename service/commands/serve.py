@@ -15,11 +15,12 @@ def serve(
     perception: str | None = typer.Option(None, "--perception", help="auto, network or classical."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
-    """Run the REST API. Refuses a non-loopback address while no API key exists."""
+    """Run the REST API. Refuses a non-loopback address while no API key exists, and a data directory another
+    service is using."""
     import uvicorn
 
     from service import apikeys
-    from service.app import create_app
+    from service.app import DataDirInUse, create_app, lock_data_dir, unlock_data_dir
     from service.config import Settings, is_loopback
     from service.db import Database
 
@@ -27,6 +28,11 @@ def serve(
                               "perception": perception}.items() if v is not None}
     settings = Settings(**over)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
+    try:  # a readable refusal before uvicorn starts; the app's lifespan takes the lock for the process's life
+        unlock_data_dir(lock_data_dir(settings.data_dir))
+    except DataDirInUse as e:
+        typer.echo(f"refusing to start: {e}", err=True)
+        raise typer.Exit(2) from None
     if not is_loopback(settings.host):
         db = Database(settings.resolved_database_url())
         try:
