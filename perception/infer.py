@@ -120,10 +120,13 @@ class Perceptor:
     def config(self) -> NetConfig:
         return self.model.cfg
 
-    def predict(self, rgb: np.ndarray, sparse_depth: np.ndarray, intrinsics: Intrinsics | None = None) -> Prediction:
-        return self.predict_batch([(rgb, sparse_depth, intrinsics)])[0]
+    def predict(self, rgb: np.ndarray, sparse_depth: np.ndarray, intrinsics: Intrinsics | None = None,
+                detect: bool = True) -> Prediction:
+        return self.predict_batch([(rgb, sparse_depth, intrinsics)], detect=detect)[0]
 
-    def predict_batch(self, items: list[tuple[np.ndarray, np.ndarray, Intrinsics | None]]) -> list[Prediction]:
+    def predict_batch(self, items: list[tuple[np.ndarray, np.ndarray, Intrinsics | None]],
+                      detect: bool = True) -> list[Prediction]:
+        """``detect=False`` skips the detector (empty boxes): depth and its uncertainty only."""
         if not items:
             return []
         sparses = [validate_inputs(r, s, k) for r, s, k in items]
@@ -141,7 +144,7 @@ class Perceptor:
         with self._lock, torch.inference_mode():
             mc = self.mc_samples > 1
             # under MC dropout the depth is the samples' mean: the deterministic decoder pass is not needed
-            out = self.model(rgb_t, sp_t, pf_t, with_depth=not mc)
+            out = self.model(rgb_t, sp_t, pf_t, with_depth=not mc, with_detections=detect)
             depth, var = out["depth"], None
             if mc:
                 depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)

@@ -168,9 +168,11 @@ class PerceptionEngine:
             log.warning("network perception unavailable (%s); using classical completion", e)
             return None
 
-    def perceive(self, rgb: np.ndarray, sparse: np.ndarray | None, intr: Intrinsics) -> Perceived:
+    def perceive(self, rgb: np.ndarray, sparse: np.ndarray | None, intr: Intrinsics,
+                 detect: bool = True) -> Perceived:
         """Blocks the calling thread until its frame has been through the network (or classical completion);
-        a ValueError names what is wrong with this frame's input."""
+        a ValueError names what is wrong with this frame's input. ``detect=False`` skips the detector (a
+        mission frame needs only depth; ~15 % of the network's time)."""
         if sparse is None:
             sparse = np.zeros((intr.height, intr.width), np.float32)
         if self._net is None:
@@ -178,7 +180,7 @@ class PerceptionEngine:
         if self._worker is None:
             raise RuntimeError("the perception engine is closed")
         fut: Future = Future()
-        self._queue.put((rgb, sparse, intr, fut))
+        self._queue.put((rgb, sparse, intr, fut, bool(detect)))
         p = fut.result()
         from perception.frames import CLASS_NAMES
 
@@ -213,15 +215,16 @@ class PerceptionEngine:
                 if nxt is None:
                     later.append(nxt)
                     break
-                (batch if nxt[1].shape == item[1].shape else later).append(nxt)
+                same = nxt[1].shape == item[1].shape and nxt[4] == item[4]
+                (batch if same else later).append(nxt)
             self._run_batch(batch)
-            for it in later:  # another image size (or the stop mark): next round, in arrival order
+            for it in later:  # another image size or detect flag (or the stop mark): next round, in order
                 self._queue.put(it)
 
     def _run_batch(self, batch: list) -> None:
         self.batches[len(batch)] += 1
         try:
-            preds = self._net.predict_batch([(r, s, k) for r, s, k, _ in batch])
+            preds = self._net.predict_batch([(it[0], it[1], it[2]) for it in batch], detect=batch[0][4])
         except BaseException as e:
             if len(batch) == 1:
                 batch[0][3].set_exception(e)

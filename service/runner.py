@@ -312,7 +312,7 @@ class MissionManager:
                         return {**dup.result, "duplicate": True}
             frame, sparse = self._decode(fi)
             try:
-                perceived = self.perception.perceive(frame.rgb, sparse, frame.intrinsics)
+                perceived = self.perception.perceive(frame.rgb, sparse, frame.intrinsics, detect=False)
             except ValueError as e:
                 raise FrameRejected(str(e)) from e
             try:

@@ -177,16 +177,17 @@ class DepthDetectNet(nn.Module):
         return d
 
     def forward(self, rgb: Tensor, sparse: Tensor, prefill: Tensor | None = None,
-                targets: list[dict] | None = None, with_depth: bool = True) -> dict:
+                targets: list[dict] | None = None, with_depth: bool = True, with_detections: bool = True) -> dict:
         """Returns {"depth": B×1×H×W metres, "detections": list of {boxes, labels, scores} (eval) or [],
         "det_losses": {rpn/roi loss terms} (training with targets)}. ``with_depth=False`` leaves "depth" None
-        for callers that decode the features themselves (MC dropout)."""
+        for callers that decode the features themselves (MC dropout); ``with_detections=False`` skips the
+        detector at inference (a caller that needs only depth)."""
         hw = (rgb.shape[-2], rgb.shape[-1])
         x, images = self.prepare(rgb, sparse, prefill)
         feats = self.encoder(x)
         depth = self.depth_from(feats, hw, prefill) if with_depth else None
         out = {"depth": depth, "detections": [], "det_losses": {}, "feats": feats}
-        if self.detector is not None and (targets is not None or not self.detector.training):
+        if self.detector is not None and (targets is not None or (with_detections and not self.detector.training)):
             det, rpn_l, roi_l = self.detector(feats, images, targets if self.detector.training else None)
             out["detections"] = det
             out["det_losses"] = {**rpn_l, **roi_l}

@@ -39,7 +39,7 @@ def test_network_runs_on_its_own_thread(engine):
     assert engine.method == "network"
     seen = []
     orig = engine._net.predict_batch
-    engine._net.predict_batch = lambda items: (seen.append(threading.current_thread().name), orig(items))[1]
+    engine._net.predict_batch = lambda items, **kw: (seen.append(threading.current_thread().name), orig(items, **kw))[1]
     with ThreadPoolExecutor(3) as ex:
         list(ex.map(lambda s: engine.perceive(*_frame(s), K), range(6)))
     assert seen and set(seen) == {"perception"}
@@ -49,7 +49,7 @@ def test_batched_depth_matches_frame_by_frame(engine):
     frames = [_frame(s) for s in range(4)]
     single = [engine.perceive(r, s, K).depth for r, s in frames]
     futs = [Future() for _ in frames]
-    engine._run_batch([(r, s, K, f) for (r, s), f in zip(frames, futs, strict=True)])
+    engine._run_batch([(r, s, K, f, True) for (r, s), f in zip(frames, futs, strict=True)])
     assert engine.batches[4] == 1
     for f, d in zip(futs, single, strict=True):
         np.testing.assert_allclose(f.result().depth, d, rtol=1e-4, atol=1e-3)
@@ -60,7 +60,8 @@ def test_bad_frame_in_a_batch_fails_alone(engine):
     nan = good[1].copy()
     nan[0, 0] = np.nan
     futs = [Future(), Future(), Future()]
-    engine._run_batch([(good[0], good[1], K, futs[0]), (good[0], nan, K, futs[1]), (good[0], good[1], K, futs[2])])
+    engine._run_batch([(good[0], good[1], K, futs[0], True), (good[0], nan, K, futs[1], True),
+                       (good[0], good[1], K, futs[2], True)])
     assert futs[0].result().depth.shape == (H, W)
     assert futs[2].result().depth.shape == (H, W)
     with pytest.raises(ValueError, match="NaN"):
@@ -87,3 +88,18 @@ def test_closed_engine_refuses(tmp_path):
     e.close()
     with pytest.raises(RuntimeError, match="closed"):
         e.perceive(*_frame(0), K)
+
+
+def test_detect_flag_skips_the_detector(engine):
+    r, s = _frame(3)
+    with_det = engine.perceive(r, s, K)
+    no_det = engine.perceive(r, s, K, detect=False)
+    np.testing.assert_allclose(no_det.depth, with_det.depth, rtol=1e-5, atol=1e-4)
+    assert no_det.boxes == [] and no_det.labels == []
+    calls = []
+    orig = engine._net.model.detector.forward
+    engine._net.model.detector.forward = lambda *a, **k: (calls.append(1), orig(*a, **k))[1]
+    engine.perceive(r, s, K, detect=False)
+    assert not calls
+    engine.perceive(r, s, K, detect=True)
+    assert calls
