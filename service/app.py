@@ -134,7 +134,8 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         if factory is None:
             from service.vehicle import run_link as factory
         manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics)
-        from service.recon import ReconService, ReferenceMeshes
+        from service.recon import ReconService
+        from service.references import ReferenceMeshes
 
         recon = ReconService(db, settings.data_dir, manager, ReferenceMeshes(settings.reference_dir))
         await manager.resume_all()

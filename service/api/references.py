@@ -14,7 +14,7 @@ from service.models import (
     ReferenceMeshOut,
     reference_name_error,
 )
-from service.recon import ReferenceMeshes, ReferenceQuota, ReferenceUnavailable
+from service.references import ReferenceMeshes, ReferenceQuota, ReferenceUnavailable
 
 router = APIRouter(prefix="/v1", tags=["reference meshes"])
 _NAME = Path(..., max_length=128, json_schema_extra={"pattern": REFERENCE_NAME_PATTERN},

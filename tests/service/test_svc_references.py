@@ -172,9 +172,9 @@ def test_gltf_cannot_pull_in_server_files(client, settings):
 
 
 def test_upload_quota_per_key(client, monkeypatch):
-    from service import recon
+    from service import references
 
-    monkeypatch.setattr(recon, "MAX_UPLOADS_PER_KEY", 1)
+    monkeypatch.setattr(references, "MAX_UPLOADS_PER_KEY", 1)
     assert _put(client, "a.ply", _box_bytes(), {}).status_code == 201
     assert _put(client, "a.ply", _box_bytes(), {}).status_code == 200  # replacing is not a new one
     r = _put(client, "b.ply", _box_bytes(), {})
