@@ -9,6 +9,7 @@ dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt+=(libusb-1.0-0)
 dpkg -s libgomp1 >/dev/null 2>&1 || need_apt+=(libgomp1)
 dpkg -s chromium >/dev/null 2>&1 || need_apt+=(chromium)  # the dashboard test's headless browser
 dpkg -s chromium-driver >/dev/null 2>&1 || need_apt+=(chromium-driver)
+dpkg -s postgresql >/dev/null 2>&1 || need_apt+=(postgresql)  # the service's test on a real PostgreSQL server
 if ((${#need_apt[@]})); then
   echo "[setup] apt-get install ${need_apt[*]}"
   SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"

@@ -137,6 +137,7 @@ def _dissimilarity_views(run: dict, ctx: PlanContext, max_views: int = 10) -> li
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    import torch
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from flightsim.scenes import SCENE_NAMES, load_scene
@@ -144,6 +145,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     from planner.env import scene_shell
     from planner.plots import coverage_curves_png, dissimilarity_png, trajectories_png
 
+    # the policy is tiny: on one torch thread it decides in ~5 ms; on two, its OpenMP team fights Open3D's
+    # ray-casting threads between views and a decision took ~43 ms (measured, tavern, idle)
+    torch.set_num_threads(1)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     depth_mode = options.get("depth", "dense")
