@@ -218,7 +218,7 @@ class PerceptionEngine:
                 same = nxt[1].shape == item[1].shape and nxt[4] == item[4]
                 (batch if same else later).append(nxt)
             self._run_batch(batch)
-            for it in later:  # another image size or detect flag (or the stop mark): next round, in order
+            for it in later:  # another image size or detect flag (or the stop mark): a later round
                 self._queue.put(it)
 
     def _run_batch(self, batch: list) -> None:
