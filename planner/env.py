@@ -13,6 +13,10 @@ The camera is teleported (deterministic transitions, as in the thesis) over the 
   azimuth). The shipped policies use ``relative`` (docs/planner.md says why).
 - Reward: the BoV reward of eq. 4.23 for the new view (``BagOfViews.update``), plus, only when
   ``path_weight`` > 0 (default 0: the thesis reward), −path_weight × travel / half an orbit.
+  ``reward="surface"`` replaces the BoV term by the target surface newly seen: 100 × the voxels of the target
+  box (64 along its longest side) hit by the view's depth for the first time in the episode, over those the
+  5 initial views hit. With SIFT the BoV reward is ≈ +49 for a range's first view and −1 otherwise, so it
+  counts ranges visited, which random actions already maximise (docs/planner.md).
 - Start: the BoV is initialised from 5 views 5° apart in azimuth and 2° in elevation at a random place.
 - End: ``terminated`` after one full pass around the target — every one of the BoV's azimuth ranges (8 sectors
   of 45°) has been viewed — ``truncated`` at the view budget (initial views included; the budget is not in the
@@ -35,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
+from perception.camera import Intrinsics, Viewpoint, backproject, viewpoint_pose
 from planner.base import TWO_PI, PlanContext, bov_initial_views, travel_m, wrap_angle
 
 N_FRAMES = 5
@@ -177,12 +181,43 @@ def observation_space(frame_size: int) -> spaces.Dict:
 WorldFactory = Callable[[str, int, Intrinsics], World]
 
 
+REWARDS = ("bov", "surface")
+
+
+class SurfaceTracker:
+    """Target-box voxels hit by depth so far in an episode (a set of voxel indices: the reward needs only
+    "seen before or not", which a TSDF would answer at many times the cost)."""
+
+    def __init__(self, bbox: np.ndarray, intr: Intrinsics, cells: int = 64) -> None:
+        self.lo, hi = bbox[0], bbox[1]
+        self.size = float(np.max(hi - self.lo)) / cells
+        self.dims = np.maximum(1, np.ceil((hi - self.lo) / self.size)).astype(np.int64)
+        self.intr = intr
+        self.seen: set[int] = set()
+        self.initial = 0  # voxels after the initial views: the reward's scale
+        self._views = 0
+
+    def add(self, depth: np.ndarray, pose: np.ndarray) -> int:
+        """Marks the voxels this view's depth hits; returns how many were new."""
+        pts = backproject(depth, self.intr, pose)
+        idx = np.floor((pts - self.lo) / self.size).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.dims), axis=1)
+        flat = np.unique(np.ravel_multi_index(idx[inside].T, self.dims)) if inside.any() else np.zeros(0, np.int64)
+        before = len(self.seen)
+        self.seen.update(flat.tolist())
+        self._views += 1
+        if self._views <= N_FRAMES:
+            self.initial = len(self.seen)
+        return len(self.seen) - before
+
+
 class ViewPlanningEnv(gym.Env):
     """Options: ``scenes`` (names of flightsim scenes or mesh paths), ``variants`` (scene seeds drawn from, per
     episode), ``budget_views`` (15, initial views included), ``frame_size`` (32), ``render_size`` ((160, 120):
     the BoV's SIFT runs on these, a quarter of the mission camera's pixels, to keep training fast),
     ``bov`` (BagOfViews kwargs; training default words=50 and a 1000-descriptor reservoir per range),
-    ``action_mode``, ``path_weight``, ``world_factory`` (name, seed, intrinsics) → World."""
+    ``action_mode``, ``path_weight``, ``reward`` ("bov": eq. 4.23; "surface": newly seen target surface),
+    ``world_factory`` (name, seed, intrinsics) → World."""
 
     metadata = {"render_modes": []}
 
@@ -190,7 +225,7 @@ class ViewPlanningEnv(gym.Env):
                  budget_views: int = 15, frame_size: int = 32, render_size: tuple[int, int] = (160, 120),
                  hfov_deg: float = 70.0, bov: dict | None = None, action_mode: str = "relative",
                  path_weight: float = 0.0, world_factory: WorldFactory | None = None,
-                 max_cached_worlds: int = 8) -> None:
+                 max_cached_worlds: int = 8, reward: str = "bov") -> None:
         super().__init__()
         if not scenes:
             raise ValueError("need at least one scene")
@@ -205,6 +240,9 @@ class ViewPlanningEnv(gym.Env):
                            **(bov or {})}
         self.action_mode = action_mode
         self.path_weight = float(path_weight)
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARDS)}")
+        self.reward_kind = reward
         self.world_factory = world_factory or FlightsimWorld
         self.max_cached_worlds = int(max_cached_worlds)
         self._worlds: dict[tuple[str, int], World] = {}
@@ -247,9 +285,11 @@ class ViewPlanningEnv(gym.Env):
         self.swept = 0.0
         self.path_m = 0.0
         self.passes = PassTracker(int(self.bov_kwargs.get("n_ranges", PASS_SECTORS)))
+        self.surface = SurfaceTracker(np.asarray(self.world.target_bbox, dtype=np.float64), self.intrinsics)
         for vp in bov_initial_views(self.ctx, self.np_random):
             self.passes.add(vp)
-            rgb, _, _ = self._capture(vp)
+            rgb, depth, pose = self._capture(vp)
+            self.surface.add(depth, pose)
             self.bov.update(rgb, vp, force=True)
             self.builder.push(rgb, vp)
             self.views.append(vp)
@@ -263,9 +303,10 @@ class ViewPlanningEnv(gym.Env):
         prev = self.views[-1]
         rgb, depth, pose = self._capture(vp)
         upd = self.bov.update(rgb, vp)
+        new_voxels = self.surface.add(depth, pose)
         leg = travel_m(self.ctx.center, prev, vp)
         self.path_m += leg
-        reward = upd.reward
+        reward = upd.reward if self.reward_kind == "bov" else 100.0 * new_voxels / max(1, self.surface.initial)
         if self.path_weight > 0:
             reward -= self.path_weight * leg / (math.pi * 0.5 * (self.ctx.r_min + self.ctx.r_max))
         self.swept += wrap_angle(vp.azimuth - prev.azimuth)
@@ -278,7 +319,8 @@ class ViewPlanningEnv(gym.Env):
         # plain values only (no timings) so equal seeds give equal infos, as check_env demands
         info = {"viewpoint": vp.as_array(), "bov_reward": upd.reward, "bov_accepted": upd.accepted,
                 "range_id": upd.range_id, "n_features": upd.n_features, "path_m": self.path_m,
-                "swept": self.swept, "sectors_seen": len(self.passes.seen), "depth": depth, "pose": pose,
+                "swept": self.swept, "sectors_seen": len(self.passes.seen), "new_surface_voxels": new_voxels,
+                "depth": depth, "pose": pose,
                 "rgb": rgb}
         return self.builder.observation(), float(reward), bool(terminated), bool(truncated), info
 

@@ -35,6 +35,7 @@ class TrainSpec:
     render_size: tuple[int, int] = (160, 120)
     action_mode: str = "relative"
     path_weight: float = 0.0
+    reward: str = "bov"
     bov: dict = field(default_factory=lambda: {"elevation_bins": 2})
     learning_starts: int = 200
     train_freq: int = 2  # one gradient step per 2 views: Table 4.1 leaves the ratio open, CPU time does not
@@ -45,7 +46,7 @@ class TrainSpec:
     def env_config(self) -> dict:
         return {"budget_views": self.budget_views, "frame_size": self.frame_size,
                 "render_size": list(self.render_size), "action_mode": self.action_mode,
-                "path_weight": self.path_weight, "bov": dict(self.bov)}
+                "path_weight": self.path_weight, "reward": self.reward, "bov": dict(self.bov)}
 
 
 def make_env(spec: TrainSpec, world_factory: Callable | None = None):
@@ -55,7 +56,8 @@ def make_env(spec: TrainSpec, world_factory: Callable | None = None):
 
     env = ViewPlanningEnv(scenes=list(spec.scenes), variants=list(spec.variants), budget_views=spec.budget_views,
                           frame_size=spec.frame_size, render_size=tuple(spec.render_size), bov=dict(spec.bov),
-                          action_mode=spec.action_mode, path_weight=spec.path_weight, world_factory=world_factory,
+                          action_mode=spec.action_mode, path_weight=spec.path_weight, reward=spec.reward,
+                          world_factory=world_factory,
                           max_cached_worlds=max(8, len(spec.scenes) * len(spec.variants)))
     return Monitor(env)
 

@@ -25,6 +25,8 @@ def train_policy(
                                     "or absolute (the thesis's literal wording)."),
     path_weight: float = typer.Option(0.0, "--path-weight", help="Optional travel penalty per half orbit "
                                       "(0 = the thesis reward, eq. 4.23)."),
+    reward: str = typer.Option("bov", "--reward", help="bov (eq. 4.23, the thesis) or surface (target surface "
+                               "newly seen by the view's depth)."),
     elevation_bins: int = typer.Option(2, "--elevation-bins", help="BoV vocabularies per azimuth range."),
     checkpoint_every: int = typer.Option(500, "--checkpoint-every", help="Steps between checkpoints."),
     threads: int = typer.Option(1, "--threads", help="torch CPU threads."),
@@ -44,7 +46,7 @@ def train_policy(
 
     spec = TrainSpec(scenes=[s.strip() for s in scenes.split(",") if s.strip()], variants=_variants(variants),
                      steps=steps, seed=seed, out=out, resume=resume, budget_views=budget, frame_size=frame_size,
-                     action_mode=action_mode, path_weight=path_weight, bov={"elevation_bins": elevation_bins},
+                     action_mode=action_mode, path_weight=path_weight, reward=reward, bov={"elevation_bins": elevation_bins},
                      checkpoint_every=checkpoint_every, threads=threads,
                      command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     result = train(spec, progress=True, say=typer.echo)

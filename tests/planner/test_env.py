@@ -103,3 +103,16 @@ def test_mesh_file_scene(tmp_path) -> None:
     assert np.all(env.ctx.target_bbox[1] - env.ctx.target_bbox[0] > 3.0)
     obs, r, *_ = env.step(np.zeros(3, np.float32))
     assert env.observation_space.contains(obs) and np.isfinite(r)
+
+
+def test_surface_reward_pays_for_new_surface_only() -> None:
+    env = _env(reward="surface")
+    env.reset(seed=1)
+    assert env.surface.initial > 0
+    _, r_new, *_, info = env.step(np.array([0.0, 0.5, 0.0], np.float32))  # 90° away: another side of the box
+    assert info["new_surface_voxels"] > 0 and r_new == pytest.approx(
+        100.0 * info["new_surface_voxels"] / env.surface.initial)
+    _, r_same, *_, info = env.step(np.array([0.0, 0.0, 0.0], np.float32))  # the same view again
+    assert info["new_surface_voxels"] == 0 and r_same == 0.0
+    with pytest.raises(ValueError, match="unknown reward"):
+        _env(reward="coverage")
