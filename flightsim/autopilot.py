@@ -20,11 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from conventions.angles import wrap_angle
+from conventions.camera import gimbal_camera_pose
+from conventions.frames import Frame
+from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame, heading_deg_to_yaw, yaw_to_heading_deg
 from flightsim.frame_sink import FrameSink, make_sink
-from flightsim.geo import DEFAULT_HOME, GeoPoint, LocalFrame, heading_deg_to_yaw, yaw_to_heading_deg
 from flightsim.vehicle import F450, GEAR_HEIGHT_M
-from perception.camera import gimbal_camera_pose
-from perception.frames import Frame
 
 log = logging.getLogger(__name__)
 
@@ -677,7 +678,7 @@ class Autopilot:
             acc = it.param2 if c == CMD_WAYPOINT and _fin(it.param2) and it.param2 > 0 else 1.0
             hold = it.param1 if c in (CMD_WAYPOINT, CMD_LOITER_TIME) and _fin(it.param1) else 0.0
             dist = float(np.linalg.norm(st.position - self._item_target))
-            yaw_err = abs(math.atan2(math.sin(st.yaw - self._item_yaw), math.cos(st.yaw - self._item_yaw)))
+            yaw_err = abs(wrap_angle(st.yaw - self._item_yaw))
             if self._item_reached_at is None and dist <= acc and yaw_err < math.radians(10):
                 self._item_reached_at = st.time_s
             return self._item_reached_at is not None and st.time_s - self._item_reached_at >= hold

@@ -1,4 +1,4 @@
-"""Where the vehicle's camera frames go: a callback, a dataset directory, or an HTTP POST (perception/wire.py)."""
+"""Where the vehicle's camera frames go: a callback, a dataset directory, or an HTTP POST (conventions/wire.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from perception.frames import DatasetWriter, Frame
+from conventions.frames import DatasetWriter, Frame
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ class DatasetSink(FrameSink):
 
 
 class HttpSink(FrameSink):
-    """POSTs each frame as multipart (perception/wire.py); retries transient failures, never raises."""
+    """POSTs each frame as multipart (conventions/wire.py); retries transient failures, never raises."""
 
     def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 10.0, retries: int = 3):
         import httpx
@@ -69,7 +69,7 @@ class HttpSink(FrameSink):
     def deliver(self, frame: Frame, meta: dict) -> None:
         import httpx
 
-        from perception.wire import encode_frame
+        from conventions.wire import encode_frame
 
         files, data = encode_frame(frame, meta)
         for attempt in range(self.retries):

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.frames import Box, write_png
+from conventions.frames import Box, write_png
 
 BOX_COLOURS = {1: (255, 220, 0), 2: (0, 200, 255), 3: (255, 60, 200)}  # by class id (RGB)
 

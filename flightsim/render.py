@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from conventions.camera import Intrinsics, Viewpoint
+from conventions.frames import Box, Frame
 from flightsim.scenes import Scene
 from flightsim.sensors import PoseNoise, SparseDepthSensor
-from perception.camera import Intrinsics, Viewpoint
-from perception.frames import Box, Frame
 
 SKY_ZENITH = np.array([0.38, 0.55, 0.85], np.float32)
 SKY_HORIZON = np.array([0.80, 0.86, 0.93], np.float32)
@@ -33,7 +33,7 @@ class Render:
     rgb: np.ndarray  # H×W×3 uint8
     depth: np.ndarray  # H×W float32 metres (z-depth), 0 = miss
     instance: np.ndarray  # H×W uint16 (0 = ground, sky, clutter)
-    classes: np.ndarray  # H×W uint8 index into perception.frames.CLASS_NAMES
+    classes: np.ndarray  # H×W uint8 index into conventions.frames.CLASS_NAMES
     boxes: list[Box] = field(default_factory=list)
 
 

@@ -1,8 +1,9 @@
 """Survey patterns and survey datasets: place (teleport) or fly the camera over a full-coverage hemisphere or
-an orbit and write a perception.frames dataset + reference mesh + contact sheet + trajectory plot."""
+an orbit and write a conventions.frames dataset + reference mesh + contact sheet + trajectory plot."""
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import tempfile
@@ -11,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flightsim.scenes import Scene
-from flightsim.sensors import PoseNoise, SparseDepthSensor
-from perception.camera import (
+from conventions.bench import scene_tag
+from conventions.camera import (
     Intrinsics,
     Viewpoint,
     gimbal_camera_pose,
@@ -22,7 +22,9 @@ from perception.camera import (
     viewpoint_position,
     yaw_towards,
 )
-from perception.frames import DatasetWriter
+from conventions.frames import DatasetWriter
+from flightsim.scenes import Scene, load_scene
+from flightsim.sensors import PoseNoise, SparseDepthSensor
 
 CONTACT_SHEET_MAX = 48
 
@@ -238,3 +240,23 @@ def _progress(enabled: bool, total: int, label: str) -> Callable[[int | None], N
             prog.update(task, completed=i + 1)
 
     return step
+
+
+def cached_hemisphere_survey(scene: str, views: int, cache_dir: Path, seed: int = 0) -> Path:
+    """A hemisphere survey of ``scene`` with ``views`` views (flightsim.survey, teleporting camera), cached in
+    ``cache_dir``; the reference surface of the target is written beside it as reference.ply."""
+    import open3d as o3d
+
+    out = Path(cache_dir) / f"{scene_tag(scene)}_s{seed}_hemisphere{views}"
+    meta = out / "meta.json"
+    if meta.is_file() and (out / "reference.ply").is_file():
+        try:
+            if json.loads(meta.read_text()).get("frames") == views:
+                return out
+        except json.JSONDecodeError:
+            pass
+    sc = load_scene(scene, seed=seed)
+    run_survey(sc, hemisphere_viewpoints(sc, views), out, overwrite=True, progress=False)
+    if not (out / "reference.ply").is_file():
+        o3d.io.write_triangle_mesh(str(out / "reference.ply"), sc.reference_mesh())
+    return out

@@ -2,7 +2,7 @@
 
 Positions are local ENU metres about the scene origin, yaw is ENU (rad, CCW from east). The F450 is
 flown over flat terrain at elevation 0; JSBSim's own geodetic position is an internal detail (the
-autopilot maps ENU to geodetic about its configurable home in flightsim/geo.py).
+autopilot maps ENU to geodetic about its configurable home in conventions/geo.py).
 """
 
 from __future__ import annotations

@@ -1,124 +1,22 @@
-"""Training/test data: aerial RGB + sparse depth + dense ground truth + boxes rendered by flightsim from random
-drone-like poses around randomised scene variants, and the torch dataset that feeds them to the network.
-
-Splits are by variant: a variant is ``(scene name, seed)`` and the test split's seeds never occur in the train
-split, so evaluation is on structures the model never saw. Each variant is cached on disk as one dataset in
-the perception.frames format under ``root/<split>/<scene>-<seed>/``, with ``generator.json`` recording the
-parameters it was made with; a complete cached variant with the same parameters is reused, anything else is
-regenerated.
+"""The torch side of the training/test data: frames of dataset directories (conventions.frames format) as
+network tensors and detection targets. The simulator makes those directories (flightsim.datasets); this
+module only reads them.
 """
 
 from __future__ import annotations
 
 import json
-import math
-import shutil
-from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from conventions.camera import Intrinsics
+from conventions.frames import Dataset, DatasetWriter, Frame
 from perception.baselines import complete
-from perception.camera import Intrinsics, Viewpoint, look_at_pose, viewpoint_position
-from perception.frames import Dataset, DatasetWriter, Frame
 
-TRAIN_SEED_BASE = 0
-TEST_SEED_BASE = 100_000  # far from any train seed: the splits cannot share a variant
 MIN_BOX_SIDE = 6.0  # px; slivers at the image border are not annotated objects a detector can be asked for
-GENERATOR_VERSION = 1
-
-
-@dataclass(frozen=True)
-class PoseSampling:
-    """Drone-like viewpoints: inside the scene's shell, above the ground, looking at (near) the target."""
-
-    el_min_deg: float = 8.0
-    el_max_deg: float = 60.0
-    look_jitter: float = 0.12  # look-at point jitter, as a fraction of the shell's inner radius
-    roll_deg: float = 4.0  # gimbal / attitude imperfection
-
-
-def variant_seeds(split: str, count: int) -> list[int]:
-    if split == "train":
-        return [TRAIN_SEED_BASE + i for i in range(count)]
-    if split == "test":
-        return [TEST_SEED_BASE + i for i in range(count)]
-    raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-
-
-def sample_pose(center: np.ndarray, shell: tuple[float, float], rng: np.random.Generator,
-                ps: PoseSampling = PoseSampling()) -> tuple[np.ndarray, Viewpoint]:
-    r_min, r_max = shell
-    vp = Viewpoint(float(rng.uniform(r_min, r_max)), float(rng.uniform(0.0, 2.0 * math.pi)),
-                   math.radians(float(rng.uniform(ps.el_min_deg, ps.el_max_deg))))
-    pos = viewpoint_position(center, vp)
-    look = np.asarray(center, np.float64) + rng.normal(0.0, ps.look_jitter * r_min, 3)
-    pose = look_at_pose(pos, look)
-    a = math.radians(float(rng.normal(0.0, ps.roll_deg)))
-    roll = np.eye(4)
-    roll[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]  # about the optical axis
-    return pose @ roll, vp
-
-
-def generate_variant(out: Path, scene_name: str, seed: int, frames: int, intr: Intrinsics | None = None,
-                     ps: PoseSampling = PoseSampling()) -> Path:
-    """Renders ``frames`` views of variant (scene_name, seed) into the dataset directory ``out`` (cached)."""
-    from flightsim.render import Renderer
-    from flightsim.scenes import load_scene
-    from flightsim.sensors import SparseDepthSensor
-
-    intr = intr or Intrinsics.from_hfov()
-    params = {"version": GENERATOR_VERSION, "scene": scene_name, "seed": seed, "frames": frames,
-              "intrinsics": intr.to_dict(), "poses": asdict(ps)}
-    marker = out / "generator.json"
-    if marker.is_file():
-        try:
-            if json.loads(marker.read_text()) == {**params, "complete": True}:
-                return out
-        except json.JSONDecodeError:
-            pass
-    if out.exists():
-        shutil.rmtree(out)
-    scene = load_scene(scene_name, seed)
-    center = np.asarray(scene.target_center, np.float64)
-    shell = scene.shell()
-    renderer = Renderer(scene, intr)
-    rng = np.random.default_rng([seed, 7919, _name_code(scene_name)])
-    sensor = SparseDepthSensor(seed=int(rng.integers(2**31)))
-    w = DatasetWriter(out, intr, scene={**scene.meta(), "name": scene_name, "seed": seed},
-                      target=scene.target_meta())
-    for i in range(frames):
-        pose, vp = sample_pose(center, shell, rng, ps)
-        f = renderer.frame(pose, sensor)
-        f.viewpoint = (vp.r, vp.azimuth, vp.elevation)
-        f.timestamp = float(i)
-        w.add(f)
-    marker.write_text(json.dumps({**params, "complete": True}))
-    return out
-
-
-def _name_code(name: str) -> int:
-    return sum((i + 1) * ord(c) for i, c in enumerate(name))
-
-
-def build_split(root: Path, split: str, variants_per_scene: int, frames_per_variant: int,
-                scenes: Iterable[str] | None = None, intr: Intrinsics | None = None,
-                progress: Callable[[str], None] | None = None) -> list[Path]:
-    """Generates (or reuses) every variant of one split; returns the variant dataset directories."""
-    if scenes is None:
-        from flightsim.scenes import SCENE_NAMES
-        scenes = SCENE_NAMES
-    dirs = []
-    for seed in variant_seeds(split, variants_per_scene):
-        for name in scenes:
-            d = Path(root) / split / f"{name}-{seed:06d}-n{frames_per_variant}"
-            generate_variant(d, name, seed, frames_per_variant, intr)
-            dirs.append(d)
-            if progress is not None:
-                progress(d.name)
-    return dirs
 
 
 def variant_of(dataset_dir: Path) -> tuple[str, int]:
@@ -202,7 +100,7 @@ def write_synthetic(root: Path, frames: int, seed: int, width: int = 96, height:
                     fraction: float = 0.03) -> Path:
     """A toy dataset without the renderer (unit tests): a sloped ground with one box-shaped "building" in
     front of it, textured RGB, sparse samples, class map and box. Not used for the shipped weights."""
-    from perception.frames import Box
+    from conventions.frames import Box
 
     rng = np.random.default_rng(seed)
     intr = Intrinsics.from_hfov(width, height)

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from conventions.camera import Intrinsics
 from perception.baselines import complete
-from perception.camera import Intrinsics
 from perception.models import DepthDetectNet, NetConfig, build_model
 from perception.uncertainty import mc_depth
 
@@ -52,7 +52,7 @@ def validate_inputs(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics 
         raise ValueError(f"sparse_depth must be H×W, got shape {sparse.shape}")
     if not np.issubdtype(sparse.dtype, np.floating):
         raise ValueError(f"sparse_depth must be float metres, got {sparse.dtype} "
-                         "(16-bit millimetre PNGs go through perception.frames.png16_to_depth first)")
+                         "(16-bit millimetre PNGs go through conventions.frames.png16_to_depth first)")
     if sparse.shape != rgb.shape[:2]:
         raise ValueError(f"rgb is {rgb.shape[1]}×{rgb.shape[0]} but sparse_depth is "
                          f"{sparse.shape[1]}×{sparse.shape[0]}: they must be the same size")

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 
 if TYPE_CHECKING:
     import open3d as o3d

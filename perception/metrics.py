@@ -1,4 +1,4 @@
-"""Reconstruction metrics, defined once (DESIGN.md §Conventions) so results compare across versions.
+"""Reconstruction metrics, defined once (docs/design.md §Conventions) so results compare across versions.
 
 Points: ``n_points`` (20 000) sampled uniformly by area on the reference surface (cropped to the target's box
 when one is given; with ``visible_only_poses``, surface no camera could see is excluded — tested per sample
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -52,7 +52,7 @@ def visible_points(points: np.ndarray, mesh: o3d.geometry.TriangleMesh, poses: S
     and within ``tol`` of the depth ray-cast against the mesh at that pixel (self-occlusion respected)."""
     import open3d as o3d
 
-    from perception.camera import project
+    from conventions.camera import project
 
     intr = intrinsics or Intrinsics.from_hfov()
     scene = o3d.t.geometry.RaycastingScene()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.frames import CLASS_NAMES, Frame
+from conventions.frames import CLASS_NAMES, Frame
 
 
 def render_panel(frame: Frame, pred, out: Path, title: str = "", ipbasic: np.ndarray | None = None) -> Path:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from perception.camera import Intrinsics, backproject
+from conventions.camera import Intrinsics, backproject
 
 MIN_POINTS = 20
 INLIER_K = 2.5

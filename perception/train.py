@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception.data import FrameSet, build_split, collate
+from perception.data import FrameSet, collate
 from perception.losses import LossWeights, total_loss
 from perception.models import DepthDetectNet, build_model, get_config
 from perception.models.metrics import evaluate
@@ -43,8 +43,8 @@ class TrainSpec:
     lr: float = 4e-4
     lr_step_epochs: int = 0  # 0: halve at a quarter of the epochs (thesis: every 5 of 20)
     threads: int = 1
-    data_root: Path = Path("data/perception")
-    train_dirs: list[Path] | None = None  # explicit datasets (tests); None → generate/reuse under data_root
+    data_root: Path = Path("data/perception")  # where the command caches the rendered variants
+    train_dirs: list[Path] | None = None  # dataset directories (flightsim.datasets.training_splits)
     test_dirs: list[Path] | None = None
     log_every: int = 10
     weights: LossWeights = field(default_factory=LossWeights)
@@ -76,18 +76,11 @@ def export_weights(model: DepthDetectNet, path: Path, meta: dict | None = None) 
     return path
 
 
-def _splits(spec: TrainSpec, say: Callable[[str], None]) -> tuple[list[Path], list[Path]]:
-    if spec.train_dirs is not None and spec.test_dirs is not None:
-        return list(spec.train_dirs), list(spec.test_dirs)
-    from flightsim.scenes import SCENE_NAMES
-
-    per = len(SCENE_NAMES) * spec.frames_per_variant
-    n_train = max(1, math.ceil(spec.frames / per))
-    n_test = max(1, math.ceil(spec.test_frames / per))
-    say(f"data: {n_train} train / {n_test} test variants per scene under {spec.data_root}")
-    tr = build_split(spec.data_root, "train", n_train, spec.frames_per_variant, progress=lambda n: say(f"  {n}"))
-    te = build_split(spec.data_root, "test", n_test, spec.frames_per_variant, progress=lambda n: say(f"  {n}"))
-    return tr, te
+def _splits(spec: TrainSpec) -> tuple[list[Path], list[Path]]:
+    if spec.train_dirs is None or spec.test_dirs is None:
+        raise ValueError("TrainSpec needs train_dirs and test_dirs: dataset directories made by the simulator "
+                         "(flightsim.datasets.training_splits; `uavscan train perception` makes them)")
+    return list(spec.train_dirs), list(spec.test_dirs)
 
 
 def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = print) -> dict:
@@ -116,7 +109,7 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
         say(f"resumed from {ck} after epoch {state['epoch']} (step {step})")
     elif not spec.resume:
         (out / METRICS).write_text("")
-    train_dirs, test_dirs = _splits(spec, say)
+    train_dirs, test_dirs = _splits(spec)
     trainset = FrameSet(train_dirs, prefill=cfg.prefill, flip=True, seed=spec.seed)
     steps_per_epoch = math.ceil(len(trainset) / spec.batch)
     (out / "spec.json").write_text(json.dumps(spec.to_dict(), indent=2))
@@ -169,7 +162,7 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
             if stopped:
                 break
     say(f"training done: {step} steps in {time.perf_counter() - t_start:.0f} s; evaluating on unseen variants")
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
     from perception.infer import Perceptor
 
     model.eval()

@@ -2,7 +2,7 @@
 
 Defaults follow the target's size: voxel = bbox diagonal / 200, truncation = 4 voxels. Depth is cropped to the
 target before integration (pixels whose back-projected point lies outside the target's box grown by a margin
-are dropped), because integration cost follows the number of touched voxels, not the image size (FACTS.md).
+are dropped), because integration cost follows the number of touched voxels, not the image size.
 
 Backend: Open3D's tensor ``VoxelBlockGrid`` on the CPU. The legacy ``ScalableTSDFVolume`` of open3d 0.20 as
 installed here extracts nothing (0 points / 0 triangles after integrating frames that ``UniformTSDFVolume`` and
@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
 
 if TYPE_CHECKING:
     import open3d as o3d
 
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
 
 VOXELS_PER_DIAGONAL = 200.0
 TRUNC_VOXELS = 4.0

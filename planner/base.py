@@ -25,15 +25,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from perception.camera import (
+from conventions.angles import TWO_PI, wrap_angle  # noqa: F401 - planners import them from here
+from conventions.camera import (
     Intrinsics,
     Viewpoint,
     position_to_viewpoint,
     shell_radius_range,
     viewpoint_position,
 )
-
-TWO_PI = 2.0 * math.pi
 
 
 @dataclass
@@ -123,11 +122,6 @@ class Observation:
     pose: np.ndarray
     viewpoint: Viewpoint
     bov: Any | None = None  # planner.bov.BoVUpdate of this frame, when the caller keeps a BoV
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    return float(math.atan2(math.sin(a), math.cos(a)))
 
 
 def travel_m(center: np.ndarray, a: Viewpoint, b: Viewpoint) -> float:

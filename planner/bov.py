@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 
 EXTRACTORS: dict[str, int] = {"sift": 128, "orb": 256, "akaze": 488, "brisk": 512, "kaze": 64}
 _BINARY = {"orb", "akaze", "brisk"}

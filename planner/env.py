@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from perception.camera import Intrinsics, Viewpoint, backproject, viewpoint_pose
+from conventions.camera import Intrinsics, Viewpoint, backproject, viewpoint_pose
 from planner.base import TWO_PI, PlanContext, bov_initial_views, travel_m, wrap_angle
 
 N_FRAMES = 5

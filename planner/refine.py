@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.camera import Viewpoint, position_to_viewpoint
-from perception.frames import Dataset, read_png, write_subset
+from conventions.camera import Viewpoint, position_to_viewpoint
+from conventions.frames import Dataset, read_png, write_subset
 from planner.bov import BagOfViews
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from perception.camera import Viewpoint, look_at_pose, viewpoint_pose
+from conventions.camera import Viewpoint, look_at_pose, viewpoint_pose
 
 
 @dataclass
@@ -85,7 +85,7 @@ class ServiceProcess:
 
 
 def _scene_world(opts: DemoOptions):
-    from flightsim.geo import DEFAULT_HOME
+    from conventions.geo import DEFAULT_HOME
     from flightsim.render import Renderer
     from flightsim.scenes import load_scene
     from flightsim.sensors import SparseDepthSensor
@@ -100,7 +100,7 @@ def _scene_world(opts: DemoOptions):
 def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
     import logging
 
-    from service.geo import geodetic_to_enu
+    from conventions.geo import geodetic_to_enu
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
     t_start = time.perf_counter()
@@ -175,7 +175,7 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
 
 def _create_from_detection(c: httpx.Client, det, meta: dict, mission_opts: dict, health: dict, scene,
                            echo) -> dict:
-    from perception.wire import encode_frame
+    from conventions.wire import encode_frame
 
     files, data = encode_frame(det, meta)
     data["mission"] = json.dumps(mission_opts)
@@ -222,8 +222,8 @@ class _RouterSink:
 
 
 def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: DemoOptions, progress) -> None:
-    from perception.wire import encode_frame
-    from service.geo import enu_to_geodetic, geodetic_to_enu
+    from conventions.geo import enu_to_geodetic, geodetic_to_enu
+    from conventions.wire import encode_frame
 
     m = c.post(f"/v1/missions/{mid}/start").json()
     if m["state"] not in ("running", "completed"):
@@ -255,9 +255,8 @@ def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, cente
                  health: dict, scene, progress, echo, base: str) -> dict:
     """Vehicle up; a scout ground station (the demo) takes off and steps towards the structure until it is in
     view, the frame becomes the detection, the service takes over the vehicle for the mission."""
+    from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, yaw_to_heading_deg
     from flightsim.autopilot import Autopilot, scene_render_fn
-    from flightsim.geo import DEFAULT_HOME, GeoPoint
-    from service.geo import enu_to_geodetic, enu_yaw_to_heading_deg
 
     render_fn = scene_render_fn(opts.scene, seed=opts.seed)
     origin = {"lat_deg": DEFAULT_HOME[0], "lon_deg": DEFAULT_HOME[1], "alt_m": DEFAULT_HOME[2]}
@@ -293,7 +292,7 @@ def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, cente
                 lat, lon, _ = enu_to_geodetic(p, origin)
                 d = center - p
                 pitch = math.degrees(math.atan2(d[2], float(np.linalg.norm(d[:2]))))  # negative: down
-                heading = enu_yaw_to_heading_deg(math.atan2(d[1], d[0]))
+                heading = yaw_to_heading_deg(math.atan2(d[1], d[0]))
                 item = MissionItem(lat, lon, 10.0, 4.0, False, pitch, nan,
                                    MissionItem.CameraAction.TAKE_PHOTO, 1.0, nan, 0.7, heading, nan,
                                    MissionItem.VehicleAction.NONE)

@@ -36,7 +36,7 @@ def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray) -> None:
 def _sheet(out: Path, c, mid: str, frames: list[dict]) -> None:
     import cv2
 
-    from perception.frames import png16_to_depth, write_png
+    from conventions.frames import png16_to_depth, write_png
 
     tiles, depths = [], []
     for f in frames:

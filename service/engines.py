@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.camera import Intrinsics, Viewpoint
+from conventions.camera import Intrinsics, Viewpoint
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ def check_planner(name: str) -> None:
 
 
 def make_context(target: dict, intr: Intrinsics, budget: dict, start: np.ndarray | None):
-    from perception.camera import shell_radius_range
+    from conventions.camera import shell_radius_range
     from planner.base import PlanContext
 
     bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
@@ -87,8 +87,8 @@ def observation(rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, vp:
 
 # ---- wire format --------------------------------------------------------------------------------------------
 def decode_frame(rgb_bytes: bytes, depth_bytes: bytes | None, meta: dict):
-    """perception.wire's decoder (the format the vehicle posts); raises ValueError naming the field."""
-    from perception.wire import decode_frame as dec
+    """conventions.wire's decoder (the format the vehicle posts); raises ValueError naming the field."""
+    from conventions.wire import decode_frame as dec
 
     return dec(rgb_bytes, depth_bytes, meta)
 
@@ -182,7 +182,7 @@ class PerceptionEngine:
         fut: Future = Future()
         self._queue.put((rgb, sparse, intr, fut, bool(detect)))
         p = fut.result()
-        from perception.frames import CLASS_NAMES
+        from conventions.frames import CLASS_NAMES
 
         labels = [CLASS_NAMES[int(x)] if 0 <= int(x) < len(CLASS_NAMES) else str(int(x)) for x in p.labels]
         return Perceived(np.asarray(p.depth, np.float32), p.variance, [list(map(float, b)) for b in p.boxes],

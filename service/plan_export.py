@@ -1,4 +1,4 @@
-"""QGroundControl `.plan` export of a mission's flown and planned views (FACTS.md §QGroundControl `.plan`)."""
+"""QGroundControl `.plan` export of a mission's flown and planned views."""
 
 from __future__ import annotations
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy import select
 
-from perception.camera import Intrinsics, Viewpoint
-from perception.frames import png16_to_depth, read_png, write_png
+from conventions.camera import Intrinsics, Viewpoint
+from conventions.frames import png16_to_depth, read_png, write_png
 from perception.target import crop_to_range
 from service.db import Database, Mission, ReconJob
 from service.references import ReferenceMeshes

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.frames import atomic_write
+from conventions.frames import atomic_write
 from service.models import reference_name_error
 
 MAX_UPLOADS_PER_KEY = 100

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy import select
 
-from perception.camera import Intrinsics, Viewpoint, position_to_viewpoint, viewpoint_position, yaw_towards
+from conventions.camera import Intrinsics, Viewpoint, position_to_viewpoint, viewpoint_position, yaw_towards
+from conventions.geo import enu_to_geodetic, geodetic_to_enu, origin_offset, yaw_to_heading_deg
 from service import engines
 from service.db import Database, FrameRecord, Mission, ViewRecord
-from service.geo import enu_to_geodetic, enu_yaw_to_heading_deg, geodetic_to_enu, origin_offset
 from service.models import FINISHED_STATES
 from service.safety import SafetyGate
 from service.store import MissionFiles, add_event, default_intrinsics, image_kinds
@@ -79,7 +79,7 @@ class Brain:
             "seq": seq, "kind": kind, "r_m": vp.r, "azimuth_rad": vp.azimuth, "elevation_rad": vp.elevation,
             "enu": [float(x) for x in pos], "lat_deg": lat, "lon_deg": lon, "alt_m": alt,
             "rel_alt_m": float(pos[2] - self.home[2]),
-            "yaw_deg": enu_yaw_to_heading_deg(yaw_towards(pos, self.center)),
+            "yaw_deg": yaw_to_heading_deg(yaw_towards(pos, self.center)),
             "gimbal_pitch_deg": -math.degrees(vp.elevation),
             "via": [[float(x) for x in v] for v in verdict.via],
             "safety": {"ok": True, "adjusted": verdict.adjusted, "reasons": verdict.reasons},

@@ -10,8 +10,8 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from perception.camera import Intrinsics
-from perception.frames import atomic_write, depth_to_png16, write_png
+from conventions.camera import Intrinsics
+from conventions.frames import atomic_write, depth_to_png16, write_png
 from service.db import EventRecord, FrameRecord, Mission, ReconJob
 
 

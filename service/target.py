@@ -1,4 +1,4 @@
-"""Mission targets in the mission's ENU frame (origin at the target's ground centre, DESIGN.md).
+"""Mission targets in the mission's ENU frame (origin at the target's ground centre, docs/design.md).
 
 From an explicit description (centre + radius/height or footprint), or from a *target detection*: the
 estimate itself (ground and background rejection, robust percentiles, the single-view depth assumption) is
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
+from conventions.geo import enu_to_geodetic, geodetic_to_enu
 from perception.target import estimate_target
-from service.geo import enu_to_geodetic, geodetic_to_enu
 
 
 def _out(origin: dict, bbox: np.ndarray, source: str, detection: dict | None = None) -> dict:

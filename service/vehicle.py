@@ -39,7 +39,7 @@ def mission_items(view: dict, home_alt_offset: float = 0.0) -> list:
 def _with_via_geo(view: dict, origin: dict, home_z: float) -> dict:
     import numpy as np
 
-    from service.geo import enu_to_geodetic
+    from conventions.geo import enu_to_geodetic
 
     out = dict(view)
     out["via_geo"] = []

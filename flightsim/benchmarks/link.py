@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flightsim.geo import DEFAULT_HOME, GeoPoint, LocalFrame
+from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
 
 
 def free_udp_ports(n: int) -> list[int]:
@@ -31,8 +31,8 @@ def free_udp_ports(n: int) -> list[int]:
 
 def synthetic_render(pose: np.ndarray):
     """Stand-in camera for when no scene renderer is wanted: a gradient image, sparse depth of a flat ground."""
-    from perception.camera import Intrinsics
-    from perception.frames import Frame
+    from conventions.camera import Intrinsics
+    from conventions.frames import Frame
 
     intr = Intrinsics.from_hfov(320, 240, 70)
     rgb = np.zeros((240, 320, 3), np.uint8)
@@ -167,8 +167,8 @@ async def fly_link_mission(n_items: int = 10, speedup: float = 20.0, render_fn=N
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from conventions.frames import Dataset
     from flightsim.frame_sink import DatasetSink
-    from perception.frames import Dataset
 
     speedup = float(options.get("speedup", 40.0 if quick else 10.0))
     render_fn = None

@@ -17,11 +17,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from conventions.camera import Intrinsics, viewpoint_pose
 from flightsim.plots import contact_sheet, draw_boxes
 from flightsim.render import Renderer
 from flightsim.scenes import SCENE_NAMES, load_scene
 from flightsim.survey import hemisphere_viewpoints
-from perception.camera import Intrinsics, viewpoint_pose
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:

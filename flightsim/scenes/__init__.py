@@ -16,18 +16,19 @@ __all__ = ["SCENE_NAMES", "Scene", "SceneObject", "load_scene"]
 
 
 def load_scene(name_or_path: str | Path, seed: int = 0, up: str = "z", clutter: bool = True,
-               scale: float | None = None) -> Scene:
+               scale: float | None = None, atlas_seed: int | None = None) -> Scene:
     """A built-in scene by name, or a mesh file (OBJ, PLY, STL, GLB, …) by path.
 
     Unknown names raise ValueError listing the known scenes; a missing mesh file raises FileNotFoundError and an
     unreadable one ValueError, both naming the file. ``up`` is the file's up axis; ``scale`` overrides the unit
-    guess (see flightsim.scenes.loader).
+    guess (see flightsim.scenes.loader). ``atlas_seed`` fixes a built-in scene's texture atlas (geometry-only
+    callers: see flightsim.scenes.procedural.make_scene).
     """
     from flightsim.scenes.loader import MESH_SUFFIXES, load_mesh_scene
     from flightsim.scenes.procedural import make_scene
 
     if isinstance(name_or_path, str) and name_or_path in SCENE_NAMES:
-        return make_scene(name_or_path, seed=int(seed), clutter_on=clutter)
+        return make_scene(name_or_path, seed=int(seed), clutter_on=clutter, atlas_seed=atlas_seed)
     p = Path(name_or_path)
     if p.suffix.lower() in MESH_SUFFIXES or p.exists() or isinstance(name_or_path, Path):
         return load_mesh_scene(p, seed=int(seed), up=up, clutter_on=clutter, scale=scale)

@@ -479,10 +479,12 @@ BUILDERS = {
 }
 
 
-def make_scene(name: str, seed: int = 0, clutter_on: bool = True) -> Scene:
+def make_scene(name: str, seed: int = 0, clutter_on: bool = True, atlas_seed: int | None = None) -> Scene:
+    """``atlas_seed`` picks the texture atlas (default: ``seed``). The atlas draws from its own generator and is
+    ~95% of a build, so geometry-only callers pass a fixed one: vertices stay those of ``seed``."""
     build, cls = BUILDERS[name]
     rng = np.random.default_rng([seed, sum(map(ord, name))])
-    atlas = build_atlas(seed)
+    atlas = build_atlas(seed if atlas_seed is None else atlas_seed)
     mats = {n: i for i, n in enumerate(atlas.names)}
     b = MeshBuilder(mats)
     ground(b, rng)

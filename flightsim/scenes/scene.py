@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from conventions.camera import Intrinsics
+from conventions.frames import CLASS_NAMES
 from flightsim.materials import MaterialAtlas
-from perception.camera import Intrinsics
-from perception.frames import CLASS_NAMES
 
 # Fraction of the image height the target's bounding sphere should span at the ends of the viewing shell.
 FILL_NEAR, FILL_FAR, FILL_DEFAULT = 0.9, 0.4, 0.75
@@ -128,6 +128,6 @@ class Scene:
 
 
 def _radius_for_fill(bbox: np.ndarray, center: np.ndarray, fill: float, intr: Intrinsics) -> float:
-    from perception.camera import radius_for_fill
+    from conventions.camera import radius_for_fill
 
     return radius_for_fill(bbox, fill, intr, center)

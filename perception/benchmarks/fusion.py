@@ -8,18 +8,23 @@ Options (``--set``): ``scenes=tavern,…`` (default tavern), ``views=N`` (defaul
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from perception.benchmarks import LoadedFrames, finite, scene_list, scene_tag, survey_dataset
+from conventions.bench import finite, scene_list, scene_tag
+from perception.benchmarks import LoadedFrames
 
 KEYS = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "hausdorff_rel", "fscore")
 
 
-def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
+        survey: Callable[[str, int, Path], Path]) -> dict:
+    """``survey(scene, views, cache_dir)`` returns a hemisphere survey dataset directory of ``scene`` (the
+    simulator makes it: service.benchmarks.simulated passes flightsim's)."""
     import open3d as o3d
     from rich.progress import Progress
 
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import TSDFFusion, target_bbox_of
@@ -33,7 +38,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         for scene in scenes:
             tag = scene_tag(scene)
             task = bar.add_task(f"{tag}: survey", total=None)
-            ds = Dataset(survey_dataset(scene, views, out_dir / "datasets"))
+            ds = Dataset(survey(scene, views, out_dir / "datasets"))
             frames = LoadedFrames(ds, use=use)
             bbox = target_bbox_of(ds)
             fusion = TSDFFusion(bbox, voxel_size=voxel)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -68,11 +69,14 @@ def _robust_table(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
+        test_split: Callable[[Path, int, int], list[Path]]) -> dict:
+    """``test_split(root, variants_per_scene, frames_per_variant)`` returns the unseen test variants' dataset
+    directories (the simulator makes them: service.benchmarks.simulated passes flightsim's)."""
     from rich.progress import Progress
 
-    from perception.data import build_split, frame_targets, object_mask
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
+    from perception.data import frame_targets, object_mask
     from perception.infer import Perceptor
     from perception.models import build_model
     from perception.show import render_panel
@@ -89,7 +93,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     t0 = time.perf_counter()
     stage_s: dict[str, float] = {}
-    dirs = build_split(root, "test", variants, fpv)
+    dirs = test_split(root, variants, fpv)
     frames = [f for d in dirs for f in Dataset(d)]
     multi = Perceptor(options.get("multi"), threads=threads)
     single = Perceptor(options.get("single"), threads=threads, detection=False)
@@ -114,7 +118,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             bar.advance(task)
     stage_s["main"] = time.perf_counter() - t0
     map50, per_class = det.map(0.5)
-    from perception.frames import CLASS_NAMES
+    from conventions.frames import CLASS_NAMES
 
     res: dict = {
         "frames": len(frames), "variants": len(dirs),

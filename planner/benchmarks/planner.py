@@ -1,6 +1,6 @@
 """`uavscan bench planner`: every planner flies every built-in scene (unseen variants, seeds 1000+) or each
 ``--mesh`` at a 15-view budget; each mission's depth is TSDF-fused and measured against the target's reference
-mesh (DESIGN.md metrics; reference points restricted to what the full 288-view scan can see, the same set for
+mesh (docs/design.md metrics; reference points restricted to what the full 288-view scan can see, the same set for
 every planner of a scene).
 
 Options (``--set K=V``): ``depth`` = dense (rendered depth, default: isolates the planner, as the thesis did)
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import Intrinsics, viewpoint_pose
+from conventions.camera import Intrinsics, viewpoint_pose
 from planner.base import Observation, PlanContext, make_planner, path_length_m
 
 KEYS = ("coverage", "chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel", "path_m", "views", "decision_ms")

@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.benchmarks import LoadedFrames, finite, fuse_loaded, scene_list, scene_tag, survey_dataset
+from conventions.bench import finite, scene_list, scene_tag
+from flightsim.survey import cached_hemisphere_survey
+from perception.benchmarks import LoadedFrames, fuse_loaded
 
 METRIC_KEYS = ("chamfer_m", "hausdorff_m", "coverage", "fscore", "chamfer_rel", "hausdorff_rel")
 STUDY_RANGES = (4, 8, 16)
@@ -66,14 +68,14 @@ def _refine(frames: LoadedFrames, ranges: int, words: int, extractor: str, eleva
 def _scene_bench(scene: str, views: int, out_dir: Path, opts: dict, bar, study: bool) -> dict:
     import open3d as o3d
 
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
     from perception.meshio import save_distance_png, save_png_grid
     from perception.metrics import reference_points
     from perception.tsdf import target_bbox_of
 
     tag = scene_tag(scene)
     task = bar.add_task(f"{tag}: survey", total=None)
-    ds = Dataset(survey_dataset(scene, views, out_dir / "datasets"))
+    ds = Dataset(cached_hemisphere_survey(scene, views, out_dir / "datasets"))
     frames = LoadedFrames(ds)
     bbox = target_bbox_of(ds)
     ref = o3d.io.read_triangle_mesh(str(ds.reference_path))

@@ -27,7 +27,7 @@ def _voxel_picture(grid: np.ndarray, size: int = 96) -> np.ndarray:
     """Shaded oblique rendering of an occupancy grid (the Fig. 2.7 look), grey uint8 size×size."""
     import trimesh
 
-    from perception.camera import Viewpoint
+    from conventions.camera import Viewpoint
     from planner.voxel.data import ViewSpec, render_views
 
     g = np.asarray(grid, bool)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.base import TWO_PI, PlanContext, Planner
 
 

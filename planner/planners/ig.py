@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import Viewpoint, viewpoint_pose
+from conventions.camera import Viewpoint, viewpoint_pose
 from planner.base import TWO_PI, Observation, PlanContext, Planner, travel_m
 
 L_OCC, L_FREE, L_CLAMP = 0.85, -0.4, 4.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.base import TWO_PI, PlanContext, Planner
 
 

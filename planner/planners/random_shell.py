@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.base import TWO_PI, Planner
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 

@@ -22,7 +22,7 @@ import open3d as o3d
 import trimesh
 from scipy import ndimage
 
-from perception.camera import Intrinsics, Viewpoint, look_at_pose, viewpoint_position
+from conventions.camera import Intrinsics, Viewpoint, look_at_pose, viewpoint_position
 from planner.voxel.shapes import OBJECT_CLASSES, STRUCTURE_CLASSES, make_object, structures_available
 
 GRID = 64

@@ -155,20 +155,11 @@ def structures_available() -> bool:
 
 
 def _structure_mesh(cls: str, variant: int):
-    """``load_scene(cls, variant, clutter=False).reference_mesh()``: the world's structure, target only.
+    """``load_scene(cls, variant, clutter=False).reference_mesh()``: the world's structure, target only, built
+    with the seed-0 texture atlas (geometry is unaffected; tests/planner/test_voxel_data.py checks that)."""
+    from flightsim.scenes import load_scene
 
-    The per-seed texture atlas is ~95% of a scene build and has no effect on geometry (it draws from its own
-    generator), so the seed-0 atlas stands in for it here; the vertices equal those of an unmodified
-    ``load_scene`` (tests/planner/test_voxel_data.py checks that).
-    """
-    from flightsim.scenes import load_scene, procedural
-
-    real = procedural.build_atlas
-    procedural.build_atlas = lambda seed: real(0)
-    try:
-        return load_scene(cls, variant, clutter=False).reference_mesh()
-    finally:
-        procedural.build_atlas = real
+    return load_scene(cls, variant, clutter=False, atlas_seed=0).reference_mesh()
 
 
 def make_object(cls: str, variant: int) -> trimesh.Trimesh:

@@ -12,12 +12,12 @@ from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
 from pydantic import ValidationError
 from sqlalchemy import select
 
+from conventions.geo import enu_to_geodetic
 from service import engines
 from service.api.deps import AppContext, ctx, owned_mission, owner
 from service.api.errors import unprocessable
 from service.api.references import check_reference
 from service.db import Mission
-from service.geo import enu_to_geodetic
 from service.models import MissionCreate, MissionList, MissionOptions, MissionOut
 from service.runner import FrameRejected
 from service.store import add_event, default_intrinsics, mission_out

@@ -6,10 +6,10 @@ import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query
 from fastapi.responses import FileResponse, Response
 
+from conventions.geo import enu_to_geodetic
 from service.api.deps import AppContext, ctx, owned_mission
 from service.api.references import check_reference
 from service.db import Mission, ViewRecord
-from service.geo import enu_to_geodetic
 from service.models import ReconCreate, ReconOut
 from service.plan_export import build_plan, dumps_plan
 from service.recon import job_out

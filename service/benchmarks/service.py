@@ -18,8 +18,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from perception.camera import Viewpoint, viewpoint_pose
-from perception.wire import encode_frame
+from conventions.camera import Viewpoint, viewpoint_pose
+from conventions.wire import encode_frame
 
 ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 

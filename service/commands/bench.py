@@ -1,4 +1,4 @@
-"""`uavscan bench NAME`: runs one benchmark; the last printed line is one JSON object (DESIGN.md contract)."""
+"""`uavscan bench NAME`: runs one benchmark; the last printed line is one JSON object (docs/design.md §Benchmarks)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "render": ("flightsim.benchmarks.render:run", "camera rendering speed and SIFT keypoints per scene"),
     "flight": ("flightsim.benchmarks.flight:run", "JSBSim F450 hover and 8-waypoint orbit tracking"),
     "link": ("flightsim.benchmarks.link:run", "MAVSDK mission upload, pymavlink download, camera frames"),
-    "perception": ("perception.benchmarks.perception:run", "depth completion + detection vs baselines"),
-    "fusion": ("perception.benchmarks.fusion:run", "TSDF integration speed and full-scan metrics"),
+    "perception": ("service.benchmarks.simulated:perception", "depth completion + detection vs baselines"),
+    "fusion": ("service.benchmarks.simulated:fusion", "TSDF integration speed and full-scan metrics"),
     "refine": ("planner.benchmarks.refine:run", "Algorithm 1 dataset refinement vs full and random sets"),
     "planner": ("planner.benchmarks.planner:run", "next-best-view planners at a 15-view budget"),
     "service": ("service.benchmarks.service:run", "concurrent missions through the REST API"),

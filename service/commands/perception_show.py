@@ -9,7 +9,7 @@ import typer
 
 def perception_show(
     out: Path = typer.Option(..., "--out", help="PNG file to write."),
-    dataset: Path | None = typer.Option(None, "--dataset", help="A dataset directory (perception.frames format)."),
+    dataset: Path | None = typer.Option(None, "--dataset", help="A dataset directory (conventions.frames format)."),
     index: int = typer.Option(0, "--index", help="Frame index in --dataset."),
     scene: str | None = typer.Option(None, "--scene", help="Render a random view of this built-in scene instead."),
     seed: int = typer.Option(0, "--seed", help="Scene variant seed (and view seed) for --scene."),
@@ -26,18 +26,18 @@ def perception_show(
     if (dataset is None) == (scene is None):
         raise typer.BadParameter("give exactly one of --dataset DIR or --scene NAME")
     if dataset is not None:
-        from perception.frames import Dataset
+        from conventions.frames import Dataset
 
         ds = Dataset(dataset)
         if not 0 <= index < len(ds):
             raise typer.BadParameter(f"--index {index} out of range: {dataset} has {len(ds)} frames")
         frame, title = ds[index], f"{dataset} #{index}"
     else:
+        from conventions.camera import Intrinsics
+        from flightsim.datasets import sample_pose
         from flightsim.render import Renderer
         from flightsim.scenes import SCENE_NAMES, load_scene
         from flightsim.sensors import SparseDepthSensor
-        from perception.camera import Intrinsics
-        from perception.data import sample_pose
 
         if scene not in SCENE_NAMES:
             raise typer.BadParameter(f"unknown scene {scene!r}; known: {', '.join(SCENE_NAMES)}")

@@ -22,7 +22,7 @@ def reconstruct(
     import open3d as o3d
     from rich.progress import Progress
 
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import fuse_dataset, target_bbox_of

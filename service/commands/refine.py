@@ -20,7 +20,7 @@ def refine(
     """Write the refined dataset and refine_summary.json; print the summary's headline as JSON."""
     from rich.progress import Progress
 
-    from perception.frames import Dataset
+    from conventions.frames import Dataset
     from planner.bov import EXTRACTORS
     from planner.refine import refine_dataset, write_refined
 

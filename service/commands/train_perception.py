@@ -9,6 +9,10 @@ from pathlib import Path
 
 import typer
 
+from perception.train import TrainSpec
+
+D = TrainSpec()  # the defaults live in one place
+
 
 class Config(StrEnum):
     default = "default"
@@ -18,27 +22,30 @@ class Config(StrEnum):
 
 def train_perception(
     config: Config = typer.Option(Config.default, "--config", help="Network configuration."),
-    seed: int = typer.Option(0, "--seed", help="Seed of initialisation, shuffling and augmentation."),
-    out: Path = typer.Option(Path("out/perception"), "--out", help="Checkpoint, metrics.jsonl, final.json, "
+    seed: int = typer.Option(D.seed, "--seed", help="Seed of initialisation, shuffling and augmentation."),
+    out: Path = typer.Option(D.out, "--out", help="Checkpoint, metrics.jsonl, final.json, "
                              "model.pt (copy model.pt into perception/weights/ to ship it)."),
-    epochs: int = typer.Option(6, "--epochs", help="Epochs (thesis: 20)."),
-    frames: int = typer.Option(1200, "--frames", help="Training frames (whole variants of 6 scenes)."),
-    test_frames: int = typer.Option(240, "--test-frames", help="Frames of unseen variants for the final evaluation."),
+    epochs: int = typer.Option(D.epochs, "--epochs", help="Epochs (thesis: 20)."),
+    frames: int = typer.Option(D.frames, "--frames", help="Training frames (whole variants of 6 scenes)."),
+    test_frames: int = typer.Option(D.test_frames, "--test-frames", help="Frames of unseen variants for the final evaluation."),
     single_task: bool = typer.Option(False, "--single-task", help="Train the twin without the detection head."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
-    batch: int = typer.Option(2, "--batch", help="Frames per optimiser step (thesis: 1)."),
-    lr: float = typer.Option(4e-4, "--lr", help="Adam learning rate; halved every quarter of the epochs."),
-    threads: int = typer.Option(1, "--threads", help="torch CPU threads."),
-    data_root: Path = typer.Option(Path("data/perception"), "--data", help="Cache of rendered variants."),
-    frames_per_variant: int = typer.Option(20, "--frames-per-variant", help="Views rendered per variant."),
-    amp: bool = typer.Option(True, "--amp/--no-amp", help="bf16 autocast for the training steps (CPU)."),
+    batch: int = typer.Option(D.batch, "--batch", help="Frames per optimiser step (thesis: 1)."),
+    lr: float = typer.Option(D.lr, "--lr", help="Adam learning rate; halved every quarter of the epochs."),
+    threads: int = typer.Option(D.threads, "--threads", help="torch CPU threads."),
+    data_root: Path = typer.Option(D.data_root, "--data", help="Cache of rendered variants."),
+    frames_per_variant: int = typer.Option(D.frames_per_variant, "--frames-per-variant", help="Views rendered per variant."),
+    amp: bool = typer.Option(D.amp, "--amp/--no-amp", help="bf16 autocast for the training steps (CPU)."),
 ) -> None:
     """Train; prints the final evaluation (unseen variants) as one JSON line."""
-    from perception.train import TrainSpec, train
+    from flightsim.datasets import training_splits
+    from perception.train import train
 
+    train_dirs, test_dirs = training_splits(data_root, frames, test_frames, frames_per_variant, say=typer.echo)
     spec = TrainSpec(config=config.value, seed=seed, out=out, epochs=epochs, frames=frames,
                      test_frames=test_frames, single_task=single_task, resume=resume, batch=batch, lr=lr,
-                     threads=threads, data_root=data_root, frames_per_variant=frames_per_variant, amp=amp)
+                     threads=threads, data_root=data_root, frames_per_variant=frames_per_variant, amp=amp,
+                     train_dirs=train_dirs, test_dirs=test_dirs)
     result = train(spec, progress=True, say=typer.echo)
     typer.echo(json.dumps(result, default=float))
 

@@ -38,8 +38,8 @@ def vehicle(
     import logging
     import signal
 
+    from conventions.geo import GeoPoint
     from flightsim.autopilot import Autopilot, scene_render_fn
-    from flightsim.geo import GeoPoint
 
     log = logging.getLogger("uavscan.vehicle")
     try:

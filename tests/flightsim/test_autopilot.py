@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("mavsdk")
 
+from conventions.camera import Intrinsics  # noqa: E402
+from conventions.frames import Frame  # noqa: E402
+from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame  # noqa: E402
 from flightsim.autopilot import Autopilot, MissionRejected, MissionValidator, RawItem  # noqa: E402
 from flightsim.benchmarks.link import free_udp_ports, orbit_mission  # noqa: E402
-from flightsim.geo import DEFAULT_HOME, GeoPoint, LocalFrame  # noqa: E402
-from perception.camera import Intrinsics  # noqa: E402
-from perception.frames import Frame  # noqa: E402
 
 
 def fake_render(pose):

@@ -10,9 +10,9 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
+from conventions.frames import Dataset  # noqa: E402
 from flightsim.benchmarks.link import run, synthetic_render  # noqa: E402
 from flightsim.frame_sink import DatasetSink, HttpSink, make_sink  # noqa: E402
-from perception.frames import Dataset  # noqa: E402
 
 
 def test_bench_link_quick(tmp_path):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from conventions.camera import Intrinsics, Viewpoint, look_at_pose, project, viewpoint_pose
 from flightsim.render import Renderer
 from flightsim.scenes import load_scene
 from flightsim.sensors import PoseNoise, SparseDepthSensor
-from perception.camera import Intrinsics, Viewpoint, look_at_pose, project, viewpoint_pose
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from conventions.frames import CLASS_NAMES
 from flightsim.scenes import SCENE_NAMES, load_scene
-from perception.frames import CLASS_NAMES
 
 
 @pytest.mark.parametrize("name", SCENE_NAMES)

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conventions.camera import viewpoint_position
+from conventions.frames import Dataset
 from flightsim.scenes import load_scene
 from flightsim.survey import hemisphere_viewpoints, orbit_viewpoints, run_survey
-from perception.camera import viewpoint_position
-from perception.frames import Dataset
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from perception.camera import Intrinsics, look_at_pose
-from perception.frames import Frame
-from perception.wire import WireError, decode_frame, encode_frame
+from conventions.camera import Intrinsics, look_at_pose
+from conventions.frames import Frame
+from conventions.wire import WireError, decode_frame, encode_frame
 
 
 def _frame():

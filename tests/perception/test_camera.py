@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from perception.camera import (
+from conventions.camera import (
     Intrinsics,
     Viewpoint,
     backproject,
@@ -50,7 +50,7 @@ def test_project_backproject_roundtrip():
 
 
 def test_gimbal_pose_matches_look_at_for_viewpoints():
-    from perception.camera import gimbal_camera_pose, yaw_towards
+    from conventions.camera import gimbal_camera_pose, yaw_towards
 
     c = np.array([0.0, 0.0, 5.0])
     vp = Viewpoint(25.0, 2.0, 0.5)
@@ -60,7 +60,7 @@ def test_gimbal_pose_matches_look_at_for_viewpoints():
 
 
 def test_shell_radius_range_grows_with_target():
-    from perception.camera import shell_radius_range
+    from conventions.camera import shell_radius_range
 
     small = shell_radius_range(np.array([[-1, -1, 0], [1, 1, 2.0]]))
     big = shell_radius_range(np.array([[-10, -10, 0], [10, 10, 20.0]]))

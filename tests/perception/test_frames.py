@@ -1,8 +1,16 @@
 import numpy as np
 import pytest
 
-from perception.camera import Intrinsics
-from perception.frames import Box, Dataset, DatasetWriter, Frame, depth_to_png16, png16_to_depth, write_subset
+from conventions.camera import Intrinsics
+from conventions.frames import (
+    Box,
+    Dataset,
+    DatasetWriter,
+    Frame,
+    depth_to_png16,
+    png16_to_depth,
+    write_subset,
+)
 
 
 def _frame(i: int) -> Frame:

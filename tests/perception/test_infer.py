@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
 from perception.infer import Perceptor, complete_classical, load_weights
 from perception.models import build_model
 from perception.train import export_weights

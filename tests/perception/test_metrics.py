@@ -4,7 +4,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 from perception.metrics import reconstruction_metrics, sample_mesh
 
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
+from conventions.camera import look_at_pose
 from flightsim.render import Renderer
 from flightsim.scenes import load_scene
 from flightsim.sensors import SparseDepthSensor
 from perception.baselines import complete
-from perception.camera import look_at_pose
 from perception.target import crop_to_range, estimate_target
 
 CENTRE_TOL = 0.15  # centre within 15 % of the bbox diagonal

@@ -4,8 +4,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
-from perception.frames import Dataset, DatasetWriter, Frame
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
+from conventions.frames import Dataset, DatasetWriter, Frame
 from perception.metrics import reconstruction_metrics
 from perception.tsdf import TSDFFusion, fuse_dataset
 

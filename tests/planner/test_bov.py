@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.bov import BagOfViews
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.env import N_FRAMES, ObservationBuilder, ViewPlanningEnv, box_world_factory
 
 

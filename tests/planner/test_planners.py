@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 from planner.base import (
     PLANNER_NAMES,
     Observation,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.camera import Intrinsics, viewpoint_pose
+from conventions.camera import Intrinsics, viewpoint_pose
 from planner.base import Observation, PlanContext, make_planner
 from planner.env import BoxWorld, box_world_factory
 from planner.policy.networks import ActorEncoder, ConvLSTM, CriticFrameEncoder, QHead

@@ -5,8 +5,8 @@ import numpy as np
 import open3d as o3d
 from typer.testing import CliRunner
 
-from perception.camera import Intrinsics, Viewpoint, viewpoint_pose
-from perception.frames import Dataset, DatasetWriter, Frame
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
+from conventions.frames import Dataset, DatasetWriter, Frame
 from planner.refine import refine_dataset, viewpoint_of, write_refined
 
 INTR = Intrinsics.from_hfov(160, 120, 70)
@@ -98,8 +98,8 @@ def test_cli_refine_and_reconstruct(tmp_path):
 
 
 def test_fusion_and_refine_benches_smoke(tmp_path):
-    from perception.benchmarks.fusion import run as run_fusion
     from planner.benchmarks.refine import run as run_refine
+    from service.benchmarks.simulated import fusion as run_fusion
 
     f = run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={"views": "8"})
     assert f["frames"] == 8 and f["fps"] > 0

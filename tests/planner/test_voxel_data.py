@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from perception.camera import Viewpoint
+from conventions.camera import Viewpoint
 from planner.voxel.data import (
     FILL,
     HFOV_DEG,

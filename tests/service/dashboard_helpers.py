@@ -111,9 +111,9 @@ class GroundStation:
 
     def _load(self) -> None:
         try:
+            from conventions.camera import Intrinsics
             from flightsim.render import Renderer
             from flightsim.scenes import load_scene
-            from perception.camera import Intrinsics
 
             scene = load_scene("tavern", seed=0)
             self.renderer = Renderer(scene, Intrinsics.from_hfov(*self.size, 70), nthreads=1)
@@ -123,8 +123,8 @@ class GroundStation:
             self._ready.set()
 
     def frame(self, view: dict, center: list[float], seed: int):
+        from conventions.camera import look_at_pose
         from flightsim.sensors import SparseDepthSensor
-        from perception.camera import look_at_pose
 
         self._ready.wait(120)
         if self._error is not None:
@@ -134,7 +134,7 @@ class GroundStation:
 
     def fly(self, base: str, mission: dict, key: str, n: int, pause_s: float = 0.0,
             posted: list | None = None) -> list[dict]:
-        from perception.wire import encode_frame
+        from conventions.wire import encode_frame
 
         h = {"X-API-Key": key}
         out = posted if posted is not None else []

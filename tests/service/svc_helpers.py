@@ -1,4 +1,4 @@
-"""Helpers of the service tests: frames made with perception.wire, and a ground-station loop."""
+"""Helpers of the service tests: frames made with conventions.wire, and a ground-station loop."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 
-from perception.camera import Intrinsics, viewpoint_pose
-from perception.camera import Viewpoint as VP
-from perception.frames import Frame
-from perception.wire import encode_frame
+from conventions.camera import Intrinsics, viewpoint_pose
+from conventions.camera import Viewpoint as VP
+from conventions.frames import Frame
+from conventions.wire import encode_frame
 
 INTR = Intrinsics.from_hfov(160, 120, 70)
 TARGET = {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0, "radius_m": 4.0, "height_m": 6.0}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
 from perception.models import build_model
 from perception.train import export_weights
 from service.engines import PerceptionEngine

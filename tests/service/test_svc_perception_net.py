@@ -51,7 +51,7 @@ def test_uncertainty_png_listed_and_served(net_client):
 
 
 def test_uncertainty_is_sigma_in_millimetres(tmp_path):
-    from perception.frames import read_png
+    from conventions.frames import read_png
     from service.store import MissionFiles
 
     var = np.full((4, 6), 0.04, np.float32)  # σ = 0.2 m

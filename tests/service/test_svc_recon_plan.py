@@ -5,8 +5,8 @@ import time
 import numpy as np
 from svc_helpers import INTR, fly, frame_at, mission_body, textured
 
-from perception.camera import Viewpoint, viewpoint_pose
-from perception.wire import encode_frame
+from conventions.camera import Viewpoint, viewpoint_pose
+from conventions.wire import encode_frame
 
 
 def _finished(client, mid):
@@ -102,7 +102,7 @@ def test_mission_from_detection_with_given_box(client):
     pose = viewpoint_pose(np.array([0.0, 0.0, 3.0]), Viewpoint(20.0, -math.pi / 2, 0.0))
     sparse = np.zeros((INTR.height, INTR.width), np.float32)
     sparse[30:90:3, 50:110:3] = 20.0
-    from perception.frames import Frame
+    from conventions.frames import Frame
 
     f = Frame(rgb=textured(3), depth=None, pose=pose, intrinsics=INTR, sparse_depth=sparse)
     files, data = encode_frame(f, {"origin": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 400.0}})

@@ -10,8 +10,8 @@ import trimesh
 from fastapi.testclient import TestClient
 from svc_helpers import INTR, fly, mission_body, textured
 
-from perception.frames import Frame
-from perception.wire import encode_frame
+from conventions.frames import Frame
+from conventions.wire import encode_frame
 from service import apikeys
 from service.app import create_app
 from service.db import Database

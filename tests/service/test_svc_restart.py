@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 from svc_helpers import frame_at, mission_body
 
-from perception.wire import encode_frame
+from conventions.wire import encode_frame
 
 
 def _free_port() -> int:

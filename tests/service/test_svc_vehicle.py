@@ -11,16 +11,16 @@ import httpx
 import numpy as np
 from svc_helpers import INTR, TARGET, LiveServer, mission_body, sparse_depth, textured
 
-from perception.frames import Frame
+from conventions.frames import Frame
+from conventions.geo import enu_to_geodetic
 from service.app import create_app
-from service.geo import enu_to_geodetic
 
 
 class SimVehicle:
     """flightsim's Autopilot in its own event loop thread; its camera makes synthetic frames (fast)."""
 
     def __init__(self, udp: int, frames_url: str, pad_enu: np.ndarray):
-        from flightsim.geo import GeoPoint
+        from conventions.geo import GeoPoint
 
         self.udp, self.url = udp, frames_url
         self.pad = GeoPoint(*enu_to_geodetic(pad_enu, TARGET))

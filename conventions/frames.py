@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.camera import Intrinsics
+from conventions.camera import Intrinsics
 
 FORMAT_NAME = "uavscan-dataset"
 FORMAT_VERSION = 1

@@ -20,8 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from perception.camera import Intrinsics
-from perception.frames import Frame, depth_to_png16, png16_to_depth
+from conventions.camera import Intrinsics
+from conventions.frames import Frame, depth_to_png16, png16_to_depth
 
 REQUIRED_META = ("timestamp", "intrinsics", "pose")
 _INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")

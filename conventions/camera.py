@@ -1,4 +1,4 @@
-"""Camera model and the spherical viewpoint convention shared by every part (DESIGN.md §Conventions).
+"""Camera model and the spherical viewpoint convention shared by every part (docs/design.md §Conventions).
 
 World frame: local ENU in metres. Camera: pinhole, OpenCV axes (x right, y down, z forward).
 A pose is ``world_from_camera`` (4x4). A viewpoint is ``(r, azimuth, elevation)`` about a centre ``c``.

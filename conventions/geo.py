@@ -1,4 +1,4 @@
-"""Geodetic ⇄ local ENU about an origin (pymap3d, WGS84), and compass heading ⇄ ENU yaw."""
+"""Geodetic ⇄ local ENU about an origin (pymap3d, WGS84): the one geodesy module of every part."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
+
+from conventions.angles import heading_deg_to_yaw, yaw_to_heading_deg  # noqa: F401 - re-exported
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat, lon, alt AMSL: the PX4 SITL default home
 
@@ -48,12 +50,27 @@ class LocalFrame:
         return np.array(pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, o.lat_deg, o.lon_deg, o.alt_m), dtype=float)
 
 
-def yaw_to_heading_deg(yaw: float) -> float:
-    """ENU yaw (rad, CCW from east) → compass heading (deg, CW from north) in [0, 360)."""
-    return (90.0 - math.degrees(yaw)) % 360.0
+Origin = GeoPoint | dict  # a dict with lat_deg, lon_deg, alt_m (the service's stored target origin)
 
 
-def heading_deg_to_yaw(heading_deg: float) -> float:
-    """Compass heading (deg, CW from north) → ENU yaw (rad, CCW from east) in (-π, π]."""
-    y = math.radians(90.0 - heading_deg)
-    return math.atan2(math.sin(y), math.cos(y))
+def _origin(o: Origin) -> GeoPoint:
+    return o if isinstance(o, GeoPoint) else GeoPoint(float(o["lat_deg"]), float(o["lon_deg"]), float(o["alt_m"]))
+
+
+def enu_to_geodetic(enu, origin: Origin) -> tuple[float, float, float]:
+    """ENU metres about ``origin`` → (lat_deg, lon_deg, alt_m AMSL)."""
+    g = LocalFrame(_origin(origin)).to_geodetic(enu)
+    return g.lat_deg, g.lon_deg, g.alt_m
+
+
+def geodetic_to_enu(lat: float, lon: float, alt: float, origin: Origin) -> np.ndarray:
+    return LocalFrame(_origin(origin)).to_enu(lat, lon, alt)
+
+
+def origin_offset(frame_origin: Origin | None, mission_origin: Origin) -> np.ndarray:
+    """ENU position of a client's origin in the mission frame. The two tangent planes' rotation differs by
+    ~1e-5 rad per 100 m of separation, far below pose noise, so only the translation is applied."""
+    if frame_origin is None:
+        return np.zeros(3)
+    o = _origin(frame_origin)
+    return geodetic_to_enu(o.lat_deg, o.lon_deg, o.alt_m, mission_origin)

@@ -1,0 +1,1 @@
+"""The conventions every part imports: camera model, dataset and wire formats, geodesy, angles (docs/design.md)."""

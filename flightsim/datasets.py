@@ -1,0 +1,129 @@
+"""Perception training/test data: aerial RGB + sparse depth + dense ground truth + boxes rendered from random
+drone-like poses around randomised scene variants, written as dataset directories (conventions.frames) that
+perception reads.
+
+Splits are by variant: a variant is ``(scene name, seed)`` and the test split's seeds never occur in the train
+split, so evaluation is on structures the model never saw. Each variant is cached on disk as one dataset under
+``root/<split>/<scene>-<seed>/``, with ``generator.json`` recording the parameters it was made with; a
+complete cached variant with the same parameters is reused, anything else is regenerated.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from conventions.camera import Intrinsics, Viewpoint, look_at_pose, viewpoint_position
+from conventions.frames import DatasetWriter
+from flightsim.render import Renderer
+from flightsim.scenes import SCENE_NAMES, load_scene
+from flightsim.sensors import SparseDepthSensor
+
+TRAIN_SEED_BASE = 0
+TEST_SEED_BASE = 100_000  # far from any train seed: the splits cannot share a variant
+GENERATOR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PoseSampling:
+    """Drone-like viewpoints: inside the scene's shell, above the ground, looking at (near) the target."""
+
+    el_min_deg: float = 8.0
+    el_max_deg: float = 60.0
+    look_jitter: float = 0.12  # look-at point jitter, as a fraction of the shell's inner radius
+    roll_deg: float = 4.0  # gimbal / attitude imperfection
+
+
+def variant_seeds(split: str, count: int) -> list[int]:
+    if split == "train":
+        return [TRAIN_SEED_BASE + i for i in range(count)]
+    if split == "test":
+        return [TEST_SEED_BASE + i for i in range(count)]
+    raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+
+
+def sample_pose(center: np.ndarray, shell: tuple[float, float], rng: np.random.Generator,
+                ps: PoseSampling = PoseSampling()) -> tuple[np.ndarray, Viewpoint]:
+    r_min, r_max = shell
+    vp = Viewpoint(float(rng.uniform(r_min, r_max)), float(rng.uniform(0.0, 2.0 * math.pi)),
+                   math.radians(float(rng.uniform(ps.el_min_deg, ps.el_max_deg))))
+    pos = viewpoint_position(center, vp)
+    look = np.asarray(center, np.float64) + rng.normal(0.0, ps.look_jitter * r_min, 3)
+    pose = look_at_pose(pos, look)
+    a = math.radians(float(rng.normal(0.0, ps.roll_deg)))
+    roll = np.eye(4)
+    roll[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]  # about the optical axis
+    return pose @ roll, vp
+
+
+def generate_variant(out: Path, scene_name: str, seed: int, frames: int, intr: Intrinsics | None = None,
+                     ps: PoseSampling = PoseSampling()) -> Path:
+    """Renders ``frames`` views of variant (scene_name, seed) into the dataset directory ``out`` (cached)."""
+    intr = intr or Intrinsics.from_hfov()
+    params = {"version": GENERATOR_VERSION, "scene": scene_name, "seed": seed, "frames": frames,
+              "intrinsics": intr.to_dict(), "poses": asdict(ps)}
+    marker = out / "generator.json"
+    if marker.is_file():
+        try:
+            if json.loads(marker.read_text()) == {**params, "complete": True}:
+                return out
+        except json.JSONDecodeError:
+            pass
+    if out.exists():
+        shutil.rmtree(out)
+    scene = load_scene(scene_name, seed)
+    center = np.asarray(scene.target_center, np.float64)
+    shell = scene.shell()
+    renderer = Renderer(scene, intr)
+    rng = np.random.default_rng([seed, 7919, _name_code(scene_name)])
+    sensor = SparseDepthSensor(seed=int(rng.integers(2**31)))
+    w = DatasetWriter(out, intr, scene={**scene.meta(), "name": scene_name, "seed": seed},
+                      target=scene.target_meta())
+    for i in range(frames):
+        pose, vp = sample_pose(center, shell, rng, ps)
+        f = renderer.frame(pose, sensor)
+        f.viewpoint = (vp.r, vp.azimuth, vp.elevation)
+        f.timestamp = float(i)
+        w.add(f)
+    marker.write_text(json.dumps({**params, "complete": True}))
+    return out
+
+
+def _name_code(name: str) -> int:
+    return sum((i + 1) * ord(c) for i, c in enumerate(name))
+
+
+def build_split(root: Path, split: str, variants_per_scene: int, frames_per_variant: int,
+                scenes: Iterable[str] | None = None, intr: Intrinsics | None = None,
+                progress: Callable[[str], None] | None = None) -> list[Path]:
+    """Generates (or reuses) every variant of one split; returns the variant dataset directories."""
+    if scenes is None:
+        scenes = SCENE_NAMES
+    dirs = []
+    for seed in variant_seeds(split, variants_per_scene):
+        for name in scenes:
+            d = Path(root) / split / f"{name}-{seed:06d}-n{frames_per_variant}"
+            generate_variant(d, name, seed, frames_per_variant, intr)
+            dirs.append(d)
+            if progress is not None:
+                progress(d.name)
+    return dirs
+
+
+def training_splits(root: Path, frames: int, test_frames: int, frames_per_variant: int,
+                    say: Callable[[str], None] = print) -> tuple[list[Path], list[Path]]:
+    """The train and test variant directories holding at least ``frames`` / ``test_frames`` frames over all
+    scenes (rounded up to whole variants)."""
+    per = len(SCENE_NAMES) * frames_per_variant
+    n_train = max(1, math.ceil(frames / per))
+    n_test = max(1, math.ceil(test_frames / per))
+    say(f"data: {n_train} train / {n_test} test variants per scene under {root}")
+    tr = build_split(root, "train", n_train, frames_per_variant, progress=lambda n: say(f"  {n}"))
+    te = build_split(root, "test", n_test, frames_per_variant, progress=lambda n: say(f"  {n}"))
+    return tr, te
