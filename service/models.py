@@ -4,12 +4,24 @@ from __future__ import annotations
 
 import math
 import re
+from enum import StrEnum
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-MissionState = Literal["created", "running", "paused", "completed", "aborted", "failed"]
-FINISHED_STATES = ("completed", "aborted", "failed")
+class MissionState(StrEnum):
+    """A mission's lifecycle state, in the database, the API and every module between."""
+
+    CREATED = "created"
+    RUNNING = "running"
+    PAUSED = "paused"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+FINISHED_STATES = frozenset({MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED})
+LIVE_STATES = frozenset({MissionState.RUNNING, MissionState.PAUSED})
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off")
 _ANY_CASE = "|".join("".join(f"[{c}{c.upper()}]" for c in x[1:]) for x in MESH_SUFFIXES)
 REFERENCE_NAME_PATTERN = rf"^(?!.*\.\.)[A-Za-z0-9][A-Za-z0-9._-]{{0,123}}\.({_ANY_CASE})$"
@@ -230,8 +242,12 @@ class FrameResult(_Model):
     done: bool
     end_reason: str | None = None
     next_view: ViewOut | None = None
-    duplicate: bool = Field(False, description="True when this frame (same mission_seq) was already "
-                            "acknowledged; the stored result is returned.")
+    duplicate: bool = Field(False, description="True when this frame (same mission_seq, capture time and "
+                            "pose) was already acknowledged; the stored result is returned.")
+    stale: bool = Field(False, description="True when the frame was taken farther than the capture tolerance "
+                        "from the view it answers: stored, but not counted as that view (next_view unchanged).")
+    capture_error_m: float | None = Field(None, description="Distance from the frame's position to the view it "
+                                          "answers (m); null when no view was pending.")
 
 
 class FrameMeta(_Model):
@@ -280,6 +296,10 @@ class FrameSummary(_Model):
     processing_ms: float
     perception: str
     files: list[str] = Field(..., description="Image kinds downloadable from /frames/{seq}/{kind}.png")
+    view_seq: int | None = Field(None, description="The proposed view this frame answered (null: stale or "
+                                 "none pending).")
+    capture_error_m: float | None = Field(None, description="Distance to the view it answers (m).")
+    stale: bool = Field(False, description="Taken beyond the capture tolerance from its view; not counted.")
 
 
 class FrameList(_Model):
