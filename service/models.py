@@ -9,6 +9,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+
 class MissionState(StrEnum):
     """A mission's lifecycle state, in the database, the API and every module between."""
 
