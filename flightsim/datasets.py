@@ -4,13 +4,20 @@ perception reads.
 
 Splits are by variant: a variant is ``(scene name, seed)`` and the test split's seeds never occur in the train
 split, so evaluation is on structures the model never saw. Each variant is cached on disk as one dataset under
-``root/<split>/<scene>-<seed>/``, with ``generator.json`` recording the parameters it was made with; a
-complete cached variant with the same parameters is reused, anything else is regenerated.
+``root/<split>/<scene>-<seed>/``, with ``generator.json`` recording what made it: the generator's settings and
+:func:`code_version`, a hash of the scene, material, render, sensor, camera and envelope code. A complete
+cached variant with the same record is reused; anything else is regenerated, and the regeneration is logged
+with the fields that differ (a hand-bumped version number was never bumped, so a split rendered before a
+renderer change was reused and scored a model against images no user sees).
 """
 
 from __future__ import annotations
 
+import ast
+import functools
+import hashlib
 import json
+import logging
 import math
 import shutil
 from collections.abc import Callable, Iterable
@@ -27,7 +34,40 @@ from flightsim.sensors import SparseDepthSensor
 
 TRAIN_SEED_BASE = 0
 TEST_SEED_BASE = 100_000  # far from any train seed: the splits cannot share a variant
-GENERATOR_VERSION = 1
+log = logging.getLogger(__name__)
+# What a rendered frame depends on besides the generator's own settings (paths from the repository root);
+# globs are expanded at hashing time so a new scene module counts too.
+GENERATOR_SOURCES = ("flightsim/scenes/*.py", "flightsim/render.py", "flightsim/sensors.py",
+                     "flightsim/materials.py", "flightsim/datasets.py", "conventions/camera.py",
+                     "conventions/frames.py", "conventions/envelope.py")
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def source_hash(patterns: Iterable[str], root: Path = _ROOT) -> str:
+    """Hash of the code in the files matching ``patterns`` under ``root``: each file's syntax tree without
+    docstrings, so comment, docstring and formatting edits keep the caches while any code change drops them."""
+    h = hashlib.sha1()
+    for pat in patterns:
+        for path in sorted(root.glob(pat)):
+            h.update(path.relative_to(root).as_posix().encode())
+            h.update(_code_of(path.read_text()).encode())
+    return h.hexdigest()[:16]
+
+
+def _code_of(src: str) -> str:
+    tree = ast.parse(src)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
+@functools.cache
+def code_version() -> str:
+    """The version of the code that makes simulator data sets (computed once per process)."""
+    return source_hash(GENERATOR_SOURCES)
 
 
 @dataclass(frozen=True)
@@ -66,15 +106,9 @@ def generate_variant(out: Path, scene_name: str, seed: int, frames: int, intr: I
                      ps: PoseSampling = PoseSampling()) -> Path:
     """Renders ``frames`` views of variant (scene_name, seed) into the dataset directory ``out`` (cached)."""
     intr = intr or Intrinsics.from_hfov()
-    params = {"version": GENERATOR_VERSION, "scene": scene_name, "seed": seed, "frames": frames,
-              "intrinsics": intr.to_dict(), "poses": asdict(ps)}
-    marker = out / "generator.json"
-    if marker.is_file():
-        try:
-            if json.loads(marker.read_text()) == {**params, "complete": True}:
-                return out
-        except json.JSONDecodeError:
-            pass
+    params = generator_params(scene_name, seed, frames, intr, ps)
+    if cached(out / "generator.json", params, what=str(out)):
+        return out
     if out.exists():
         shutil.rmtree(out)
     scene = load_scene(scene_name, seed)
@@ -91,8 +125,35 @@ def generate_variant(out: Path, scene_name: str, seed: int, frames: int, intr: I
         f.viewpoint = (vp.r, vp.azimuth, vp.elevation)
         f.timestamp = float(i)
         w.add(f)
-    marker.write_text(json.dumps({**params, "complete": True}))
+    (out / "generator.json").write_text(json.dumps({**params, "complete": True}))
     return out
+
+
+def generator_params(scene_name: str, seed: int, frames: int, intr: Intrinsics | None = None,
+                     ps: PoseSampling = PoseSampling()) -> dict:
+    """What one variant is made of: the key its cache is checked against."""
+    intr = intr or Intrinsics.from_hfov()
+    return {"code": code_version(), "scene": scene_name, "seed": seed, "frames": frames,
+            "intrinsics": intr.to_dict(), "poses": asdict(ps)}
+
+
+def cached(marker: Path, params: dict, what: str) -> bool:
+    """Whether ``marker`` records a complete build from exactly ``params``; a different record is logged as
+    stale (with the fields that differ) and False is returned, so the caller regenerates."""
+    if not marker.is_file():
+        if marker.parent.is_dir() and any(marker.parent.iterdir()):
+            log.warning("stale cache %s (no record of what made it): regenerating", what)
+        return False
+    try:
+        old = json.loads(marker.read_text())
+    except (json.JSONDecodeError, OSError):
+        old = {}
+    if old == {**params, "complete": True}:
+        return True
+    diff = sorted(k for k in {**params, "complete": True}.keys() | old.keys()
+                  if old.get(k) != {**params, "complete": True}.get(k))
+    log.warning("stale cache %s (differs in %s): regenerating", what, ", ".join(diff) or "format")
+    return False
 
 
 def _name_code(name: str) -> int:

@@ -244,19 +244,26 @@ def _progress(enabled: bool, total: int, label: str) -> Callable[[int | None], N
 
 def cached_hemisphere_survey(scene: str, views: int, cache_dir: Path, seed: int = 0) -> Path:
     """A hemisphere survey of ``scene`` with ``views`` views (flightsim.survey, teleporting camera), cached in
-    ``cache_dir``; the reference surface of the target is written beside it as reference.ply."""
+    ``cache_dir``; the reference surface of the target is written beside it as reference.ply. The cache is keyed
+    like flightsim.datasets' splits: by the survey's settings, the scene (a mesh file by its content) and the
+    simulator's code version; a cache made by anything else is logged as stale and rendered again."""
+    import hashlib
+
     import open3d as o3d
 
+    from flightsim.datasets import cached, code_version
+
     out = Path(cache_dir) / f"{scene_tag(scene)}_s{seed}_hemisphere{views}"
-    meta = out / "meta.json"
-    if meta.is_file() and (out / "reference.ply").is_file():
-        try:
-            if json.loads(meta.read_text()).get("frames") == views:
-                return out
-        except json.JSONDecodeError:
-            pass
+    src = Path(scene)
+    params = {"code": code_version(), "pattern": "hemisphere", "scene": str(scene), "seed": int(seed),
+              "views": int(views), "intrinsics": Intrinsics.from_hfov().to_dict(),
+              "mesh_sha1": hashlib.sha1(src.read_bytes()).hexdigest() if src.is_file() else None}
+    marker = out / "generator.json"
+    if (out / "meta.json").is_file() and (out / "reference.ply").is_file() and cached(marker, params, str(out)):
+        return out
     sc = load_scene(scene, seed=seed)
     run_survey(sc, hemisphere_viewpoints(sc, views), out, overwrite=True, progress=False)
     if not (out / "reference.ply").is_file():
         o3d.io.write_triangle_mesh(str(out / "reference.ply"), sc.reference_mesh())
+    marker.write_text(json.dumps({**params, "complete": True}))
     return out

@@ -11,8 +11,11 @@ directional light per object gives the distinct shading §2.4.2 asks for.
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
 import json
+import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -32,6 +35,28 @@ SUPERSAMPLE = 3  # rays per pixel side; box-filtered down so silhouettes are ant
 HFOV_DEG = 40.0
 MIN_ELEVATION = math.radians(5.0)
 MAX_ELEVATION = math.radians(65.0)
+log = logging.getLogger(__name__)
+# the code a cached split depends on besides DataConfig: these voxel modules and the scene generator that
+# builds the structure classes (read as files: this module may not import the simulator)
+CODE_SOURCES = ("planner/voxel/data.py", "planner/voxel/shapes.py", "flightsim/scenes/*.py")
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+@functools.cache
+def code_version() -> str:
+    """Hash of the syntax trees (docstrings dropped) of CODE_SOURCES: comment edits keep the cache, code
+    changes drop it. Computed once per process."""
+    h = hashlib.sha1()
+    for pat in CODE_SOURCES:
+        for path in sorted(_ROOT.glob(pat)):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                body = getattr(node, "body", None)
+                if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
+                        and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+                    node.body = body[1:] or [ast.Pass()]
+            h.update(path.relative_to(_ROOT).as_posix().encode() + ast.dump(tree).encode())
+    return h.hexdigest()[:16]
 
 
 def normalise(mesh: trimesh.Trimesh, grid: int = GRID) -> trimesh.Trimesh:
@@ -147,7 +172,9 @@ class DataConfig:
     extra: dict = field(default_factory=dict)
 
     def key(self) -> str:
-        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+        """Names the cache: the settings and the code version, so a split made by other code is never reused."""
+        blob = json.dumps({**asdict(self), "code": code_version()}, sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
 @dataclass
@@ -231,6 +258,7 @@ def build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool = True,
           splits: tuple[str, ...] = ("train", "test")) -> dict[str, VoxelSet]:
     """The requested splits by variant, cached as ``<cache>/<key>_<split>.npz`` (key = hash of cfg)."""
     cache = default_cache_dir() if cache_dir is None else cache_dir
+    _drop_stale(cache, cfg)
     result: dict[str, VoxelSet] = {}
     for split in splits:
         if split not in ("train", "test"):
@@ -250,5 +278,25 @@ def build(cfg: DataConfig, cache_dir: Path | None = None, progress: bool = True,
                 bar.advance(task)
         result[split] = _stack(items, [c for c, _ in jobs], [v for _, v in jobs])
         result[split].save(path)
-        (cache / f"{cfg.key()}_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+        (cache / f"{cfg.key()}_config.json").write_text(json.dumps({**asdict(cfg), "code": code_version()},
+                                                                  indent=1))
     return result
+
+
+def _drop_stale(cache: Path, cfg: DataConfig) -> None:
+    """Deletes (and logs) cached splits of the same settings made by other code: they would never be read
+    again, and a reader of the cache directory must not mistake them for current."""
+    want = json.loads(json.dumps(asdict(cfg)))
+    for conf in Path(cache).glob("*_config.json"):
+        key = conf.name[: -len("_config.json")]
+        if key == cfg.key():
+            continue
+        try:
+            old = json.loads(conf.read_text())
+        except (json.JSONDecodeError, OSError):
+            continue
+        if {k: v for k, v in old.items() if k != "code"} == want:
+            log.warning("stale voxel cache %s (made by code %s, now %s): regenerating as %s", key,
+                        old.get("code", "unrecorded"), code_version(), cfg.key())
+            for f in Path(cache).glob(f"{key}_*"):
+                f.unlink(missing_ok=True)

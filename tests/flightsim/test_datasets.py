@@ -42,3 +42,52 @@ def test_sample_pose_looks_at_target_from_shell():
         to_c = c - pose[:3, 3]
         cosang = float(pose[:3, 2] @ to_c / np.linalg.norm(to_c))
         assert cosang > 0.95  # optical axis points (nearly) at the target
+
+
+def test_cache_key_follows_settings_and_code(tmp_path, monkeypatch, caplog):
+    import json
+    import logging
+
+    import flightsim.datasets as fd
+
+    d = tmp_path / "v"
+    generate_variant(d, "tower", 5, 1)
+    rec = json.loads((d / "generator.json").read_text())
+    assert rec["code"] == fd.code_version() and rec["complete"] is True
+    stamp = (d / "meta.json").stat().st_mtime_ns
+    assert fd.generator_params("tower", 5, 2) != fd.generator_params("tower", 5, 1)  # a setting
+    assert fd.generator_params("tower", 5, 1, ps=fd.PoseSampling(el_max_deg=45.0)) != fd.generator_params(
+        "tower", 5, 1)
+    generate_variant(d, "tower", 5, 1)
+    assert (d / "meta.json").stat().st_mtime_ns == stamp  # same settings, same code: reused
+    monkeypatch.setattr(fd, "code_version", lambda: "other-renderer")
+    assert fd.generator_params("tower", 5, 1)["code"] == "other-renderer"  # the key follows the code
+    with caplog.at_level(logging.WARNING, logger="flightsim.datasets"):
+        generate_variant(d, "tower", 5, 1)
+    assert (d / "meta.json").stat().st_mtime_ns != stamp  # stale: rendered again
+    assert json.loads((d / "generator.json").read_text())["code"] == "other-renderer"
+    assert any("stale" in r.message and "code" in r.message for r in caplog.records)
+
+
+def test_code_version_ignores_comments_but_not_code(tmp_path):
+    from flightsim.datasets import source_hash
+
+    f = tmp_path / "m.py"
+    f.write_text('"""doc"""\nX = 1  # one\n')
+    h = source_hash(["m.py"], root=tmp_path)
+    f.write_text('"""other doc"""\n\nX = 1  # a different comment\n')
+    assert source_hash(["m.py"], root=tmp_path) == h
+    f.write_text('"""doc"""\nX = 2\n')
+    assert source_hash(["m.py"], root=tmp_path) != h
+
+
+def test_a_split_made_without_a_record_is_regenerated(tmp_path, caplog):
+    import logging
+
+    d = build_split(tmp_path, "test", 1, 1, scenes=["tower"])[0]
+    (d / "generator.json").write_text('{"version": 1, "scene": "tower", "seed": 100000, "frames": 1}')
+    stamp = (d / "meta.json").stat().st_mtime_ns
+    with caplog.at_level(logging.WARNING, logger="flightsim.datasets"):
+        again = build_split(tmp_path, "test", 1, 1, scenes=["tower"])[0]
+    assert again == d and (d / "meta.json").stat().st_mtime_ns != stamp
+    assert any("stale" in r.message for r in caplog.records)

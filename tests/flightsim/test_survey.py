@@ -102,7 +102,6 @@ def test_cli_survey_orbit(tmp_path):
 
 
 def test_fly_survey_renders_at_the_vehicles_true_position(ruin, tmp_path):
-    pytest.importorskip("jsbsim")
     vps = orbit_viewpoints(ruin, 2, elevation=math.radians(15))
     ds = Dataset(run_survey(ruin, vps, tmp_path / "fly", teleport=False, progress=False))
     assert len(ds) == 2 and ds.meta["scene"]["survey"]["mode"] == "fly"
@@ -112,3 +111,24 @@ def test_fly_survey_renders_at_the_vehicles_true_position(ruin, tmp_path):
         assert np.linalg.norm(pos - goal) < 1.5  # within the acceptance radius (+ settling drift)
         assert not np.allclose(pos, goal, atol=1e-6)  # a flown position, not the commanded one
     assert ds.records[1]["timestamp"] > ds.records[0]["timestamp"] > 0
+
+
+def test_cached_survey_is_reused_only_when_made_by_the_same_code(tmp_path, monkeypatch, caplog):
+    import logging
+
+    import flightsim.datasets as fd
+    from flightsim.survey import cached_hemisphere_survey
+
+    out = cached_hemisphere_survey("tower", 2, tmp_path)
+    assert len(Dataset(out)) == 2 and (out / "reference.ply").is_file()
+    rec = json.loads((out / "generator.json").read_text())
+    assert rec["code"] == fd.code_version() and rec["views"] == 2
+    stamp = (out / "meta.json").stat().st_mtime_ns
+    assert cached_hemisphere_survey("tower", 2, tmp_path) == out
+    assert (out / "meta.json").stat().st_mtime_ns == stamp  # same settings and code: reused
+    monkeypatch.setattr(fd, "code_version", lambda: "changed-shell-code")
+    with caplog.at_level(logging.WARNING, logger="flightsim.datasets"):
+        assert cached_hemisphere_survey("tower", 2, tmp_path) == out
+    assert (out / "meta.json").stat().st_mtime_ns != stamp  # the frame count matched, yet it was re-rendered
+    assert json.loads((out / "generator.json").read_text())["code"] == "changed-shell-code"
+    assert any("stale" in r.message for r in caplog.records)
