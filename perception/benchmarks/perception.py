@@ -5,7 +5,12 @@ other pixels.
 
 Options (--set K=V): data=DIR (variant cache, default data/perception), variants=N per scene,
 frames_per_variant=N, robustness=0|1 (default 1 for the full run, 0 for --quick), robust_frames=N, mc=T
-(MC-dropout passes, default 8), multi=PATH / single=PATH (weights), threads=N (default 2).
+(MC-dropout passes of the uncertainty study, default 8), multi=PATH / single=PATH (weights), threads=N
+(default 2).
+
+Speed: ``ms_per_frame`` is the median of the accuracy loop's deterministic multi-task passes (detector
+included); ``ms_per_frame_mc4`` times what the service runs on every mission frame — MC dropout with T = 4
+(its ``perception_mc_samples`` default), depth and variance, no detector — and the speed bar is held to it.
 """
 
 from __future__ import annotations
@@ -45,11 +50,23 @@ def drop_boxes(sparse: np.ndarray, rng: np.random.Generator, n: int = 3, frac: t
     return out, hole
 
 
-def _time_model(perceptor, frame, n: int, warmup: bool = True) -> float:
+SERVICE_MC_SAMPLES = 4  # service.config's perception_mc_samples default
+
+
+def _time_model(perceptor, frame, n: int, warmup: bool = True, detect: bool = True) -> float:
     if warmup:  # allocator, oneDNN kernel selection
-        perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics)
-    ts = [perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics).ms for _ in range(n)]
+        perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics, detect=detect)
+    ts = [perceptor.predict(frame.rgb, frame.sparse_depth, frame.intrinsics, detect=detect).ms for _ in range(n)]
     return float(np.median(ts))
+
+
+def service_frame_ms(model, frame, threads: int, n: int, detect: bool = False) -> float:
+    """Median ms per frame of what the service runs on a mission frame: MC dropout with its T, no detector
+    (``detect=True``: the detection frame a mission is created from)."""
+    from perception.infer import Perceptor
+
+    return _time_model(Perceptor.from_model(model, threads=threads, mc_samples=SERVICE_MC_SAMPLES), frame, n,
+                       detect=detect)
 
 
 def _robust_table(res: dict) -> str:
@@ -134,6 +151,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
     res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
+    res["ms_per_frame_mc4"] = service_frame_ms(multi.model, frames[0], threads, 5 if quick else 20)
+    res["ms_per_frame_mc4_detect"] = service_frame_ms(multi.model, frames[0], threads, 3 if quick else 10,
+                                                      detect=True)
     del r34
     stage_s["timing"] = time.perf_counter() - t0 - stage_s["main"]
 
@@ -189,6 +209,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
         "object_multi_lt_single": res["rmse_object_multi_m"] < res["rmse_object_single_m"],
         "map50_ge_0.8": res["map50"] >= 0.8,
         "ms_le_150": res["ms_per_frame"] <= 150.0,
+        "ms_mc4_le_150": res["ms_per_frame_mc4"] <= 150.0,
     }
     (out_dir / "result.json").write_text(json.dumps(res, indent=2, default=float))
     return res
