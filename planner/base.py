@@ -26,35 +26,39 @@ from typing import Any, ClassVar
 import numpy as np
 
 from conventions.angles import TWO_PI, wrap_angle  # noqa: F401 - planners import them from here
-from conventions.camera import (
-    Intrinsics,
-    Viewpoint,
-    position_to_viewpoint,
-    shell_radius_range,
-    viewpoint_position,
-)
+from conventions.camera import Intrinsics, Viewpoint, position_to_viewpoint, viewpoint_position
+from conventions.envelope import DEFAULT as DEFAULT_ENVELOPE
+from conventions.envelope import Envelope
+from conventions.envelope import envelope as envelope_of
 
 
 @dataclass
 class PlanContext:
-    """Where a planner may fly: a shell about the target centre (ENU) plus the mission budget."""
+    """Where a planner may fly: a shell about the target centre (ENU) within a mission envelope
+    (``conventions.envelope``: elevation band, inner radius rule, look-at, initial views, budget) plus the
+    mission's own limits. ``el_min``/``el_max``/``budget_views`` left as None come from the envelope."""
 
     center: np.ndarray
     target_bbox: np.ndarray
     r_min: float
     r_max: float
-    el_min: float = math.radians(5.0)
-    el_max: float = math.radians(80.0)
-    budget_views: int = 15
+    el_min: float | None = None
+    el_max: float | None = None
+    budget_views: int | None = None
     max_path_m: float = math.inf
     start_position: np.ndarray | None = None
     intrinsics: Intrinsics = field(default_factory=Intrinsics.from_hfov)
+    envelope: Envelope = DEFAULT_ENVELOPE
 
     def __post_init__(self) -> None:
         self.center = np.asarray(self.center, dtype=np.float64).reshape(3)
         self.target_bbox = np.asarray(self.target_bbox, dtype=np.float64).reshape(2, 3)
         if self.start_position is not None:
             self.start_position = np.asarray(self.start_position, dtype=np.float64).reshape(3)
+        self.envelope = envelope_of(self.envelope)
+        self.el_min = self.envelope.el_min if self.el_min is None else float(self.el_min)
+        self.el_max = self.envelope.el_max if self.el_max is None else float(self.el_max)
+        self.budget_views = self.envelope.budget_views if self.budget_views is None else int(self.budget_views)
         if not 0 < self.r_min <= self.r_max:
             raise ValueError(f"need 0 < r_min <= r_max, got {self.r_min}, {self.r_max}")
         if not self.el_min <= self.el_max:
@@ -64,25 +68,34 @@ class PlanContext:
 
     @classmethod
     def from_bbox(cls, target_bbox: np.ndarray, intrinsics: Intrinsics | None = None,
-                  center: np.ndarray | None = None, **kw: Any) -> PlanContext:
-        """Shell from the target's size (``shell_radius_range``), centred on the bbox centre unless given."""
+                  center: np.ndarray | None = None, envelope: Envelope | str | dict | None = None,
+                  **kw: Any) -> PlanContext:
+        """The envelope's shell (``Envelope.radii``) about the target, centred on the bbox centre unless given."""
         intr = intrinsics or Intrinsics.from_hfov()
+        env = DEFAULT_ENVELOPE if envelope is None else envelope_of(envelope)
         bbox = np.asarray(target_bbox, dtype=np.float64).reshape(2, 3)
-        r_min, r_max = shell_radius_range(bbox, intr)
-        c = bbox.mean(axis=0) if center is None else center
-        return cls(center=c, target_bbox=bbox, r_min=r_min, r_max=r_max, intrinsics=intr, **kw)
+        c = bbox.mean(axis=0) if center is None else np.asarray(center, dtype=np.float64)
+        r_min, r_max = env.radii(bbox, intr, c)
+        return cls(center=c, target_bbox=bbox, r_min=r_min, r_max=r_max, intrinsics=intr, envelope=env, **kw)
+
+    def r_inner(self, azimuth: float, elevation: float) -> float:
+        """The closest allowed radius along a direction (r_min, or the standoff rule in inspection mode)."""
+        return self.envelope.inner_radius(self.target_bbox, self.center, self.r_min, azimuth, elevation)
 
     def clamp(self, vp: Viewpoint) -> Viewpoint:
-        """The nearest allowed viewpoint: radius and elevation clipped, azimuth wrapped to [0, 2π)."""
-        return Viewpoint(
-            float(np.clip(vp.r, self.r_min, self.r_max)),
-            float(vp.azimuth % TWO_PI),
-            float(np.clip(vp.elevation, self.el_min, self.el_max)),
-        )
+        """The nearest allowed viewpoint: elevation clipped, azimuth wrapped to [0, 2π), radius clipped to
+        [r_inner(direction), r_max]."""
+        az = float(vp.azimuth % TWO_PI)
+        el = float(np.clip(vp.elevation, self.el_min, self.el_max))
+        return Viewpoint(float(np.clip(vp.r, min(self.r_inner(az, el), self.r_max), self.r_max)), az, el)
 
     def contains(self, vp: Viewpoint, tol: float = 1e-6) -> bool:
-        return (self.r_min - tol <= vp.r <= self.r_max + tol
+        return (min(self.r_inner(vp.azimuth, vp.elevation), self.r_max) - tol <= vp.r <= self.r_max + tol
                 and self.el_min - tol <= vp.elevation <= self.el_max + tol)
+
+    def pose(self, vp: Viewpoint) -> np.ndarray:
+        """world_from_camera of a viewpoint: where it looks is the envelope's rule (the centre in thesis mode)."""
+        return self.envelope.pose(self.target_bbox, self.center, vp)
 
     def position(self, vp: Viewpoint) -> np.ndarray:
         return viewpoint_position(self.center, vp)
@@ -97,7 +110,7 @@ class PlanContext:
             "budget_views": self.budget_views,
             "max_path_m": None if math.isinf(self.max_path_m) else self.max_path_m,
             "start_position": None if self.start_position is None else self.start_position.tolist(),
-            "intrinsics": self.intrinsics.to_dict(),
+            "intrinsics": self.intrinsics.to_dict(), "envelope": self.envelope.to_dict(),
         }
 
     @classmethod
@@ -105,11 +118,11 @@ class PlanContext:
         return cls(
             center=np.asarray(d["center"]), target_bbox=np.asarray(d["target_bbox"]),
             r_min=float(d["r_min"]), r_max=float(d["r_max"]),
-            el_min=float(d.get("el_min", math.radians(5))), el_max=float(d.get("el_max", math.radians(80))),
-            budget_views=int(d.get("budget_views", 15)),
+            el_min=d.get("el_min"), el_max=d.get("el_max"), budget_views=d.get("budget_views"),
             max_path_m=math.inf if d.get("max_path_m") is None else float(d["max_path_m"]),
             start_position=None if d.get("start_position") is None else np.asarray(d["start_position"]),
             intrinsics=Intrinsics.from_dict(d["intrinsics"]) if "intrinsics" in d else Intrinsics.from_hfov(),
+            envelope=Envelope.from_dict(d.get("envelope")),
         )
 
 
@@ -145,18 +158,13 @@ def path_length_m(ctx: PlanContext, views: list[Viewpoint]) -> float:
     return total
 
 
-def bov_initial_views(ctx: PlanContext, rng: np.random.Generator, n: int = 5,
-                      d_az: float = math.radians(5.0), d_el: float = math.radians(2.0)) -> list[Viewpoint]:
-    """Thesis §4.4.2: the BoV is initialised from ``n`` views ``d_az`` apart in azimuth and ``d_el`` in
-    elevation, starting at a random place on the shell (facing the start position when the mission gives one)."""
-    span_el = (n - 1) * d_el
+def bov_initial_views(ctx: PlanContext, rng: np.random.Generator) -> list[Viewpoint]:
+    """The envelope's initial views (thesis §4.4.2: 5 views 5° apart in azimuth and 2° in elevation at a random
+    place), facing the start position when the mission gives one, clamped to the shell."""
+    az0 = None
     if ctx.start_position is not None:
         az0 = ctx.viewpoint_of(ctx.start_position + np.array([0, 0, 1e-3])).azimuth
-    else:
-        az0 = float(rng.uniform(0.0, TWO_PI))
-    el0 = float(rng.uniform(ctx.el_min, max(ctx.el_min, ctx.el_max - span_el)))
-    r0 = float(rng.uniform(ctx.r_min, ctx.r_max))
-    return [ctx.clamp(Viewpoint(r0, az0 + i * d_az, el0 + i * d_el)) for i in range(n)]
+    return [ctx.clamp(v) for v in ctx.envelope.initial_viewpoints(ctx.r_min, ctx.r_max, rng, az0)]
 
 
 class Planner(ABC):

@@ -39,7 +39,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from conventions.camera import Intrinsics, Viewpoint, backproject, viewpoint_pose
+from conventions.camera import Intrinsics, Viewpoint, backproject
+from conventions.envelope import DEFAULT as DEFAULT_ENVELOPE
+from conventions.envelope import Envelope
+from conventions.envelope import envelope as envelope_of
 from planner.base import TWO_PI, PlanContext, bov_initial_views, travel_m, wrap_angle
 
 N_FRAMES = 5
@@ -91,16 +94,12 @@ class FlightsimWorld:
         return f.rgb, f.depth
 
 
-def scene_shell(world: Any, intrinsics: Intrinsics, budget_views: int) -> PlanContext:
-    """The planning shell of a world or flightsim Scene: its own (r_min, r_max) when it defines one, else from
-    the target box."""
-    ctx = PlanContext.from_bbox(world.target_bbox, intrinsics, center=world.target_center, budget_views=budget_views)
-    shell = getattr(world, "shell", None) or getattr(getattr(world, "scene", None), "shell", None)
-    if callable(shell):
-        r_min, r_max = shell(intrinsics)
-        ctx = PlanContext(center=ctx.center, target_bbox=ctx.target_bbox, r_min=float(r_min), r_max=float(r_max),
-                          budget_views=budget_views, intrinsics=intrinsics)
-    return ctx
+def scene_shell(world: Any, intrinsics: Intrinsics, budget_views: int | None = None,
+                envelope: Envelope | str | dict | None = None) -> PlanContext:
+    """The planning context of a world or flightsim Scene in a mission envelope (default: the service's):
+    the envelope's radii rule about the target box, centred on the target centre."""
+    return PlanContext.from_bbox(world.target_bbox, intrinsics, center=world.target_center,
+                                 envelope=envelope, budget_views=budget_views)
 
 
 def to_frame(rgb: np.ndarray, size: int) -> np.ndarray:
@@ -126,7 +125,8 @@ class ObservationBuilder:
 
     def _norm(self, vp: Viewpoint, az_ref: float) -> list[float]:
         c = self.ctx
-        r = 2.0 * (vp.r - c.r_min) / max(c.r_max - c.r_min, 1e-9) - 1.0
+        r_lo = c.r_inner(vp.azimuth, vp.elevation)
+        r = 2.0 * (vp.r - r_lo) / max(c.r_max - r_lo, 1e-9) - 1.0
         el = 2.0 * (vp.elevation - c.el_min) / max(c.el_max - c.el_min, 1e-9) - 1.0
         if self.action_mode == "relative":
             az = wrap_angle(vp.azimuth - az_ref) / math.pi
@@ -149,7 +149,6 @@ class ObservationBuilder:
     def action_to_viewpoint(self, action: np.ndarray) -> Viewpoint:
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -1.0, 1.0)
         c = self.ctx
-        r = c.r_min + 0.5 * (a[0] + 1.0) * (c.r_max - c.r_min)
         el = c.el_min + 0.5 * (a[2] + 1.0) * (c.el_max - c.el_min)
         if self.action_mode == "relative":
             if not self.views:
@@ -157,12 +156,15 @@ class ObservationBuilder:
             az = self.views[-1].azimuth + a[1] * math.pi
         else:
             az = a[1] * math.pi + math.pi
+        r_lo = c.r_inner(az, el)  # a₀ = −1 is as close as the envelope allows in that direction
+        r = r_lo + 0.5 * (a[0] + 1.0) * (c.r_max - r_lo)
         return c.clamp(Viewpoint(float(r), float(az), float(el)))
 
     def viewpoint_to_action(self, vp: Viewpoint) -> np.ndarray:
         """Inverse of ``action_to_viewpoint`` (for tests and for seeding demonstrations)."""
         c = self.ctx
-        a0 = 2.0 * (vp.r - c.r_min) / max(c.r_max - c.r_min, 1e-9) - 1.0
+        r_lo = c.r_inner(vp.azimuth, vp.elevation)
+        a0 = 2.0 * (vp.r - r_lo) / max(c.r_max - r_lo, 1e-9) - 1.0
         a2 = 2.0 * (vp.elevation - c.el_min) / max(c.el_max - c.el_min, 1e-9) - 1.0
         if self.action_mode == "relative":
             a1 = wrap_angle(vp.azimuth - self.views[-1].azimuth) / math.pi
@@ -188,13 +190,14 @@ class SurfaceTracker:
     """Target-box voxels hit by depth so far in an episode (a set of voxel indices: the reward needs only
     "seen before or not", which a TSDF would answer at many times the cost)."""
 
-    def __init__(self, bbox: np.ndarray, intr: Intrinsics, cells: int = 64) -> None:
+    def __init__(self, bbox: np.ndarray, intr: Intrinsics, cells: int = 64, n_initial: int = N_FRAMES) -> None:
         self.lo, hi = bbox[0], bbox[1]
         self.size = float(np.max(hi - self.lo)) / cells
         self.dims = np.maximum(1, np.ceil((hi - self.lo) / self.size)).astype(np.int64)
         self.intr = intr
         self.seen: set[int] = set()
         self.initial = 0  # voxels after the initial views: the reward's scale
+        self.n_initial = int(n_initial)
         self._views = 0
 
     def add(self, depth: np.ndarray, pose: np.ndarray) -> int:
@@ -206,7 +209,7 @@ class SurfaceTracker:
         before = len(self.seen)
         self.seen.update(flat.tolist())
         self._views += 1
-        if self._views <= N_FRAMES:
+        if self._views <= self.n_initial:
             self.initial = len(self.seen)
         return len(self.seen) - before
 
@@ -222,15 +225,18 @@ class ViewPlanningEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenes: Sequence[str | Path] = ("tavern",), variants: Sequence[int] = (0,),
-                 budget_views: int = 15, frame_size: int = 32, render_size: tuple[int, int] = (160, 120),
+                 budget_views: int | None = None, frame_size: int = 32, render_size: tuple[int, int] = (160, 120),
                  hfov_deg: float = 70.0, bov: dict | None = None, action_mode: str = "relative",
                  path_weight: float = 0.0, world_factory: WorldFactory | None = None,
-                 max_cached_worlds: int = 8, reward: str = "bov") -> None:
+                 max_cached_worlds: int = 8, reward: str = "bov",
+                 envelope: Envelope | str | dict | None = None) -> None:
         super().__init__()
         if not scenes:
             raise ValueError("need at least one scene")
-        if budget_views <= N_FRAMES:
-            raise ValueError(f"budget_views must exceed the {N_FRAMES} initialisation views")
+        self.envelope = DEFAULT_ENVELOPE if envelope is None else envelope_of(envelope)
+        budget_views = self.envelope.budget_views if budget_views is None else int(budget_views)
+        if budget_views <= self.envelope.n_initial:
+            raise ValueError(f"budget_views must exceed the envelope's {self.envelope.n_initial} initial views")
         self.scenes = [str(s) for s in scenes]
         self.variants = [int(v) for v in variants]
         self.budget_views = int(budget_views)
@@ -262,7 +268,7 @@ class ViewPlanningEnv(gym.Env):
         return self._worlds[key]
 
     def _capture(self, vp: Viewpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pose = viewpoint_pose(self.ctx.center, vp)
+        pose = self.ctx.pose(vp)
         rgb, depth = self.world.render(pose)
         return rgb, depth, pose
 
@@ -275,7 +281,7 @@ class ViewPlanningEnv(gym.Env):
         variant = int(options.get("variant", self.variants[int(self.np_random.integers(len(self.variants)))]))
         self.world = self._world(name, variant)
         self.scene_name, self.variant = name, variant
-        self.ctx = scene_shell(self.world, self.intrinsics, self.budget_views)
+        self.ctx = scene_shell(self.world, self.intrinsics, self.budget_views, self.envelope)
         from planner.bov import BagOfViews  # sklearn/cv2 heavy; paid only when an episode starts
 
         self.bov = BagOfViews(seed=int(self.np_random.integers(2**31 - 1)), **self.bov_kwargs)
@@ -285,7 +291,8 @@ class ViewPlanningEnv(gym.Env):
         self.swept = 0.0
         self.path_m = 0.0
         self.passes = PassTracker(int(self.bov_kwargs.get("n_ranges", PASS_SECTORS)))
-        self.surface = SurfaceTracker(np.asarray(self.world.target_bbox, dtype=np.float64), self.intrinsics)
+        self.surface = SurfaceTracker(np.asarray(self.world.target_bbox, dtype=np.float64), self.intrinsics,
+                                      n_initial=self.envelope.n_initial)
         for vp in bov_initial_views(self.ctx, self.np_random):
             self.passes.add(vp)
             rgb, depth, pose = self._capture(vp)

@@ -30,7 +30,8 @@ class TrainSpec:
     seed: int = 0
     out: Path = Path("out/policy")
     resume: bool = False
-    budget_views: int = 15
+    budget_views: int | None = None  # None: the envelope's budget (initial views included)
+    envelope: str = "thesis"  # conventions.envelope name; policy.json records the full definition
     frame_size: int = 32
     render_size: tuple[int, int] = (160, 120)
     action_mode: str = "relative"
@@ -44,7 +45,11 @@ class TrainSpec:
     command: str = ""
 
     def env_config(self) -> dict:
-        return {"budget_views": self.budget_views, "frame_size": self.frame_size,
+        from conventions.envelope import envelope
+
+        env = envelope(self.envelope)
+        return {"budget_views": env.budget_views if self.budget_views is None else int(self.budget_views),
+                "envelope": env.to_dict(), "frame_size": self.frame_size,
                 "render_size": list(self.render_size), "action_mode": self.action_mode,
                 "path_weight": self.path_weight, "reward": self.reward, "bov": dict(self.bov)}
 
@@ -57,7 +62,7 @@ def make_env(spec: TrainSpec, world_factory: Callable | None = None):
     env = ViewPlanningEnv(scenes=list(spec.scenes), variants=list(spec.variants), budget_views=spec.budget_views,
                           frame_size=spec.frame_size, render_size=tuple(spec.render_size), bov=dict(spec.bov),
                           action_mode=spec.action_mode, path_weight=spec.path_weight, reward=spec.reward,
-                          world_factory=world_factory,
+                          world_factory=world_factory, envelope=spec.envelope,
                           max_cached_worlds=max(8, len(spec.scenes) * len(spec.variants)))
     return Monitor(env)
 
@@ -189,7 +194,7 @@ def evaluate(weights: str | Path | None, scenes: Sequence[str], variants: Sequen
     env = ViewPlanningEnv(scenes=list(scenes), variants=list(variants), budget_views=env_cfg["budget_views"],
                           frame_size=env_cfg["frame_size"], render_size=tuple(env_cfg["render_size"]),
                           bov=dict(env_cfg["bov"]), action_mode=env_cfg["action_mode"],
-                          world_factory=world_factory)
+                          world_factory=world_factory, envelope=env_cfg.get("envelope"))
     env.action_space.seed(seed)
     returns, lengths = [], []
     for ep in range(episodes * len(scenes) * len(variants)):

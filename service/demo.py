@@ -112,7 +112,9 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
 
     o3d.io.write_triangle_mesh(str(ref_path), scene.reference_mesh())
     center = scene.target_center
-    r_start = scene.shell()[1] * 1.1
+    from conventions.envelope import DEFAULT as ENVELOPE  # the envelope the service plans in
+
+    r_start = ENVELOPE.radii(scene.target_bbox, None, center)[1] * 1.1
     home_enu = np.array([center[0] - r_start, center[1], 0.0])  # the pad: west of the target, outside its shell
     svc = ServiceProcess(out / "service", out / "service.log")
     try:

@@ -7,7 +7,6 @@ import collections
 import importlib.util
 import json
 import logging
-import math
 import os
 import queue
 import threading
@@ -21,7 +20,6 @@ from conventions.camera import Intrinsics, Viewpoint
 log = logging.getLogger(__name__)
 
 BOV_OPTIONS = {"n_ranges": 8, "words": 50, "extractor": "sift"}
-EL_MIN, EL_MAX = math.radians(8.0), math.radians(60.0)
 
 
 def available_planners() -> list[str]:
@@ -45,14 +43,15 @@ def check_planner(name: str) -> None:
 
 
 def make_context(target: dict, intr: Intrinsics, budget: dict, start: np.ndarray | None):
-    from conventions.camera import shell_radius_range
+    """The mission's planning context in the shared envelope (conventions.envelope.DEFAULT): the same radii
+    rule, elevation band and initial views the policy was trained in; the mission supplies only its budget."""
+    from conventions.envelope import DEFAULT
     from planner.base import PlanContext
 
     bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
-    r_min, r_max = shell_radius_range(bbox, intr)
-    return PlanContext(center=np.asarray(target["center_enu"]), target_bbox=bbox, r_min=r_min, r_max=r_max,
-                       el_min=EL_MIN, el_max=EL_MAX, budget_views=int(budget["max_views"]),
-                       max_path_m=float(budget["max_path_m"]), start_position=start, intrinsics=intr)
+    return PlanContext.from_bbox(bbox, intr, center=np.asarray(target["center_enu"], dtype=np.float64),
+                                 envelope=DEFAULT, budget_views=int(budget["max_views"]),
+                                 max_path_m=float(budget["max_path_m"]), start_position=start)
 
 
 def new_planner(name: str, ctx, seed: int):

@@ -7,12 +7,19 @@ target or at the budget.
 
 Options: ``weights`` ("tavern" (default: the better of the two shipped policies on held-out scene seeds
 2000+, by mean episode return — docs/planner.md), "mixed", or a directory holding policy.pt + policy.json),
-``deterministic`` (True: the actor's mean action; False samples from the policy, seeded).
+``deterministic`` (True: the actor's mean action; False samples from the policy, seeded),
+``envelope_mismatch`` ("adapt" (default) or "refuse"): what to do when the mission's envelope
+(``ctx.envelope``) is not the one the policy was trained in (``policy.json``'s ``env.envelope``; policies
+saved before envelopes existed were trained in the thesis envelope). "refuse" raises ValueError naming the
+differing fields; "adapt" logs them and lets the policy observe and act in its training frame (elevation band,
+radius rule, look-at) over this mission's target, clamping each proposed view into the mission's envelope.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -20,11 +27,14 @@ from typing import Any
 import numpy as np
 
 from conventions.camera import Viewpoint
+from conventions.envelope import Envelope
 from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 SHIPPED = ("tavern", "mixed")
+MISMATCH = ("adapt", "refuse")
+log = logging.getLogger(__name__)
 
 
 def weights_path(weights: str | Path) -> Path:
@@ -65,9 +75,32 @@ class SACPlanner(Planner):
         self.deterministic = bool(options.get("deterministic", True))
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]
-        self.builder = ObservationBuilder(ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]))
+        self.trained_envelope = Envelope.from_dict(env_cfg.get("envelope"))
+        self.envelope_note = self._check_envelope(str(options.get("envelope_mismatch", "adapt")))
+        self.builder = ObservationBuilder(self.policy_ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]))
         self.passes = PassTracker(int(self.meta["env"].get("bov", {}).get("n_ranges", 8)))
         self.last_action: np.ndarray | None = None
+
+    def _check_envelope(self, mode: str) -> str | None:
+        """Sets ``policy_ctx``, the frame the policy observes and acts in; returns the logged reason, if any."""
+        if mode not in MISMATCH:
+            raise ValueError(f"envelope_mismatch must be one of {MISMATCH}, got {mode!r}")
+        self.policy_ctx = self.ctx
+        diff = self.ctx.envelope.differences(self.trained_envelope)
+        c = self.ctx
+        if not diff and (abs(c.el_min - c.envelope.el_min) > 1e-9 or abs(c.el_max - c.envelope.el_max) > 1e-9):
+            diff = [f"mission elevation band overridden to {c.el_min:.4f}..{c.el_max:.4f} rad"]
+        if not diff:
+            return None
+        why = f"policy {self.weights!r} was trained in another envelope: {'; '.join(diff)}"
+        if mode == "refuse":
+            raise ValueError(why)
+        te = self.trained_envelope
+        r_min, r_max = te.radii(c.target_bbox, c.intrinsics, c.center)
+        self.policy_ctx = replace(c, r_min=r_min, r_max=r_max, el_min=te.el_min, el_max=te.el_max, envelope=te)
+        note = f"{why}; adapting: the policy acts in its training envelope, views clamped to the mission's"
+        log.warning(note)
+        return note
 
     def _initial_views(self) -> list[Viewpoint]:
         return bov_initial_views(self.ctx, self.rng)
@@ -89,7 +122,7 @@ class SACPlanner(Planner):
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(self.builder.observation(), deterministic=self.deterministic)
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
-        return self.builder.action_to_viewpoint(self.last_action)
+        return self.ctx.clamp(self.builder.action_to_viewpoint(self.last_action))
 
     def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
@@ -97,7 +130,8 @@ class SACPlanner(Planner):
         return {}, {"frames": frames, "views": views}
 
     def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
-        self.builder = ObservationBuilder(self.ctx, self.builder.frame_size, self.builder.action_mode)
+        self._check_envelope(str(self.options.get("envelope_mismatch", "adapt")))
+        self.builder = ObservationBuilder(self.policy_ctx, self.builder.frame_size, self.builder.action_mode)
         for f, v in zip(arrays["frames"][-N_FRAMES:], arrays["views"][-N_FRAMES:], strict=True):
             self.builder.frames.append(f.astype(np.uint8))
             self.builder.views.append(Viewpoint(*map(float, v)))
