@@ -1,4 +1,8 @@
-"""Scenes: six seeded procedural structures on textured ground among clutter, or any mesh file.
+"""Scenes: seeded procedural structures on textured ground among clutter, or any mesh file.
+
+``SCENE_NAMES`` are the six classic families (perception's train/test splits iterate them, so they stay six);
+``PLANNER_SCENES`` are the five families the planner benchmark adds because an orbit cannot inspect them
+(flightsim/scenes/inspection.py). ``load_scene`` builds both.
 
 >>> scene = load_scene("tavern", seed=3)          # doctest: +SKIP
 >>> scene = load_scene("model.glb", up="y")       # doctest: +SKIP
@@ -11,8 +15,10 @@ from pathlib import Path
 from flightsim.scenes.scene import Scene, SceneObject
 
 SCENE_NAMES: tuple[str, ...] = ("tavern", "chalet", "temple", "ruin", "bridge", "tower")
+PLANNER_SCENES: tuple[str, ...] = ("courtyard", "cluster", "arcade", "annex_tower", "grove")
+ALL_SCENES: tuple[str, ...] = SCENE_NAMES + PLANNER_SCENES
 
-__all__ = ["SCENE_NAMES", "Scene", "SceneObject", "load_scene"]
+__all__ = ["ALL_SCENES", "PLANNER_SCENES", "SCENE_NAMES", "Scene", "SceneObject", "load_scene"]
 
 
 def load_scene(name_or_path: str | Path, seed: int = 0, up: str = "z", clutter: bool = True,
@@ -27,10 +33,10 @@ def load_scene(name_or_path: str | Path, seed: int = 0, up: str = "z", clutter: 
     from flightsim.scenes.loader import MESH_SUFFIXES, load_mesh_scene
     from flightsim.scenes.procedural import make_scene
 
-    if isinstance(name_or_path, str) and name_or_path in SCENE_NAMES:
+    if isinstance(name_or_path, str) and name_or_path in ALL_SCENES:
         return make_scene(name_or_path, seed=int(seed), clutter_on=clutter, atlas_seed=atlas_seed)
     p = Path(name_or_path)
     if p.suffix.lower() in MESH_SUFFIXES or p.exists() or isinstance(name_or_path, Path):
         return load_mesh_scene(p, seed=int(seed), up=up, clutter_on=clutter, scale=scale)
-    raise ValueError(f"unknown scene {str(name_or_path)!r}; known scenes: {', '.join(SCENE_NAMES)} "
+    raise ValueError(f"unknown scene {str(name_or_path)!r}; known scenes: {', '.join(ALL_SCENES)} "
                      f"(or the path of a mesh file: {', '.join(MESH_SUFFIXES)})")

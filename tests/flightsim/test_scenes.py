@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 from conventions.frames import CLASS_NAMES
-from flightsim.scenes import SCENE_NAMES, load_scene
+from flightsim.scenes import ALL_SCENES, PLANNER_SCENES, SCENE_NAMES, load_scene
 
 
-@pytest.mark.parametrize("name", SCENE_NAMES)
+@pytest.mark.parametrize("name", ALL_SCENES)
 def test_every_scene_builds_with_annotated_target_and_reference(name):
     s = load_scene(name, seed=1)
     assert s.annotated, "no annotated object"
@@ -49,8 +49,61 @@ def test_seeds_vary_proportions_and_clutter():
 def test_unknown_scene_lists_known_names():
     with pytest.raises(ValueError) as e:
         load_scene("castle")
-    for n in SCENE_NAMES:
+    for n in ALL_SCENES:
         assert n in str(e.value)
+
+
+def test_perception_families_stay_six_and_planner_families_are_separate():
+    # perception's split generation iterates SCENE_NAMES: the planner families must not change its data
+    assert SCENE_NAMES == ("tavern", "chalet", "temple", "ruin", "bridge", "tower")
+    assert not set(PLANNER_SCENES) & set(SCENE_NAMES) and len(PLANNER_SCENES) == 5
+
+
+def _cast(scene, origins, dirs):
+    import open3d as o3d
+
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(scene.full_mesh()))
+    rays = np.hstack([origins, dirs]).astype(np.float32)
+    ans = rs.cast_rays(o3d.core.Tensor(rays))
+    prim = ans["primitive_ids"].numpy().astype(np.int64)
+    t = ans["t_hit"].numpy()
+    return t, np.where(np.isfinite(t), scene.arrays["instance"][np.where(np.isfinite(t), prim, 0)], -1)
+
+
+@pytest.mark.parametrize("seed", [0, 1000])
+def test_courtyard_is_open_to_the_sky_at_its_centre_and_walled_around(seed):
+    s = load_scene("courtyard", seed=seed, clutter=False)
+    lo, hi = s.target_bbox
+    c = s.target_center
+    top = hi[2] + 5.0
+    t, _ = _cast(s, np.array([[c[0], c[1], top]]), np.array([[0.0, 0.0, -1.0]]))
+    assert top - t[0] < 1.0, "the courtyard's centre is roofed"
+    # walking out from the centre at mid-height meets a wall (of the target) in most directions
+    a = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    d = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    t, inst = _cast(s, np.tile([c[0], c[1], 2.0], (16, 1)), d)
+    assert np.mean(np.isfinite(t) & (inst == 1)) >= 0.6
+
+
+def test_grove_trees_stand_close_to_the_house_and_cluster_has_several_buildings():
+    g = load_scene("grove", seed=1000, clutter=False)
+    lo, hi = g.target_bbox
+    tall = g.arrays["instance"] == 0
+    v = g.arrays["vertices"].reshape(-1, 3, 3)[tall].reshape(-1, 3)
+    near = (v[:, 0] > lo[0] - 8) & (v[:, 0] < hi[0] + 8) & (v[:, 1] > lo[1] - 8) & (v[:, 1] < hi[1] + 8)
+    assert v[near, 2].max() > hi[2] + 2.0, "no tree rises above the house within 8 m of it"
+    c = load_scene("cluster", seed=1000, clutter=False)
+    from scipy import ndimage
+
+    # footprints at the ground, rasterised at 1 m: the alleys (≥ 2.5 m) keep the buildings apart
+    p = np.asarray(c.reference_mesh().sample_points_uniformly(30000).points)
+    p = p[p[:, 2] < 2.0]
+    ij = np.floor(p[:, :2] - p[:, :2].min(axis=0)).astype(int)
+    grid = np.zeros(ij.max(axis=0) + 1, bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    _, n = ndimage.label(ndimage.binary_closing(grid), structure=np.ones((3, 3)))
+    assert 3 <= n <= 5, f"{n} buildings"
 
 
 def test_missing_and_unreadable_mesh_files_are_named(tmp_path):
