@@ -150,9 +150,10 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
 
     app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)
     from service import dashboard
-    from service.api import frames, missions, recon, references, system
+    from service.api import exports, frames, missions, recon, references, system
 
-    for r in (system.router, missions.router, frames.router, recon.router, references.router, dashboard.router):
+    for r in (system.router, missions.router, frames.router, recon.router, references.router, dashboard.router,
+              exports.router):
         app.include_router(r)
 
     @app.exception_handler(MissionConflict)
