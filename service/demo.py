@@ -156,6 +156,9 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
             if job["state"] == "done":
                 (out / name).write_bytes(c.get(f"/v1/missions/{mid}/reconstruction/{name}").content)
         (out / "mission.plan").write_text(c.get(f"/v1/missions/{mid}/plan").text)
+        from service.exports.fetch import fetch_all
+
+        exports = fetch_all(c, mid, out)  # colmap/, nerfstudio/, las/, mission.geojson, mission.kml
         frames = c.get(f"/v1/missions/{mid}/frames").json()["frames"]
         full = _full_scan(scene, renderer, sensor, opts, shift)
         from service.demo_report import write_report
@@ -166,6 +169,7 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
             "end_reason": mission["end_reason"], "perception": health["perception"],
             "vehicle": "teleport (ground-station mode)" if opts.teleport else "JSBSim F450 over MAVSDK",
             "target": mission["target"], "reconstruction": job, "full_scan": full,
+            "exports": exports,
             "wall_s": round(time.perf_counter() - t_start, 1),
         }
         write_report(out, summary, c, mid, frames, scene, shift)

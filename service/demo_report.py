@@ -84,6 +84,22 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
+EXPORT_NOTES = {  # what each export is for (service.exports; README "Take it further")
+    "colmap": "images/ + sparse/0 COLMAP text model (colmap model_converter, point_triangulator)",
+    "nerfstudio": "transforms.json + images + depths (ns-train nerfacto --data nerfstudio)",
+    "las": "cloud.las in WGS 84 / UTM, georeference.json, ENU mesh PLY/GLB (CloudCompare, QGIS)",
+    "geojson": "planned and flown path, photo positions (QGIS, geojson.io)",
+    "kml": "planned and flown path, photo positions (Google Earth)",
+}
+
+
+def _exports(summary: dict) -> str:
+    items = "".join(f'<li><a href="{html.escape(v)}">{html.escape(v)}</a> — {html.escape(EXPORT_NOTES.get(k, k))}'
+                    "</li>" if not v.startswith("unavailable") else f"<li>{html.escape(k)}: {html.escape(v)}</li>"
+                    for k, v in (summary.get("exports") or {}).items())
+    return f"<h2>Exports</h2><ul>{items}</ul>" if items else ""
+
+
 def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scene, shift: np.ndarray) -> Path:
     _plots(out, frames, scene, shift)
     _sheet(out, c, mid, frames)
@@ -115,6 +131,7 @@ State <b>{html.escape(summary['state'])}</b> ({html.escape(str(summary['end_reas
 <h2>Metrics (against the reference mesh)</h2>
 <table><tr><th></th><th>this mission</th><th>full scan (ground-truth depth)</th></tr>{rows}</table>
 {img}
+{_exports(summary)}
 <h2>Summary JSON</h2><pre>{html.escape(json.dumps(summary, indent=2, default=float))}</pre>
 </body></html>"""
     path = out / "report.html"

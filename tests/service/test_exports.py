@@ -196,8 +196,12 @@ def _wait_recon(client, mid):
     raise AssertionError("reconstruction did not finish")
 
 
-def test_export_route(client):
+def test_export_route(client, tmp_path):
     import laspy
+    import pycolmap
+
+    from service.demo_report import _exports
+    from service.exports.fetch import fetch_all
 
     assert client.get("/v1/missions/nope/export", params={"format": "kml"}).status_code == 404
     mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 3, "max_path_m": 2000})).json()["id"]
@@ -230,3 +234,13 @@ def test_export_route(client):
                                                    params={"format": "colmap"}).content))
     pts = colmap.read(f"{mid}-colmap/sparse/0/points3D.txt").decode().splitlines()
     assert len([p for p in pts if not p.startswith("#")]) == len(las.points)  # the same fused surface
+    # what `uavscan demo` writes beside report.html, through the same route, and the report's links to it
+    written = fetch_all(client, mid, tmp_path / "demo")
+    assert written == {"colmap": "colmap/", "nerfstudio": "nerfstudio/", "las": "las/",
+                       "geojson": "mission.geojson", "kml": "mission.kml"}
+    assert len(pycolmap.Reconstruction(str(tmp_path / "demo" / "colmap" / "sparse" / "0")).images) == 3
+    assert (tmp_path / "demo" / "nerfstudio" / "transforms.json").is_file()
+    assert laspy.read(str(tmp_path / "demo" / "las" / "cloud.las")).header.parse_crs().to_epsg() == 32632
+    ET.parse(tmp_path / "demo" / "mission.kml")
+    page = _exports({"exports": written})
+    assert all(f'href="{v}"' in page for v in written.values())

@@ -437,6 +437,12 @@ function renderRecon(s, prev) {
     dl.append(dt, dd);
   }
   const done = j && j.state === "done";
+  // exports (service/exports): the LAS needs the fused cloud, the others only frames or nothing
+  for (const a of document.querySelectorAll("a[data-export]")) {
+    a.dataset.path = `${base}/export?format=${a.dataset.export}`;
+    a.href = a.dataset.path;
+    if (a.dataset.needs === "recon") a.hidden = !done;
+  }
   for (const [id, name] of [["dl-ply", "ply"], ["dl-glb", "glb"]]) {
     const a = $(id);
     a.hidden = !done || !j.downloads[name];
