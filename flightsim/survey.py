@@ -23,63 +23,22 @@ from conventions.camera import (
     yaw_towards,
 )
 from conventions.frames import DatasetWriter
+from conventions.hemisphere import hemisphere_pattern, hemisphere_rings, ring_counts  # noqa: F401 - re-exported
 from flightsim.scenes import Scene, load_scene
 from flightsim.sensors import PoseNoise, SparseDepthSensor
 
 CONTACT_SHEET_MAX = 48
-
-
-def ring_counts(n_views: int, elevations: np.ndarray) -> np.ndarray:
-    """Views per ring ∝ cos(elevation): a ring's circumference, and the azimuth step one image footprint covers
-    (hfov / cos el) — so every ring gets the same overlap. Largest remainders make the total exactly n_views."""
-    w = np.cos(elevations)
-    raw = n_views * w / w.sum()
-    counts = np.maximum(np.floor(raw).astype(int), 1)
-    while counts.sum() > n_views:
-        counts[np.argmax(counts)] -= 1
-    rem = raw - counts
-    for i in np.argsort(-rem)[: n_views - counts.sum()]:
-        counts[i] += 1
-    return counts
-
-
-def hemisphere_rings(n_views: int, min_el: float, max_el: float) -> np.ndarray:
-    """Ring elevations: as many rings as make the elevation step equal the azimuth step (square cells)."""
-    if n_views < 1:
-        raise ValueError(f"n_views must be at least 1, got {n_views}")
-    if n_views == 1 or max_el <= min_el:
-        return np.array([(min_el + max_el) / 2])
-    best, best_err = None, math.inf
-    for k in range(1, n_views + 1):
-        els = np.linspace(min_el, max_el, k) if k > 1 else np.array([(min_el + max_el) / 2])
-        d_el = (max_el - min_el) / (k - 1) if k > 1 else max_el - min_el
-        d_az = 2 * math.pi * np.cos(els).sum() / n_views  # arc step, equal on every ring
-        err = abs(math.log(d_el / d_az))
-        if err < best_err:
-            best, best_err = els, err
-    return best
+SURVEY_SOURCES = ("flightsim/survey.py", "conventions/hemisphere.py")  # beside flightsim.datasets.code_version
 
 
 def hemisphere_viewpoints(scene: Scene, n_views: int = 288, radius: float | None = None, min_el_deg: float = 5.0,
                           max_el_deg: float = 80.0, seed: int = 0,
                           intrinsics: Intrinsics | None = None) -> list[Viewpoint]:
-    """Full-coverage hemisphere: rings at one radius between the elevation limits, views per ring from the
-    footprint of the FOV (∝ cos el), exactly ``n_views`` in all; each ring starts at a seeded azimuth so
-    neighbouring rings interleave."""
-    if n_views < 1:
-        raise ValueError(f"n_views must be at least 1, got {n_views}")
+    """Full-coverage hemisphere (conventions.hemisphere): rings at one radius between the elevation limits,
+    views per ring from the footprint of the FOV (∝ cos el), exactly ``n_views`` in all; each ring starts at a
+    seeded azimuth so neighbouring rings interleave. At the defaults it is the metrics' reference scan."""
     r = float(radius) if radius is not None else scene.default_radius(intrinsics)
-    els = hemisphere_rings(n_views, math.radians(min_el_deg), math.radians(max_el_deg))
-    counts = ring_counts(n_views, els)
-    rng = np.random.default_rng(seed)
-    out = []
-    for i, (el, c) in enumerate(zip(els, counts, strict=True)):
-        start = rng.uniform(0, 2 * math.pi / c)
-        az = start + np.arange(c) * 2 * math.pi / c
-        if i % 2:  # serpentine: alternate the direction so the flown path has no long jumps
-            az = az[::-1]
-        out += [Viewpoint(r, float(a % (2 * math.pi)), float(el)) for a in az]
-    return out
+    return hemisphere_pattern(r, n_views, min_el_deg, max_el_deg, seed)
 
 
 def hemisphere_overlap(scene: Scene, n_views: int, radius: float | None = None,
@@ -251,11 +210,11 @@ def cached_hemisphere_survey(scene: str, views: int, cache_dir: Path, seed: int 
 
     import open3d as o3d
 
-    from flightsim.datasets import cached, code_version
+    from flightsim.datasets import cached, code_version, source_hash
 
     out = Path(cache_dir) / f"{scene_tag(scene)}_s{seed}_hemisphere{views}"
     src = Path(scene)
-    params = {"code": code_version(), "pattern": "hemisphere", "scene": str(scene), "seed": int(seed),
+    params = {"code": code_version(), "survey_code": source_hash(SURVEY_SOURCES), "pattern": "hemisphere", "scene": str(scene), "seed": int(seed),
               "views": int(views), "intrinsics": Intrinsics.from_hfov().to_dict(),
               "mesh_sha1": hashlib.sha1(src.read_bytes()).hexdigest() if src.is_file() else None}
     marker = out / "generator.json"

@@ -1,5 +1,9 @@
 """Reconstruction metrics, defined once (docs/design.md §Conventions) so results compare across versions.
 
+Which reference surface counts: :func:`target_metrics` is the definition every figure uses (points the 288-view
+hemisphere scan of the target's shell can see, conventions.hemisphere; ``coverage_all`` etc. against all of it);
+:func:`reconstruction_metrics` is the machinery, with the reference set given.
+
 Points: ``n_points`` (20 000) sampled uniformly by area on the reference surface (cropped to the target's box
 when one is given; with ``visible_only_poses``, surface no camera could see is excluded — tested per sample
 point, not per face, because one large face glimpsed through a window would otherwise count whole). The reconstruction is
@@ -22,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from conventions.camera import Intrinsics
+from conventions.hemisphere import SCAN_VIEWS, reference_scan_poses
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -192,6 +197,41 @@ def reconstruction_metrics(
                completeness_m=float(d_pr.mean()), coverage=coverage, precision=precision, fscore=f,
                chamfer_rel=chamfer / diag, hausdorff_rel=hausdorff / diag)
     return out
+
+
+def scan_reference_points(reference, voxel_size: float, target_bbox: np.ndarray | None = None,
+                          intrinsics: Intrinsics | None = None, n_points: int = N_POINTS,
+                          seed: int = 0) -> np.ndarray:
+    """The reference set of docs/design.md's metrics: points of the reference surface in the target's box
+    (default: the reference's own bounds) that the 288-view hemisphere scan of the target's shell
+    (conventions.hemisphere) can see — one set per target, whatever views a mission took."""
+    bbox = _bounds(reference) if target_bbox is None else np.asarray(target_bbox, np.float64).reshape(2, 3)
+    return reference_points(reference, voxel_size, n_points, reference_scan_poses(bbox, intrinsics), seed,
+                            intrinsics, bbox)
+
+
+def target_metrics(recon, reference, voxel_size: float, target_bbox: np.ndarray | None = None,
+                   intrinsics: Intrinsics | None = None, n_points: int = N_POINTS, seed: int = 0,
+                   reference_pts: np.ndarray | None = None, with_all: bool = True) -> dict:
+    """:func:`reconstruction_metrics` against :func:`scan_reference_points` (the one definition every
+    benchmark, the demo, the reconstruction endpoint and ``uavscan reconstruct`` report as ``coverage`` /
+    ``chamfer_m``), plus — with ``with_all`` — ``coverage_all`` / ``chamfer_all_m`` / ``fscore_all`` against
+    all the reference surface in the box, surfaces no shell view can see included."""
+    bbox = _bounds(reference) if target_bbox is None else np.asarray(target_bbox, np.float64).reshape(2, 3)
+    pts = reference_pts if reference_pts is not None else scan_reference_points(
+        reference, voxel_size, bbox, intrinsics, n_points, seed)
+    m = reconstruction_metrics(recon, None, voxel_size, n_points, seed=seed, target_bbox=bbox, reference_pts=pts)
+    m["reference_set"] = f"hemisphere{SCAN_VIEWS}"
+    if with_all:
+        a = reconstruction_metrics(recon, reference, voxel_size, n_points, seed=seed, target_bbox=bbox)
+        m.update(coverage_all=a["coverage"], chamfer_all_m=a["chamfer_m"], fscore_all=a["fscore"],
+                 n_reference_points_all=a["n_reference_points"])
+    return m
+
+
+def _bounds(mesh) -> np.ndarray:
+    ab = mesh.get_axis_aligned_bounding_box()
+    return np.array([ab.get_min_bound(), ab.get_max_bound()], np.float64)
 
 
 def point_to_surface_distance(points: np.ndarray, reference: o3d.geometry.TriangleMesh) -> np.ndarray:

@@ -365,7 +365,7 @@ def _wait_job(c: httpx.Client, mid: str, timeout: float = 300) -> dict:
 
 def _full_scan(scene, renderer, sensor, opts: DemoOptions, shift: np.ndarray) -> dict:
     """The comparison everyone wants: a dense hemisphere survey with ground-truth depth, fused the same way."""
-    from perception.metrics import reconstruction_metrics
+    from perception.metrics import target_metrics
     from perception.tsdf import TSDFFusion
 
     n = 24 if opts.quick else opts.full_views
@@ -378,5 +378,7 @@ def _full_scan(scene, renderer, sensor, opts: DemoOptions, shift: np.ndarray) ->
         f = renderer.frame(viewpoint_pose(scene.target_center, vp), sensor)
         fusion.integrate(f.depth, f.pose, f.intrinsics, f.rgb)
     mesh = fusion.mesh()
-    m = reconstruction_metrics(mesh, scene.reference_mesh(), fusion.voxel_size, target_bbox=scene.target_bbox)
-    return {"views": n, **{k: v for k, v in m.items() if isinstance(v, int | float) or v is None}}
+    # the reconstruction endpoint's definition (perception.metrics.target_metrics, the reference's own box):
+    # the mission's figures and this one compare
+    m = target_metrics(mesh, scene.reference_mesh(), fusion.voxel_size)
+    return {"views": n, **{k: v for k, v in m.items() if isinstance(v, int | float | str) or v is None}}

@@ -1,5 +1,6 @@
 """`uavscan bench fusion`: TSDF integration speed (frames/s at 320×240, default voxel) and the full hemisphere
-scan's metrics against the reference surface.
+scan's metrics against the reference surface (perception.metrics.target_metrics: what the 288-view scan sees;
+``coverage_all`` / ``chamfer_all_m`` against all of it).
 
 Options (``--set``): ``scenes=tavern,…`` (default tavern), ``views=N`` (default 288; quick 24),
 ``use=depth|sparse``, ``voxel=V`` (metres; default bbox diagonal / 200).
@@ -14,7 +15,8 @@ from pathlib import Path
 from conventions.bench import finite, scene_list, scene_tag
 from perception.benchmarks import LoadedFrames
 
-KEYS = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "hausdorff_rel", "fscore")
+KEYS = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "hausdorff_rel", "fscore", "coverage_all",
+        "chamfer_all_m")
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
@@ -26,7 +28,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
 
     from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
-    from perception.metrics import reconstruction_metrics
+    from perception.metrics import target_metrics
     from perception.tsdf import TSDFFusion, target_bbox_of
 
     views = int(options.get("views", 24 if quick else 288))
@@ -55,8 +57,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
             extract_s = time.perf_counter() - t0
             bar.update(task, description=f"{tag}: metrics")
             ref = o3d.io.read_triangle_mesh(str(ds.reference_path))
-            m = reconstruction_metrics(mesh, ref, fusion.voxel_size, visible_only_poses=frames.poses,
-                                       intrinsics=ds.intrinsics, target_bbox=bbox)
+            m = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox)
             export_mesh(mesh, out_dir / f"{tag}_full.ply")
             save_distance_png(mesh, ref, out_dir / f"{tag}_full_distance.png",
                               title=f"{tag}: full {len(frames)}-view scan, distance to reference")

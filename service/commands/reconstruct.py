@@ -1,5 +1,7 @@
-"""`uavscan reconstruct DATASET --out DIR`: TSDF-fuse a dataset's depth into a mesh, with metrics and a
-distance-coloured picture when a reference surface is known."""
+"""`uavscan reconstruct DATASET --out DIR`: TSDF-fuse a dataset's depth into a mesh, with metrics
+(perception.metrics.target_metrics: ``coverage`` / ``chamfer_m`` against what the 288-view hemisphere scan sees,
+``coverage_all`` / ``chamfer_all_m`` against all the reference) and a distance-coloured picture when a reference
+surface is known."""
 
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ def reconstruct(
 
     from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
-    from perception.metrics import reconstruction_metrics
+    from perception.metrics import target_metrics
     from perception.tsdf import fuse_dataset, target_bbox_of
 
     try:
@@ -51,9 +53,9 @@ def reconstruct(
                     "trunc_m": fusion.trunc, "triangles": len(mesh.triangles), "use": use}
     if ref_path is not None:
         ref = o3d.io.read_triangle_mesh(str(ref_path))
-        poses = [ds.pose(i) for i in range(len(ds))]
-        result["metrics"] = reconstruction_metrics(mesh, ref, fusion.voxel_size, visible_only_poses=poses,
-                                                   intrinsics=ds.intrinsics, target_bbox=bbox)
+        # docs/design.md metrics: the surface the 288-view hemisphere scan of the target's shell sees (not what
+        # this dataset's own views saw: a sparse dataset would score itself against only what it covered)
+        result["metrics"] = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox)
         result["reference"] = str(ref_path)
         if len(mesh.triangles):
             result["png"] = save_distance_png(mesh, ref, out / "mesh_distance.png",
