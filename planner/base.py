@@ -313,6 +313,8 @@ _REGISTRY: dict[str, str] = {
     "random": "planner.planners.random_shell:RandomShellPlanner",
     "ig": "planner.planners.ig:IGPlanner",
     "full": "planner.planners.full:FullPlanner",
+    # the benchmark's ceiling: needs ground-truth visibility, so no mission can fly it (not in PLANNER_NAMES)
+    "oracle": "planner.planners.oracle:OraclePlanner",
 }
 
 

@@ -1,256 +1,165 @@
-"""`uavscan bench planner`: every planner flies every built-in scene (unseen variants, seeds 1000+) or each
-``--mesh`` at a 15-view budget; each mission's depth is TSDF-fused and measured against the target's reference
-mesh (docs/design.md metrics; reference points restricted to what the full 288-view scan can see, the same set for
-every planner of a scene).
+"""`uavscan bench planner`: every planner flies every scene family at unseen seeds (or each ``--mesh``), and is
+measured by ground-truth coverage after every view and by TSDF fusion at the end.
 
-Options (``--set K=V``): ``depth`` = dense (rendered depth, default: isolates the planner, as the thesis did)
-| completed (perception's completion of the sparse sensor); ``budget`` (15); ``planners`` (comma list;
-default all, plus ``sac_mixed``: the policy trained on all scenes; ``sac`` is the default tavern-only policy,
-the thesis's generalisation test); ``scenes``.
-Decision time is the wall time a planner spends per view in ``observe`` + ``next_view`` (IG's map update
-included, since its decision needs it; rendering and fusion excluded).
+Modes (``--set mode=…``, the mission envelope of ``conventions.envelope``):
+- ``inspection`` (default): 30 views; the camera may come down to the envelope's standoff from the target box
+  and faces the wall; a surface sample counts as covered only when a view sees it in detail (≤ 5 cm/px at
+  320×240, ≤ 60° incidence, line of sight by ray casting: planner/benchmarks/coverage.py). Scenes: the six
+  classic families and the five that break an orbit (``flightsim.scenes.PLANNER_SCENES``), 3 seeds each
+  (1000 + family index + 100·k: never trained on). ``coverage`` is that inspection coverage at the end;
+  ``fused_coverage`` the TSDF one.
+- ``thesis``: today's setting (the full-frame shell, 15 views, the six classic families at seed 1000 + index,
+  ``coverage`` from TSDF fusion as before); curves count a sample once any view sees it.
+
+Per planner: ``auc`` (mean coverage over views 1..B), ``coverage_at`` {5,10,15,30}, ``views_to_{95,90}`` and
+``path_to_{95,90}_m`` (to 0.95× / 0.90× the full scan's coverage; null when never), and ``paired``: sac's AUC
+minus each planner's, paired by scene and seed, with a 95 % bootstrap interval. ``oracle`` is greedy set cover
+over the dense candidate set with ground-truth visibility (the ceiling); ``full`` flies that whole set in
+inspection mode (the 288-view hemisphere in thesis mode).
+
+Options (``--set K=V``): ``mode``; ``depth`` = dense | completed; ``pose_noise`` (m and deg σ on the fused
+poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` (surface samples, 3000);
+``points`` (fusion metric points). Decision time is the wall time per view in ``observe`` + ``next_view``.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from conventions.camera import Intrinsics, viewpoint_pose
-from planner.base import Observation, PlanContext, make_planner, path_length_m
+from conventions.camera import Intrinsics
+from planner.benchmarks.report import bars, dissimilarity_views, summarise
 
 KEYS = ("coverage", "chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel", "path_m", "views", "decision_ms")
-DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_mixed")
+DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "oracle", "full")
+THESIS_PLANNERS = DEFAULT_PLANNERS + ("sac_mixed",)
 THESIS_TAVERN = {"chamfer_m": 0.0080, "hausdorff_m": 0.0278, "coverage": 0.946}
 
 
-class _Sensor:
-    """Renders a viewpoint and returns the depth the mission would fuse (dense, or completed from sparse)."""
+def scene_list(options: dict, quick: bool, mode: str, meshes: list[Path]) -> list[tuple[str, int]]:
+    from flightsim.scenes import ALL_SCENES, SCENE_NAMES
 
-    def __init__(self, scene: Any, intr: Intrinsics, depth_mode: str, seed: int) -> None:
-        from flightsim.render import Renderer
-
-        self.renderer = Renderer(scene, intr)
-        self.intr = intr
-        self.depth_mode = depth_mode
-        if depth_mode == "completed":
-            from flightsim.sensors import SparseDepthSensor
-            from perception.infer import Perceptor
-
-            self.sparse = SparseDepthSensor(seed=seed)
-            self.perceptor = Perceptor(threads=1)
-        elif depth_mode != "dense":
-            raise ValueError(f"depth must be dense or completed, got {depth_mode!r}")
-        self.cache: dict[tuple, tuple] = {}
-
-    def capture(self, center: np.ndarray, vp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = (round(vp.r, 6), round(vp.azimuth, 6), round(vp.elevation, 6))
-        if key in self.cache:
-            return self.cache[key]
-        pose = viewpoint_pose(center, vp)
-        f = self.renderer.render(pose)
-        depth = f.depth
-        if self.depth_mode == "completed":
-            depth = self.perceptor.predict(f.rgb, self.sparse.sample(f.depth), self.intr).depth
-        out = (f.rgb, depth.astype(np.float32), pose)
-        if len(self.cache) < 400:
-            self.cache[key] = out
-        return out
-
-
-def _fly(name: str, ctx: PlanContext, sensor: _Sensor, seed: int, options: dict) -> dict:
-    p = make_planner(name, ctx, seed=seed, **options)
-    views, frames, dec = [], [], []
-    t0 = time.perf_counter()
-    init = p.initial_views()
-    dec_init = time.perf_counter() - t0
-    for vp in init:
-        rgb, depth, pose = sensor.capture(ctx.center, vp)
-        t = time.perf_counter()
-        p.observe(Observation(rgb, depth, pose, vp))
-        dec_init += time.perf_counter() - t
-        views.append(vp)
-        frames.append((depth, pose, rgb))
-    while True:
-        t = time.perf_counter()
-        vp = p.next_view()
-        dt = time.perf_counter() - t
-        if vp is None:
-            break
-        rgb, depth, pose = sensor.capture(ctx.center, vp)
-        t = time.perf_counter()
-        p.observe(Observation(rgb, depth, pose, vp))
-        dec.append(dt + time.perf_counter() - t)
-        views.append(vp)
-        frames.append((depth, pose, rgb))
-    return {"views": views, "frames": frames, "decision_ms": 1e3 * float(np.mean(dec)) if dec else 0.0,
-            "init_ms": 1e3 * dec_init, "path_m": path_length_m(ctx, views)}
-
-
-def _metrics(frames: list, k: int, bbox: np.ndarray, reference, visible_poses, intr: Intrinsics, voxel: float,
-             n_points: int) -> dict:
-    from perception.metrics import reconstruction_metrics
-    from perception.tsdf import TSDFFusion
-
-    fusion = TSDFFusion(bbox, voxel_size=voxel)
-    for depth, pose, rgb in frames[:k]:
-        fusion.integrate(depth, pose, intr, rgb)
-    m = reconstruction_metrics(fusion.point_cloud(), reference, voxel, n_points=n_points,
-                               visible_only_poses=visible_poses, intrinsics=intr, target_bbox=bbox)
-    return m
-
-
-def _curve_points(n: int, budget: int) -> list[int]:
-    if n > 3 * budget:  # the full scan: log-spaced
-        return sorted({min(n, int(round(x))) for x in np.geomspace(5, n, 6)} | {budget})
-    return sorted({k for k in (5, 10, budget, n) if 1 <= k <= n})
-
-
-def _dissimilarity_views(run: dict, ctx: PlanContext, max_views: int = 10) -> list[dict]:
-    """Fig. 4.5-style data: a thesis-default BoV fed the mission's frames in order; for each view after the
-    initialisation, its keypoints with 1 − max cos to the vocabulary it falls in, before the update."""
-    import cv2
-
-    from planner.bov import BagOfViews
-
-    bov = BagOfViews()
-    sift = cv2.SIFT_create(nfeatures=bov.max_features)
-    out = []
-    for i, (vp, (_, _, rgb)) in enumerate(zip(run["views"], run["frames"], strict=True)):
-        if i >= 5 and len(out) < max_views:
-            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-            kps, _ = sift.detectAndCompute(gray, None)
-            d = bov.dissimilarity(rgb, vp)
-            kp = np.array([k.pt for k in kps]) if kps else np.zeros((0, 2))
-            upd = bov.update(rgb, vp)
-            out.append({"rgb": rgb, "keypoints": kp, "dissimilarity": d,
-                        "label": f"view {i + 1}: az {math.degrees(vp.azimuth):.0f}° el "
-                                 f"{math.degrees(vp.elevation):.0f}°\nmean dissim {float(np.mean(d)) if len(d) else 0:.2f}"
-                                 f" reward {upd.reward:.1f}"})
-        else:
-            bov.update(rgb, vp, force=i < 5)
-    return out
+    if meshes:
+        return [(str(m), 0) for m in meshes]
+    default = SCENE_NAMES if mode == "thesis" else ALL_SCENES
+    names = options.get("scenes", ("tavern" if mode == "thesis" else "cluster") if quick else ",".join(default))
+    seeds = int(options.get("seeds", 1 if (quick or mode == "thesis") else 3))
+    return [(n, 1000 + i + 100 * k) for k in range(seeds) for i, n in enumerate(names.split(",")) if n]
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
     import torch
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from flightsim.scenes import SCENE_NAMES, load_scene
+    from conventions.envelope import envelope
+    from flightsim.scenes import load_scene
     from flightsim.survey import hemisphere_viewpoints
+    from perception.metrics import reference_points
+    from perception.tsdf import default_voxel
+    from planner.benchmarks.coverage import CoverageCriterion, SceneCoverage, candidate_views, coverage_curve
+    from planner.benchmarks.missions import Sensor, fly, fused_metrics
+    from planner.benchmarks.stats import curve_figures
     from planner.env import scene_shell
-    from planner.plots import coverage_curves_png, dissimilarity_png, trajectories_png
+    from planner.plots import dissimilarity_png, trajectories_png
 
     # the policy is tiny: on one torch thread it decides in ~5 ms; on two, its OpenMP team fights Open3D's
     # ray-casting threads between views and a decision took ~43 ms (measured, tavern, idle)
     torch.set_num_threads(1)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    mode = options.get("mode", "inspection")
+    env = envelope(mode)
     depth_mode = options.get("depth", "dense")
-    budget = int(options.get("budget", 8 if quick else 15))
-    planners = [p for p in options.get("planners", ",".join(DEFAULT_PLANNERS)).split(",") if p]
+    pose_noise = float(options.get("pose_noise", 0.0))
+    budget = int(options.get("budget", (12 if quick else 30) if mode == "inspection" else (8 if quick else 15)))
+    planners = [p for p in options.get("planners", ",".join(
+        THESIS_PLANNERS if mode == "thesis" else DEFAULT_PLANNERS)).split(",") if p]
     full_views = int(options.get("full_views", 48 if quick else 288))
-    n_points = int(options.get("points", 4000 if quick else 20000))
+    n_points = int(options.get("points", 4000 if quick else 12000))
+    n_samples = int(options.get("samples", 1500 if quick else 3000))
     intr = Intrinsics.from_hfov(160, 120, 70) if quick else Intrinsics.from_hfov()
-    if meshes:
-        scenes = [(str(m), 0) for m in meshes]
-    else:
-        names = options.get("scenes", "tavern" if quick else ",".join(SCENE_NAMES)).split(",")
-        scenes = [(n, 1000 + i) for i, n in enumerate(names)]
+    scenes = scene_list(options, quick, mode, meshes)
     per_scene: dict[str, dict] = {}
-    curves: dict[str, dict[int, list[float]]] = {}
+    curves: dict[str, list[np.ndarray]] = {}
     traj_pngs, diss_png = [], None
+    families_drawn: set[str] = set()
     t_start = time.perf_counter()
     with Progress(TextColumn("[bold]bench planner {task.fields[what]}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), transient=False) as bar:
-        task = bar.add_task("missions", total=len(scenes) * len(planners), what="")
+                  TimeElapsedColumn(), transient=False) as progress:
+        task = progress.add_task("missions", total=len(scenes) * len(planners), what="")
         for scene_name, variant in scenes:
             scene = load_scene(scene_name, variant)
             label = Path(scene_name).stem if meshes else f"{scene_name}#{variant}"
-            sensor = _Sensor(scene, intr, depth_mode, seed=variant)
-            ctx = scene_shell(scene, intr, budget)
-            bbox = scene.target_bbox
-            from perception.tsdf import default_voxel
-
-            voxel = default_voxel(bbox)
-            reference = scene.reference_mesh()
+            progress.update(task, what=f"{label} (ground truth)")
+            ctx = scene_shell(scene, intr, budget, envelope=env)
+            cov = SceneCoverage(scene, n_samples, CoverageCriterion(mode), seed=variant)
+            sensor = Sensor(scene, intr, depth_mode, variant, cov, pose_noise)
+            cands = candidate_views(ctx)
+            cand_poses = [ctx.pose(v) for v in cands]
+            if mode == "thesis":
+                full_vps = hemisphere_viewpoints(scene, full_views, intrinsics=intr)
+            else:
+                full_vps = cands
+            full_poses = [ctx.pose(v) for v in full_vps]
+            # the reference: samples some view of the full scan has in line of sight (docs/design.md)
+            cov.restrict_to(cov.covered(full_poses, CoverageCriterion("thesis")).any(axis=0))
+            covers = cov.covered(cand_poses)
+            full_cov = float(cov.covered(full_poses).any(axis=0).sum() / max(cov.n_reference, 1))
+            voxel = default_voxel(scene.target_bbox)
+            ref_pts = reference_points(scene.reference_mesh(), voxel, n_points, full_poses[:: max(1, len(full_poses)
+                                                                                                // 96)],
+                                       seed=0, intrinsics=intr, target_bbox=scene.target_bbox)
             runs: dict[str, dict] = {}
-            order = ["full"] + [p for p in planners if p != "full"]  # the full scan's poses define visibility
-            visible_poses = None
             res: dict[str, dict] = {}
-            for name in order:
-                bar.update(task, what=f"{label} {name}")
+            for name in planners:
+                progress.update(task, what=f"{label} {name}")
                 opts: dict[str, Any] = {}
                 pname = name
-                if name == "full":  # the thesis's baseline scan, as flightsim's survey flies it
-                    opts["viewpoints"] = hemisphere_viewpoints(scene, full_views, intrinsics=intr)
-                if name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
-                    pname, opts = "sac", {"weights": name[4:]}
-                if name not in planners and name != "full":
-                    continue
-                r = _fly(pname, ctx, sensor, seed=variant, options=opts)
-                runs[name] = r
                 if name == "full":
-                    visible_poses = [f[1] for f in r["frames"]]
-                    if "full" not in planners:
-                        continue
-                n = len(r["frames"])
-                m = _metrics(r["frames"], n, bbox, reference, visible_poses, intr, voxel, n_points)
-                res[name] = {"coverage": m["coverage"], "chamfer_m": m["chamfer_m"], "hausdorff_m": m["hausdorff_m"],
-                             "chamfer_rel": m["chamfer_rel"], "hausdorff_rel": m["hausdorff_rel"],
-                             "path_m": r["path_m"], "views": n, "decision_ms": r["decision_ms"]}
-                curve = curves.setdefault(name, {})
-                for k in _curve_points(n, budget):
-                    cov = m["coverage"] if k == n else _metrics(r["frames"], k, bbox, reference, visible_poses,
-                                                                 intr, voxel, max(2000, n_points // 4))["coverage"]
-                    curve.setdefault(k, []).append(float(cov))
-                bar.advance(task)
+                    opts["viewpoints"] = full_vps
+                elif name == "oracle":
+                    opts = {"candidates": cands, "covers": covers}
+                elif name == "ig" and quick:  # its candidate scoring dominates a quick run
+                    opts = {"candidates": 16, "rays": (16, 12)}
+                elif name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
+                    pname, opts = "sac", {"weights": name[4:]}
+                r = fly(pname, ctx, sensor, seed=variant, options=opts)
+                runs[name] = r
+                n = len(r["views"])
+                curve = coverage_curve(cov.covered([f[3] for f in r["frames"]]), cov.n_reference)
+                fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
+                m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, intr, voxel) if fuse else {}
+                row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
+                fused = m.get("coverage")
+                row["coverage"] = float(curve[-1]) if mode == "inspection" and n else fused
+                row[("fused_coverage" if mode == "inspection" else "visible_coverage")] = (
+                    fused if mode == "inspection" else (float(curve[-1]) if n else 0.0))
+                row.update(path_m=r["path_m"], views=n, decision_ms=r["decision_ms"], full_coverage=full_cov,
+                           curve=[round(float(x), 4) for x in curve[:max(budget, 1)]])
+                row.update(curve_figures(curve, r["legs_m"], budget, full_cov))
+                res[name] = row
+                if name != "full":
+                    curves.setdefault(name, []).append(np.asarray(curve))
+                progress.advance(task)
             per_scene[label] = res
-            surf = np.asarray(reference.sample_points_uniformly(3000).points)
-            traj_pngs.append(str(trajectories_png(
-                out_dir / f"trajectories_{label.replace('#', '_')}.png", surf, ctx.center,
-                {k: np.array([ctx.position(v) for v in r["views"]]) for k, r in runs.items()
-                 if k in planners}, title=f"{label}: planned views ({depth_mode} depth)")))
-            if diss_png is None and "sac" in runs:
+            family = label.split("#")[0]
+            if family not in families_drawn:
+                families_drawn.add(family)
+                surf = cov.points
+                traj_pngs.append(str(trajectories_png(
+                    out_dir / f"trajectories_{label.replace('#', '_')}.png", surf, ctx.center,
+                    {k: np.array([ctx.position(v) for v in r["views"]]) for k, r in runs.items() if k != "full"},
+                    title=f"{label}: planned views ({mode} envelope)")))
+            if diss_png is None and "sac" in runs and any(f[2] is not None for f in runs["sac"]["frames"]):
                 diss_png = str(dissimilarity_png(out_dir / f"bov_dissimilarity_{label.replace('#', '_')}.png",
-                                                 _dissimilarity_views(runs["sac"], ctx),
+                                                 dissimilarity_views(runs["sac"]),
                                                  title=f"sac on {label}: per-view BoV dissimilarity"))
-    means: dict[str, dict] = {}
-    for name in planners:
-        rows = [per_scene[s][name] for s in per_scene if name in per_scene[s]]
-        means[name] = {k: (float(np.mean([r[k] for r in rows if r[k] is not None]))
-                           if any(r[k] is not None for r in rows) else None) for k in KEYS}
-    cov_png = coverage_curves_png(out_dir / "coverage_vs_views.png",
-                                  {n: [(k, float(np.mean(v))) for k, v in c.items()] for n, c in curves.items()},
-                                  title=f"mean over {len(per_scene)} scene(s), {depth_mode} depth")
-    result = {"budget": budget, "scenes": list(per_scene), "depth": depth_mode, "planners": means,
-              "per_scene": per_scene, "bars": _bars(means, per_scene),
-              "pngs": {"coverage_vs_views": str(cov_png), "trajectories": traj_pngs, "bov_dissimilarity": diss_png},
-              "thesis_tavern": THESIS_TAVERN, "seconds": round(time.perf_counter() - t_start, 1)}
+    result = summarise(per_scene, planners, curves, budget, mode, depth_mode, out_dir, KEYS)
+    result["bars"] = bars(result, per_scene, mode)
+    result["pngs"].update(trajectories=traj_pngs, bov_dissimilarity=diss_png)
+    result.update(pose_noise=pose_noise, thesis_tavern=THESIS_TAVERN,
+                  seconds=round(time.perf_counter() - t_start, 1))
     return result
-
-
-def _bars(means: dict, per_scene: dict) -> dict:
-    """The issue's bars, evaluated (never tuned): sac coverage ≥ 0.95 × full's; sac Chamfer better than orbit
-    and random on ≥ 4/6 scenes (or all given meshes when fewer); sac decision ≤ 0.1 × ig's."""
-    out: dict[str, Any] = {}
-    s, f = means.get("sac"), means.get("full")
-    if s and f and s["coverage"] is not None and f["coverage"]:
-        out["coverage_ratio_vs_full"] = s["coverage"] / f["coverage"]
-        out["coverage_ok"] = out["coverage_ratio_vs_full"] >= 0.95
-    wins = 0
-    for res in per_scene.values():
-        sc = res.get("sac", {}).get("chamfer_m")
-        others = [res.get(b, {}).get("chamfer_m") for b in ("orbit", "random")]
-        if sc is not None and all(o is not None and sc < o for o in others):
-            wins += 1
-    out["chamfer_wins_vs_orbit_and_random"] = wins
-    out["chamfer_ok"] = wins >= min(4, len(per_scene))
-    if s and means.get("ig") and means["ig"]["decision_ms"]:
-        out["decision_ratio_vs_ig"] = s["decision_ms"] / means["ig"]["decision_ms"]
-        out["decision_ok"] = out["decision_ratio_vs_ig"] <= 0.1
-    return out

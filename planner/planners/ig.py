@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from conventions.camera import Viewpoint, viewpoint_pose
+from conventions.camera import Viewpoint
 from planner.base import TWO_PI, Observation, PlanContext, Planner, travel_m
+from planner.planners.random_shell import envelope_radius
 
 L_OCC, L_FREE, L_CLAMP = 0.85, -0.4, 4.0
 
@@ -144,7 +145,7 @@ class IGPlanner(Planner):
         cam /= np.linalg.norm(cam, axis=1, keepdims=True)
         origins, dirs = [], []
         for vp in cands:
-            T = viewpoint_pose(self.ctx.center, vp)
+            T = self.ctx.pose(vp)
             dirs.append(cam @ T[:3, :3].T)
             origins.append(np.broadcast_to(T[:3, 3], cam.shape))
         group = np.repeat(np.arange(len(cands)), len(cam))
@@ -153,9 +154,9 @@ class IGPlanner(Planner):
     def _propose(self) -> Viewpoint | None:
         c = self.ctx
         s = self.rng.uniform(math.sin(c.el_min), math.sin(c.el_max), self.n_candidates)
-        cands = [Viewpoint(float(r), float(a), float(math.asin(e))) for r, a, e in zip(
-            self.rng.uniform(c.r_min, c.r_max, self.n_candidates),
-            self.rng.uniform(0, TWO_PI, self.n_candidates), s, strict=True)]
+        cands = [c.clamp(Viewpoint(envelope_radius(c, float(r), float(a), math.asin(e)), float(a), math.asin(e)))
+                 for r, a, e in zip(self.rng.uniform(c.r_min, c.r_max, self.n_candidates),
+                                    self.rng.uniform(0, TWO_PI, self.n_candidates), s, strict=True)]
         origins, dirs, group = self._candidate_rays(cands)
         gain = self.grid.visible_information(origins, dirs, group, len(cands))
         gain = gain / max(float(gain.max()), 1e-9)

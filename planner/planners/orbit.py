@@ -5,20 +5,29 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from conventions.camera import Viewpoint
 from planner.base import TWO_PI, PlanContext, Planner
 
 
 class OrbitPlanner(Planner):
-    """Options: ``radius`` (m, default mid-shell), ``elevation`` (rad, default 30°), ``views`` (default the
+    """Options: ``radius`` (m; default mid-shell, or in inspection mode the smallest circle clearing the
+    standoff all the way round), ``elevation`` (rad, default 30°), ``views`` (default the
     budget), ``start_azimuth`` (rad; default facing the start position, else 0), ``direction`` (+1 CCW / −1)."""
 
     name = "orbit"
 
     def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
         super().__init__(ctx, seed, **options)
-        self.radius = float(options.get("radius", 0.5 * (ctx.r_min + ctx.r_max)))
         self.elevation = float(options.get("elevation", math.radians(30.0)))
+        if "radius" in options:
+            self.radius = float(options["radius"])
+        elif ctx.envelope.mode == "inspection":  # as close as the standoff allows all the way round
+            self.radius = min(ctx.r_max, max(ctx.r_inner(float(a), self.elevation)
+                                             for a in np.linspace(0, TWO_PI, 72, endpoint=False)))
+        else:
+            self.radius = 0.5 * (ctx.r_min + ctx.r_max)
         self.n_views = int(options.get("views", ctx.budget_views))
         if "start_azimuth" in options:
             self.az0 = float(options["start_azimuth"])

@@ -49,6 +49,21 @@ def _loop_points(half_x: float, half_y: float, offset: float, n: int, phase: flo
     return np.array(out)
 
 
+def inspection_distance(ctx: PlanContext, half_x: float, half_y: float, height: float, tan_h: float, tan_v: float,
+                        budget: int, max_m: float = 0.05 * 228.5) -> float:
+    """What a QGC user inspecting at a GSD would set: the closest scan distance, from the envelope's standoff
+    out to the range where a pixel reaches 5 cm (``max_m``), at which a gap-free pattern (no overlap) fits the
+    view budget; beyond that the overlaps go negative (gaps) at ``max_m``."""
+    d = ctx.envelope.standoff_m
+    while d < max_m:
+        layers = max(1, math.ceil(height / (2 * d * tan_v)))
+        per_layer = max(3, math.ceil((4 * (half_x + half_y) + TWO_PI * d) / (2 * d * tan_h)))
+        if layers * per_layer <= budget:
+            return d
+        d += 0.25
+    return max_m
+
+
 def structure_scan_pattern(ctx: PlanContext, side_overlap: float = 0.7, front_overlap: float = 0.7,
                            budget: int | None = None, distance: float | None = None) -> tuple[list[Viewpoint], dict]:
     budget = ctx.budget_views if budget is None else budget
@@ -59,7 +74,12 @@ def structure_scan_pattern(ctx: PlanContext, side_overlap: float = 0.7, front_ov
     foot_r = math.hypot(half_x, half_y)
     tan_h, tan_v = math.tan(0.5 * ctx.intrinsics.hfov), math.tan(0.5 * ctx.intrinsics.vfov)
     # scan distance: the offset loop sits mid-shell (as the orbit does); overlaps drop until the pattern fits
-    d = max(0.0, 0.5 * (ctx.r_min + ctx.r_max) - foot_r) if distance is None else float(distance)
+    if distance is not None:
+        d = float(distance)
+    elif ctx.envelope.mode == "inspection":
+        d = inspection_distance(ctx, half_x, half_y, height, tan_h, tan_v, budget)
+    else:
+        d = max(0.0, 0.5 * (ctx.r_min + ctx.r_max) - foot_r)
     ov_s, ov_f = side_overlap, front_overlap
     fp_w, fp_h = 2 * d * tan_h, 2 * d * tan_v  # one image's footprint on a facade ≈ d away
     while True:

@@ -1,38 +1,109 @@
-"""`bench planner --quick` on a mesh file: every planner flies, is fused and measured; figures are written."""
+"""`bench planner`: the inspection benchmark separates planners (the oracle is the ceiling, an orbit falls far
+short of it, the thesis setting saturates), its curve figures and paired statistics mean what they say."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
+import open3d as o3d
 import pytest
 
-from planner.benchmarks.planner import KEYS
+from conventions.camera import Viewpoint
+from planner.base import PlanContext, make_planner
+from planner.benchmarks.planner import KEYS, run
+from planner.benchmarks.stats import curve_figures, paired_bootstrap
 
 
-def test_bench_planner_quick_on_mesh(tmp_path: Path) -> None:
-    o3d = pytest.importorskip("open3d")
-    from planner.benchmarks.planner import run
-
-    mesh = o3d.geometry.TriangleMesh.create_box(8.0, 6.0, 6.0).translate((-4.0, -3.0, 0.0))
-    roof = o3d.geometry.TriangleMesh.create_cone(4.0, 3.0).translate((0.0, 0.0, 6.0))
-    mesh = mesh + roof
+def _u_building(path: Path) -> Path:
+    """A U of three 4 m-wide wings round a 10 m courtyard, 7 m tall: its inner walls need close, high views."""
+    wings = [((-9, 5, 0), (18, 4, 7)), ((-9, -9, 0), (18, 4, 7)), ((-9, -5, 0), (4, 10, 7))]
+    mesh = o3d.geometry.TriangleMesh()
+    for (x, y, z), (w, d, h) in wings:
+        mesh += o3d.geometry.TriangleMesh.create_box(w, d, h).translate((x, y, z))
     mesh.compute_vertex_normals()
-    path = tmp_path / "house.ply"
     o3d.io.write_triangle_mesh(str(path), mesh)
-    res = run(quick=True, meshes=[path], out_dir=tmp_path / "out",
-              options={"full_views": "16", "points": "1000", "budget": "6"})
-    assert res["budget"] == 6 and res["scenes"] == ["house"]
-    for name in ("sac", "orbit", "structure_scan", "random", "ig", "full", "sac_mixed"):
-        m = res["planners"][name]
+    return path
+
+
+@pytest.fixture(scope="module")
+def inspection(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    tmp = tmp_path_factory.mktemp("bench")
+    return run(quick=True, meshes=[_u_building(tmp / "u.ply")], out_dir=tmp / "out",
+               options={"budget": "10", "points": "1500", "samples": "1200",
+                        "planners": "sac,orbit,structure_scan,random,oracle"})
+
+
+def test_inspection_contract_and_curves(inspection: dict) -> None:
+    res = inspection
+    assert res["mode"] == "inspection" and res["budget"] == 10 and res["scenes"] == ["u"]
+    scene = res["per_scene"]["u"]
+    for name, m in res["planners"].items():
         assert set(KEYS) <= set(m), name
-        assert 0.0 <= m["coverage"] <= 1.0
-        scene = res["per_scene"]["house"][name]
-        assert scene["views"] == (16 if name == "full" else scene["views"])
-        if name not in ("full", "sac", "sac_mixed"):
-            assert scene["views"] == 6 and scene["path_m"] > 0
-    assert res["planners"]["full"]["coverage"] > 0.5  # 16 views around a box see most of it
-    assert res["planners"]["ig"]["decision_ms"] > res["planners"]["orbit"]["decision_ms"]
-    pngs = res["pngs"]
-    assert Path(pngs["coverage_vs_views"]).stat().st_size > 1000
-    assert all(Path(p).exists() for p in pngs["trajectories"]) and Path(pngs["bov_dissimilarity"]).exists()
-    assert {"coverage_ok", "chamfer_ok", "decision_ok"} <= set(res["bars"])
+        assert {"auc", "coverage_at", "views_to_95", "path_to_95_m", "views_to_90", "path_to_90_m"} <= set(m)
+        curve = np.array(scene[name]["curve"])
+        assert len(curve) == min(10, scene[name]["views"]), name
+        assert np.all(np.diff(curve) >= 0), f"{name}: coverage fell between views"
+        # auc is the mean of the curve over the budget; coverage is its last point
+        assert m["auc"] == pytest.approx(float(np.mean(curve)), abs=1e-4)
+        assert m["coverage"] == pytest.approx(float(curve[-1]), abs=1e-4)
+        assert m["coverage_at"]["5"] == pytest.approx(float(curve[4]), abs=1e-4)
+    assert Path(res["pngs"]["coverage_vs_views"]).stat().st_size > 1000
+
+
+def test_oracle_is_the_ceiling_and_the_orbit_falls_short(inspection: dict) -> None:
+    p = inspection["planners"]
+    for name in ("sac", "orbit", "structure_scan", "random"):
+        assert p["oracle"]["auc"] >= p[name]["auc"], name
+    # an orbit at one radius and elevation cannot see a courtyard's inner walls in detail
+    assert p["orbit"]["coverage"] < 0.8 * p["oracle"]["coverage"]
+    # the oracle picks from the full scan's views, so it can never cover more than all of them
+    oracle = inspection["per_scene"]["u"]["oracle"]
+    assert 0 < p["oracle"]["coverage"] <= oracle["full_coverage"] + 1e-9
+
+
+def test_paired_difference_is_sac_minus_planner(inspection: dict) -> None:
+    p, paired = inspection["planners"], inspection["paired"]
+    assert set(paired) == {"orbit", "structure_scan", "random", "oracle"}
+    for name, d in paired.items():
+        assert d["auc_diff"] == pytest.approx(p["sac"]["auc"] - p[name]["auc"])
+        lo, hi = d["ci95"]
+        assert lo <= d["auc_diff"] <= hi
+    assert paired["oracle"]["auc_diff"] < 0  # nothing beats the ceiling
+    assert inspection["headroom_auc_to_oracle"]["orbit"] > 0
+
+
+def test_thesis_mode_saturates_where_inspection_separates(tmp_path: Path) -> None:
+    res = run(quick=True, meshes=[_u_building(tmp_path / "u.ply")], out_dir=tmp_path / "out",
+              options={"mode": "thesis", "budget": "6", "points": "1500", "samples": "1200", "full_views": "24",
+                       "planners": "orbit,oracle,full"})
+    assert res["mode"] == "thesis" and "chamfer_wins_vs_orbit_and_random" in res["bars"]
+    orbit = res["per_scene"]["u"]["orbit"]
+    # from the full-frame shell six orbit views already see nearly all the full scan sees: nothing to plan
+    assert orbit["curve"][-1] >= 0.85 * orbit["full_coverage"]
+
+
+def test_curve_figures_thresholds_and_paths() -> None:
+    f = curve_figures([0.2, 0.5, 0.86, 0.95, 0.96], [0.0, 10.0, 5.0, 7.0, 1.0], budget=6, full_coverage=1.0)
+    assert f["auc"] == pytest.approx((0.2 + 0.5 + 0.86 + 0.95 + 0.96 + 0.96) / 6)  # held after the last view
+    assert f["views_to_90"] == 4 and f["path_to_90_m"] == pytest.approx(22.0)
+    assert f["views_to_95"] == 4 and f["coverage_at"] == {"5": pytest.approx(0.96)}
+    never = curve_figures([0.1, 0.2], [0.0, 3.0], budget=2, full_coverage=0.5)
+    assert never["views_to_95"] is None and never["path_to_95_m"] is None
+    b = paired_bootstrap([0.5, 0.6, 0.7, 0.55], [0.4, 0.45, 0.5, 0.5])
+    assert b["auc_diff"] == pytest.approx(0.125) and 0 < b["ci95"][0] <= 0.125 <= b["ci95"][1]
+
+
+def test_oracle_greedy_set_cover_and_refuses_without_ground_truth() -> None:
+    ctx = PlanContext(center=np.zeros(3), target_bbox=np.array([[-1, -1, 0], [1, 1, 2.0]]), r_min=10, r_max=20,
+                      budget_views=2)
+    cands = [Viewpoint(15, a, math.radians(30)) for a in (2.8, 1.0, 1.5, 3.0)]
+    covers = np.array([[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 1, 0], [1, 1, 1, 0, 0, 0], [0, 0, 0, 0, 1, 1]], bool)
+    p = make_planner("oracle", ctx, candidates=cands, covers=covers)
+    assert p.initial_views() == []
+    assert p.next_view().azimuth == pytest.approx(1.0)  # 3 new samples
+    assert p.next_view().azimuth == pytest.approx(1.5)  # 2 new samples each for 2.8 and 1.5: the shorter leg
+    assert p.next_view() is None
+    with pytest.raises(ValueError, match="ground truth"):
+        make_planner("oracle", ctx)
