@@ -80,6 +80,7 @@ class ExportSource:
     meshes: list[Path] = field(default_factory=list)  # ENU mesh.ply / mesh.glb shipped with the LAS export
     planned: list[np.ndarray] = field(default_factory=list)  # ENU vertices of the planned route, in order
     target_center: np.ndarray | None = None
+    cloud_missing: str = "no finished reconstruction yet"  # why cloud() may be None, for the 409
     _cloud: Cloud | None = field(default=None, init=False, repr=False)
     _loaded: bool = field(default=False, init=False, repr=False)
 

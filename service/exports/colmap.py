@@ -73,7 +73,7 @@ def write(src: ExportSource, out: Path) -> Path:
                  f"# Number of points: {n}\n")
         if n:
             cols = cloud.colors if cloud.colors is not None else np.full((n, 3), 128, np.uint8)
-            # the fused surface has no 2D tracks: points with empty tracks, error 0
-            for pid, (p, c) in enumerate(zip(cloud.points, cols, strict=True), start=1):
-                fh.write(f"{pid} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {int(c[0])} {int(c[1])} {int(c[2])} 0\n")
+            # the fused surface has no 2D tracks: points with empty tracks, error 0; micrometre decimals
+            rows = np.column_stack([np.arange(1, n + 1), cloud.points, cols, np.zeros(n)])
+            np.savetxt(fh, rows, fmt="%d %.6f %.6f %.6f %d %d %d %d")
     return out

@@ -59,7 +59,7 @@ def write(src: ExportSource, out: Path) -> Path:
 
     cloud = src.cloud()
     if cloud is None or len(cloud.points) == 0:
-        raise ExportUnavailable(f"las needs a fused cloud: {src.name} has no finished reconstruction yet")
+        raise ExportUnavailable(f"las needs a fused cloud: {src.name} has none ({src.cloud_missing})")
     utm, epsg = enu_to_utm(cloud.points, src.origin)
     crs = pyproj.CRS.from_epsg(epsg)
     header = laspy.LasHeader(point_format=7, version="1.4")  # 7: xyz + RGB, the 1.4 format with colour

@@ -11,7 +11,7 @@ from sqlalchemy import select
 from conventions.camera import Intrinsics
 from conventions.frames import Dataset
 from conventions.geo import DEFAULT_HOME, GeoPoint
-from service.exports import Cloud, ExportFrame, ExportSource, ExportUnavailable
+from service.exports import Cloud, ExportFrame, ExportSource
 
 
 def mission_source(db, data_dir: Path, mission_id: str) -> ExportSource:
@@ -86,6 +86,8 @@ def dataset_source(root: Path, origin: GeoPoint | None = None, cloud: Path | Non
         src.meshes = [Path(cloud)]
     elif any(f.depth is not None for f in frames):
         src.cloud_loader = lambda: _fuse(ds, src, work_dir)
+    else:
+        src.cloud_missing = "the dataset has no depth to fuse; pass one with --cloud"
     return src
 
 
@@ -99,10 +101,12 @@ def _fuse(ds: Dataset, src: ExportSource, work_dir: Path | None) -> Cloud | None
     try:
         bbox = target_bbox_of(ds)
     except ValueError as e:  # nothing to crop the fusion to: the user names a cloud instead
-        raise ExportUnavailable(f"{e}; pass a fused cloud with --cloud") from e
+        src.cloud_missing = f"{e}; pass one with --cloud"
+        return None
     fusion = fuse_dataset(ds, use=use, target_bbox=bbox)
     pc: o3d.geometry.PointCloud = fusion.point_cloud()
     if len(pc.points) == 0:
+        src.cloud_missing = f"its {use} depth fused to no surface inside the target box; pass one with --cloud"
         return None
     if work_dir is not None:
         mesh = fusion.mesh()

@@ -26,12 +26,13 @@ INTR = Intrinsics.from_hfov(160, 120, 70)
 CENTER = np.array([0.0, 0.0, 3.0])
 
 
-def _dataset(root, n: int = 4):
+def _dataset(root, n: int = 4, bare: bool = False):
+    """n views about CENTER with flat depth; ``bare``: no depth and no target box (nothing to fuse)."""
     w = DatasetWriter(root, INTR, scene={"name": "synthetic"},
-                      target={"center": CENTER.tolist(), "bbox": [[-4, -4, 0], [4, 4, 6]]})
+                      target={} if bare else {"center": CENTER.tolist(), "bbox": [[-4, -4, 0], [4, 4, 6]]})
     for k in range(n):
         pose = viewpoint_pose(CENTER, Viewpoint(12.0, 2 * math.pi * k / n, math.radians(25 + 5 * k)))
-        depth = np.full((INTR.height, INTR.width), 10.0 + 0.25 * k, np.float32)
+        depth = None if bare else np.full((INTR.height, INTR.width), 10.0 + 0.25 * k, np.float32)
         w.add(Frame(rgb=textured(k), depth=depth, pose=pose, intrinsics=INTR, timestamp=float(k)))
     return root
 
@@ -99,6 +100,7 @@ def test_nerfstudio_layout_matches_its_parser(src, tmp_path):
         depth_m = read_png(out / fr["depth_file_path"]).astype(np.float64) * 1e-3  # depth_unit_scale_factor
         assert abs(depth_m[60, 80] - (10.0 + 0.25 * f.properties["index"])) < 1e-3
         c2w = np.asarray(fr["transform_matrix"])
+        assert np.abs(c2w @ np.diag([1.0, -1.0, -1.0, 1.0]) - f.pose).max() < 1e-9  # OpenGL → OpenCV axes
         u, v = _project_opencv(f.pose, p)  # pixel (u, v) in our convention
         x, y = u + 0.5 - meta["cx"], v + 0.5 - meta["cy"]  # nerfstudio's coordinates of that pixel
         d_cam = np.array([x / meta["fl_x"], -y / meta["fl_y"], -1.0])
@@ -185,6 +187,12 @@ def test_cli_exports_a_dataset_fusing_its_depth(tmp_path):
     assert (tmp_path / "x" / "las" / "mesh_enu.glb").is_file() and not (tmp_path / "x" / ".fused").exists()
     bad = CliRunner().invoke(app, ["export", str(ds), "--format", "obj", "--out", str(tmp_path / "y")])
     assert bad.exit_code != 0 and "colmap" in bad.output
+    bare = _dataset(tmp_path / "bare", bare=True)
+    r = CliRunner().invoke(app, ["export", str(bare), "--format", "las", "--out", str(tmp_path / "z")])
+    assert r.exit_code != 0 and "--cloud" in r.output
+    r = CliRunner().invoke(app, ["export", str(bare), "--format", "colmap", "--out", str(tmp_path / "z")])
+    assert r.exit_code == 0, r.output  # poses without points: what point_triangulator takes
+    assert "Number of points: 0" in (tmp_path / "z" / "sparse" / "0" / "points3D.txt").read_text()
 
 
 def _wait_recon(client, mid):
@@ -213,6 +221,8 @@ def test_export_route(client, tmp_path):
     fly(client, mid, 3)
     r = client.get(f"/v1/missions/{mid}/export", params={"format": "las"})
     assert r.status_code == 409 and "reconstruction" in r.json()["detail"]
+    z = zipfile.ZipFile(io.BytesIO(client.get(f"/v1/missions/{mid}/export", params={"format": "colmap"}).content))
+    assert "Number of points: 0" in z.read(f"{mid}-colmap/sparse/0/points3D.txt").decode()  # not fused yet
     r = client.get(f"/v1/missions/{mid}/export", params={"format": "nerfstudio"})
     assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
     z = zipfile.ZipFile(io.BytesIO(r.content))
