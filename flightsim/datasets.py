@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from conventions.camera import Intrinsics, Viewpoint, look_at_pose, viewpoint_position
+from conventions.envelope import DEFAULT as DEFAULT_ENVELOPE
+from conventions.envelope import Envelope
+from conventions.envelope import envelope as get_envelope
 from conventions.frames import DatasetWriter
 from flightsim.render import Renderer
 from flightsim.scenes import SCENE_NAMES, load_scene
@@ -72,12 +75,22 @@ def code_version() -> str:
 
 @dataclass(frozen=True)
 class PoseSampling:
-    """Drone-like viewpoints: inside the scene's shell, above the ground, looking at (near) the target."""
+    """Drone-like viewpoints drawn the way missions fly them: radius, elevation band and look-at point from the
+    mission envelope (conventions.envelope; ``envelope`` names it, default the one the service flies), then
+    the pose noise of a real gimbal: look-at jitter and a roll about the optical axis."""
 
-    el_min_deg: float = 8.0
-    el_max_deg: float = 60.0
+    envelope: str = "default"  # "default" = conventions.envelope.DEFAULT, else a name in ENVELOPES
     look_jitter: float = 0.12  # look-at point jitter, as a fraction of the shell's inner radius
     roll_deg: float = 4.0  # gimbal / attitude imperfection
+
+    @property
+    def mission_envelope(self) -> Envelope:
+        return DEFAULT_ENVELOPE if self.envelope == "default" else get_envelope(self.envelope)
+
+    def record(self) -> dict:
+        """What the cache key holds: the fields and the envelope they resolve to (a changed default envelope
+        changes the key)."""
+        return {**asdict(self), "resolved": self.mission_envelope.to_dict()}
 
 
 def variant_seeds(split: str, count: int) -> list[int]:
@@ -89,12 +102,18 @@ def variant_seeds(split: str, count: int) -> list[int]:
 
 
 def sample_pose(center: np.ndarray, shell: tuple[float, float], rng: np.random.Generator,
-                ps: PoseSampling = PoseSampling()) -> tuple[np.ndarray, Viewpoint]:
+                ps: PoseSampling = PoseSampling(), bbox: np.ndarray | None = None) -> tuple[np.ndarray, Viewpoint]:
+    """A view in ``shell`` (r_min, r_max) and the envelope's elevation band, looking at the envelope's look-at
+    point (``bbox``: the target box, needed by inspection envelopes) plus jitter, rolled."""
+    env = ps.mission_envelope
     r_min, r_max = shell
-    vp = Viewpoint(float(rng.uniform(r_min, r_max)), float(rng.uniform(0.0, 2.0 * math.pi)),
-                   math.radians(float(rng.uniform(ps.el_min_deg, ps.el_max_deg))))
+    az = float(rng.uniform(0.0, 2.0 * math.pi))
+    el = math.radians(float(rng.uniform(env.el_min_deg, env.el_max_deg)))
+    box = np.stack([np.asarray(center, np.float64)] * 2) if bbox is None else np.asarray(bbox, np.float64)
+    lo = min(env.inner_radius(box, center, r_min, az, el), r_max)
+    vp = Viewpoint(float(rng.uniform(lo, r_max)), az, el)
     pos = viewpoint_position(center, vp)
-    look = np.asarray(center, np.float64) + rng.normal(0.0, ps.look_jitter * r_min, 3)
+    look = env.look_at_point(box, center, pos) + rng.normal(0.0, ps.look_jitter * r_min, 3)
     pose = look_at_pose(pos, look)
     a = math.radians(float(rng.normal(0.0, ps.roll_deg)))
     roll = np.eye(4)
@@ -113,14 +132,14 @@ def generate_variant(out: Path, scene_name: str, seed: int, frames: int, intr: I
         shutil.rmtree(out)
     scene = load_scene(scene_name, seed)
     center = np.asarray(scene.target_center, np.float64)
-    shell = scene.shell()
+    shell = ps.mission_envelope.radii(scene.target_bbox, intr, center)
     renderer = Renderer(scene, intr)
     rng = np.random.default_rng([seed, 7919, _name_code(scene_name)])
     sensor = SparseDepthSensor(seed=int(rng.integers(2**31)))
     w = DatasetWriter(out, intr, scene={**scene.meta(), "name": scene_name, "seed": seed},
                       target=scene.target_meta())
     for i in range(frames):
-        pose, vp = sample_pose(center, shell, rng, ps)
+        pose, vp = sample_pose(center, shell, rng, ps, scene.target_bbox)
         f = renderer.frame(pose, sensor)
         f.viewpoint = (vp.r, vp.azimuth, vp.elevation)
         f.timestamp = float(i)
@@ -134,7 +153,7 @@ def generator_params(scene_name: str, seed: int, frames: int, intr: Intrinsics |
     """What one variant is made of: the key its cache is checked against."""
     intr = intr or Intrinsics.from_hfov()
     return {"code": code_version(), "scene": scene_name, "seed": seed, "frames": frames,
-            "intrinsics": intr.to_dict(), "poses": asdict(ps)}
+            "intrinsics": intr.to_dict(), "poses": ps.record()}
 
 
 def cached(marker: Path, params: dict, what: str) -> bool:

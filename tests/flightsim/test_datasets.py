@@ -56,7 +56,7 @@ def test_cache_key_follows_settings_and_code(tmp_path, monkeypatch, caplog):
     assert rec["code"] == fd.code_version() and rec["complete"] is True
     stamp = (d / "meta.json").stat().st_mtime_ns
     assert fd.generator_params("tower", 5, 2) != fd.generator_params("tower", 5, 1)  # a setting
-    assert fd.generator_params("tower", 5, 1, ps=fd.PoseSampling(el_max_deg=45.0)) != fd.generator_params(
+    assert fd.generator_params("tower", 5, 1, ps=fd.PoseSampling(roll_deg=2.0)) != fd.generator_params(
         "tower", 5, 1)
     generate_variant(d, "tower", 5, 1)
     assert (d / "meta.json").stat().st_mtime_ns == stamp  # same settings, same code: reused
@@ -91,3 +91,20 @@ def test_a_split_made_without_a_record_is_regenerated(tmp_path, caplog):
         again = build_split(tmp_path, "test", 1, 1, scenes=["tower"])[0]
     assert again == d and (d / "meta.json").stat().st_mtime_ns != stamp
     assert any("stale" in r.message for r in caplog.records)
+
+
+def test_poses_follow_the_envelope_the_service_flies(monkeypatch):
+    import math
+
+    import flightsim.datasets as fd
+    from conventions.envelope import DEFAULT, INSPECTION
+
+    rng = np.random.default_rng(1)
+    c = np.zeros(3)
+    els = [math.degrees(sample_pose(c, (20.0, 40.0), rng)[1].elevation) for _ in range(400)]
+    assert DEFAULT.el_min_deg <= min(els) < DEFAULT.el_min_deg + 3  # the whole band, as missions fly it
+    assert DEFAULT.el_max_deg - 3 < max(els) <= DEFAULT.el_max_deg
+    # the cache key follows the envelope the default resolves to
+    before = fd.generator_params("tower", 5, 1)
+    monkeypatch.setattr(fd, "DEFAULT_ENVELOPE", INSPECTION)
+    assert fd.generator_params("tower", 5, 1) != before
