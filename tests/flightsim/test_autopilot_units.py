@@ -1,0 +1,208 @@
+"""The autopilot's units driven directly, without a socket: the mission protocol with a recording ``send``, the
+executor and mode machine on a real JSBSim F450 stepped by the test, telemetry and camera maths."""
+
+import asyncio
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
+from flightsim.autopilot.capture import frame_meta, trigger_pose
+from flightsim.autopilot.executor import ItemExecutor
+from flightsim.autopilot.items import MISSION_STATE_COMPLETE, MissionValidator, RawItem
+from flightsim.autopilot.modes import ModeMachine
+from flightsim.autopilot.protocol import MissionProtocol
+from flightsim.autopilot.rtl import ReturnToLaunch
+from flightsim.autopilot.telemetry import Battery, landed_state, snapshot
+from flightsim.vehicle import F450, VehicleState
+
+HOME = GeoPoint(*DEFAULT_HOME)
+LOCAL = LocalFrame(HOME)
+
+
+def _wp(seq, e, n, up, command=16, **kw):
+    g = LOCAL.to_geodetic((e, n, 0.0))
+    return RawItem(seq=seq, frame=6, command=command, x=int(round(g.lat_deg * 1e7)), y=int(round(g.lon_deg * 1e7)),
+                   z=up, **kw)
+
+
+class Link:
+    """Records what the protocol sends; plays the vehicle's mission store."""
+
+    def __init__(self, clock=None):
+        self.sent: list[tuple[str, dict]] = []
+        self.mission: list[RawItem] = []
+        self.changed = 0
+        self.events: list[str] = []
+        kw = {"clock": clock} if clock else {}
+        self.proto = MissionProtocol(MissionValidator(LOCAL, HOME), self.send, lambda: self.mission, self.adopt,
+                                     lambda s: s < len(self.mission), lambda: {"seq": 0}, self.on_changed,
+                                     lambda t, lvl=logging.INFO: self.events.append(t), **kw)
+
+    async def send(self, name, fields):
+        self.sent.append((name, fields))
+
+    def adopt(self, items):
+        self.mission = list(items)
+
+    async def on_changed(self):
+        self.changed += 1
+
+    async def upload(self, items, peer=(245, 190)):
+        await self.proto.handle("MISSION_COUNT", {"count": len(items), "mission_type": 0}, peer)
+        for _ in range(len(items) + 1):
+            name, f = self.sent[-1]
+            if name != "MISSION_REQUEST_INT":
+                break
+            await self.proto.handle("MISSION_ITEM_INT", items[f["seq"]].to_fields(), peer)
+        return self.sent[-1]
+
+
+def test_protocol_upload_download_and_nack_without_a_socket():
+    async def main():
+        link = Link()
+        good = [_wp(0, 10, 0, 8.0), _wp(1, 0, 10, 8.0), RawItem(seq=2, frame=2, command=2000)]
+        name, ack = await link.upload(good)
+        assert name == "MISSION_ACK" and ack["type"] == 0 and ack["target_system"] == 245
+        assert [i.seq for i in link.mission] == [0, 1, 2] and link.changed == 1
+        # a bad second item NACKs the whole upload with the field's code; the flown mission stays
+        bad = [_wp(0, 5, 5, 6.0), _wp(1, 5, 5, -3.0)]
+        name, nack = await link.upload(bad)
+        assert name == "STATUSTEXT" and "below" in nack["text"]
+        assert ("MISSION_ACK", {"target_system": 245, "target_component": 190, "type": 12, "mission_type": 0}) \
+            in link.sent
+        assert len(link.mission) == 3 and "below ground" in link.proto.rejections[-1]
+        # download: the count, then each item; a sequence past the end is refused
+        await link.proto.handle("MISSION_REQUEST_LIST", {"mission_type": 0}, (1, 1))
+        assert link.sent[-1] == ("MISSION_COUNT", {"target_system": 1, "target_component": 1, "count": 3,
+                                                   "mission_type": 0})
+        await link.proto.handle("MISSION_REQUEST_INT", {"seq": 1, "mission_type": 0}, (1, 1))
+        assert link.sent[-1][0] == "MISSION_ITEM_INT" and link.sent[-1][1]["x"] == good[1].x
+        await link.proto.handle("MISSION_REQUEST_INT", {"seq": 7, "mission_type": 0}, (1, 1))
+        assert link.sent[-1][1]["type"] == 13  # MAV_MISSION_INVALID_SEQUENCE
+        # another peer's items do not join an upload in progress
+        await link.proto.handle("MISSION_COUNT", {"count": 2, "mission_type": 0}, (245, 190))
+        n = len(link.sent)
+        await link.proto.handle("MISSION_ITEM_INT", good[0].to_fields(), (9, 9))
+        assert len(link.sent) == n and link.proto.upload is not None
+        # fence uploads are refused, clearing them is fine
+        await link.proto.handle("MISSION_COUNT", {"count": 2, "mission_type": 1}, (245, 190))
+        assert link.sent[-2][1]["type"] == 3
+
+    asyncio.run(main())
+
+
+def test_protocol_stalled_upload_is_re_requested_then_given_up():
+    t = [0.0]
+
+    async def main():
+        link = Link(clock=lambda: t[0])
+        await link.proto.handle("MISSION_COUNT", {"count": 3, "mission_type": 0}, (245, 190))
+        for _ in range(link.proto.max_retries):
+            t[0] += 1.5
+            link.proto.check_timeout()
+            await asyncio.sleep(0)
+        assert sum(1 for n, f in link.sent if n == "MISSION_REQUEST_INT" and f["seq"] == 0) == 1 + link.proto.max_retries
+        t[0] += 1.5
+        link.proto.check_timeout()
+        assert link.proto.upload is None and any("timed out" in e for e in link.events)
+
+    asyncio.run(main())
+
+
+class Flight:
+    """Executor + mode machine + RTL on a real F450, stepped by the test (sim time only)."""
+
+    def __init__(self, home_enu=(0.0, 0.0, 0.0)):
+        self.vehicle = F450(dt=0.01, start_position=home_enu)
+        self.sent: list[tuple[str, dict]] = []
+        self.shots: list[np.ndarray] = []
+        self.events: list[str] = []
+        self.rtl = ReturnToLaunch(self.vehicle, np.asarray(home_enu), 6.0)
+        self.ex = ItemExecutor(self.vehicle, LOCAL, MissionValidator(LOCAL, HOME), self.rtl, self.send, self.shoot,
+                               lambda: self.modes.mission_complete())
+        self.modes = ModeMachine(self.vehicle, self.ex, self.rtl, 6.0, self.events.append, lambda m: None,
+                                 self.disarmed)
+
+    async def send(self, name, fields):
+        self.sent.append((name, fields))
+
+    async def shoot(self):
+        self.shots.append(self.vehicle.state.position.copy())
+
+    async def disarmed(self):
+        self.events.append("link told: disarmed")
+
+    async def run(self, until, sim_s=120.0, dt=0.05):
+        t_end = self.vehicle.state.time_s + sim_s
+        while self.vehicle.state.time_s < t_end:
+            self.vehicle.step(dt)
+            await self.modes.control()
+            if until():
+                return True
+        return False
+
+
+def test_executor_flies_items_and_mode_machine_lands_without_a_socket():
+    async def main():
+        f = Flight()
+        f.ex.adopt([_wp(0, 0, 0, 6.0, command=22), _wp(1, 8, 0, 6.0, param2=1.0),
+                    RawItem(seq=2, frame=2, command=1000, param1=-30.0), RawItem(seq=3, frame=2, command=2000),
+                    RawItem(seq=4, frame=2, command=20)])
+        f.vehicle.arm()
+        f.modes.enter("MISSION")
+        assert f.modes.mode == "MISSION"
+        assert await f.run(lambda: not f.vehicle.armed, sim_s=180)
+        reached = [fl["seq"] for n, fl in f.sent if n == "MISSION_ITEM_REACHED"]
+        assert reached == [0, 1, 2, 3, 4] and f.ex.mission_state == MISSION_STATE_COMPLETE
+        assert len(f.shots) == 1 and f.shots[0] == pytest.approx([8.0, 0.0, 6.0], abs=1.1)
+        assert f.ex.gimbal_pitch_deg == -30.0
+        st = f.vehicle.state
+        assert st.on_ground and np.hypot(*st.position[:2]) < 1.0 and f.modes.mode == "READY"
+        assert "link told: disarmed" in f.events
+
+    asyncio.run(main())
+
+
+def test_mode_machine_rules():
+    f = Flight()
+    f.modes.enter("MISSION")  # no mission loaded: the machine holds instead
+    assert f.modes.mode == "HOLD"
+    with pytest.raises(ValueError):
+        f.modes.enter("ACRO")
+    f.modes.set_takeoff_alt(12.0)
+    assert f.rtl.min_alt_m == 12.0
+
+
+def _state(**kw):
+    base = dict(time_s=1.0, position=np.array([0.0, 0.0, 5.0]), velocity=np.array([1.0, 2.0, -0.5]), roll=0.0,
+                pitch=0.0, yaw=0.0, on_ground=False, armed=True)
+    base.update(kw)
+    return VehicleState(**base)
+
+
+def test_telemetry_landed_state_snapshot_and_battery():
+    assert landed_state("TAKEOFF", "", _state()) == "TAKING_OFF"
+    assert landed_state("RTL", "land", _state()) == "LANDING"
+    assert landed_state("RTL", "return", _state()) == "IN_AIR"
+    assert landed_state("HOLD", "", _state(on_ground=True)) == "ON_GROUND"
+    s = snapshot(_state(), LOCAL, HOME, "HOLD", "")
+    assert s.vel_ned == (2.0, 1.0, 0.5) and s.rel_alt_m == pytest.approx(5.0, abs=1e-3)
+    assert s.heading_deg == pytest.approx(90.0)  # ENU yaw 0 = facing east
+    b = Battery()
+    b.drain(_state(on_ground=True), 100.0)
+    assert b.percent == 100.0
+    b.drain(_state(), 100.0)
+    assert b.percent == pytest.approx(95.0) and 14.0 < b.voltage_v < 16.8
+
+
+def test_camera_pose_and_meta():
+    st = _state(position=np.array([3.0, 4.0, 10.0]), yaw=math.pi / 2)
+    pose = trigger_pose(st, -90.0, 0.0)
+    assert pose[:3, 3] == pytest.approx([3.0, 4.0, 10.0])
+    assert pose[:3, 2] == pytest.approx([0.0, 0.0, -1.0], abs=1e-6)  # looking straight down
+    meta = frame_meta(st, pose, LOCAL, -90.0, 0.0, 7)
+    assert meta["mission_seq"] == 7 and meta["yaw_deg"] == pytest.approx(0.0)  # facing north
+    assert meta["alt_m"] == pytest.approx(HOME.alt_m + 10.0, abs=1e-3)
