@@ -1,7 +1,8 @@
 """Gymnasium environment for appearance-based next-best-view planning (thesis §4.3.1–4.3.2).
 
 The camera is teleported (deterministic transitions, as in the thesis) over the flightsim camera, or over any
-``World`` (target box + ``render(pose) -> (rgb, depth)``), and always looks at the target centre.
+``World`` (target box + ``render(pose) -> (rgb, depth)``), and looks where the mission envelope says (the
+target centre in the thesis envelope).
 
 - Observation: ``frames`` = the last 5 grayscale frames down-sampled to ``frame_size``² (uint8), ``locations``
   = their (r, azimuth, elevation) normalised to [−1, 1] over the shell.
@@ -17,7 +18,14 @@ The camera is teleported (deterministic transitions, as in the thesis) over the 
   box (64 along its longest side) hit by the view's depth for the first time in the episode, over those the
   5 initial views hit. With SIFT the BoV reward is ≈ +49 for a range's first view and −1 otherwise, so it
   counts ranges visited, which random actions already maximise (docs/planner.md).
-- Start: the BoV is initialised from 5 views 5° apart in azimuth and 2° in elevation at a random place.
+  ``reward="coverage"`` (issue 14, privileged, training only) pays 100 × the share of the target's ground-truth
+  surface samples newly covered (planner.policy.coverage: frustum, occlusion by ray casting, incidence and,
+  in the inspection envelope, the 5 cm/px range), no BoV or SIFT at all: the policy still observes only
+  frames and view locations.
+- ``memory=True`` adds ``memory``: a summary of every view flown so far (planner.policy.memory), so the policy
+  can know what the first views covered; ``termination="budget"`` lets only the budget end an episode.
+- Start: the envelope's initial views (conventions.envelope; the thesis's: 5 views 5° apart in azimuth and
+  2° in elevation at a random place; the inspection envelope spreads 4 round the target).
 - End: ``terminated`` after one full pass around the target — every one of the BoV's azimuth ranges (8 sectors
   of 45°) has been viewed — ``truncated`` at the view budget (initial views included; the budget is not in the
   observation, so it is a time limit and SAC bootstraps through it). A pass is counted by sectors, not by the
@@ -44,6 +52,9 @@ from conventions.envelope import DEFAULT as DEFAULT_ENVELOPE
 from conventions.envelope import Envelope
 from conventions.envelope import envelope as envelope_of
 from planner.base import TWO_PI, PlanContext, bov_initial_views, travel_m, wrap_angle
+from planner.policy.coverage import CoverageRule, CoverageTracker, SurfaceSamples, world_meshes
+from planner.policy.memory import MEMORY_DIM, pose_memory
+from planner.policy.worlds import BoxWorld, box_world_factory  # noqa: F401 - tests and smoke runs import them here
 
 N_FRAMES = 5
 ACTION_MODES = ("relative", "absolute")
@@ -112,16 +123,23 @@ class ObservationBuilder:
     """The moving window of the last 5 frames + normalised locations; shared by the env and the SAC planner so
     training and inference see identical observations."""
 
-    def __init__(self, ctx: PlanContext, frame_size: int = 32, action_mode: str = "relative") -> None:
+    def __init__(self, ctx: PlanContext, frame_size: int = 32, action_mode: str = "relative",
+                 memory: bool = False) -> None:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         self.ctx, self.frame_size, self.action_mode = ctx, int(frame_size), action_mode
+        self.memory = bool(memory)
         self.frames: deque[np.ndarray] = deque(maxlen=N_FRAMES)
         self.views: deque[Viewpoint] = deque(maxlen=N_FRAMES)
+        self.history: list[Viewpoint] = []  # every view of the mission, for the memory summary
+        self.path_m = 0.0
 
     def push(self, rgb: np.ndarray, vp: Viewpoint) -> None:
         self.frames.append(to_frame(rgb, self.frame_size))
         self.views.append(vp)
+        if self.history:
+            self.path_m += travel_m(self.ctx.center, self.history[-1], vp)
+        self.history.append(vp)
 
     def _norm(self, vp: Viewpoint, az_ref: float) -> list[float]:
         c = self.ctx
@@ -144,7 +162,10 @@ class ObservationBuilder:
             views.insert(0, views[0])
         az_ref = views[-1].azimuth
         loc = np.clip(np.array([self._norm(v, az_ref) for v in views], dtype=np.float32), -1.0, 1.0)
-        return {"frames": np.stack(frames).astype(np.uint8), "locations": loc}
+        obs = {"frames": np.stack(frames).astype(np.uint8), "locations": loc}
+        if self.memory:
+            obs["memory"] = pose_memory(self.ctx, self.history, self.path_m, self.action_mode == "relative")
+        return obs
 
     def action_to_viewpoint(self, action: np.ndarray) -> Viewpoint:
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -1.0, 1.0)
@@ -173,17 +194,19 @@ class ObservationBuilder:
         return np.clip(np.array([a0, a1, a2], dtype=np.float32), -1.0, 1.0)
 
 
-def observation_space(frame_size: int) -> spaces.Dict:
-    return spaces.Dict({
-        "frames": spaces.Box(0, 255, (N_FRAMES, frame_size, frame_size), np.uint8),
-        "locations": spaces.Box(-1.0, 1.0, (N_FRAMES, 3), np.float32),
-    })
+def observation_space(frame_size: int, memory: bool = False) -> spaces.Dict:
+    d = {"frames": spaces.Box(0, 255, (N_FRAMES, frame_size, frame_size), np.uint8),
+         "locations": spaces.Box(-1.0, 1.0, (N_FRAMES, 3), np.float32)}
+    if memory:
+        d["memory"] = spaces.Box(-1.0, 1.0, (MEMORY_DIM,), np.float32)
+    return spaces.Dict(d)
 
 
 WorldFactory = Callable[[str, int, Intrinsics], World]
 
 
-REWARDS = ("bov", "surface")
+REWARDS = ("bov", "surface", "coverage")
+TERMINATIONS = ("pass", "budget")
 
 
 class SurfaceTracker:
@@ -216,11 +239,14 @@ class SurfaceTracker:
 
 class ViewPlanningEnv(gym.Env):
     """Options: ``scenes`` (names of flightsim scenes or mesh paths), ``variants`` (scene seeds drawn from, per
-    episode), ``budget_views`` (15, initial views included), ``frame_size`` (32), ``render_size`` ((160, 120):
-    the BoV's SIFT runs on these, a quarter of the mission camera's pixels, to keep training fast),
-    ``bov`` (BagOfViews kwargs; training default words=50 and a 1000-descriptor reservoir per range),
-    ``action_mode``, ``path_weight``, ``reward`` ("bov": eq. 4.23; "surface": newly seen target surface),
-    ``world_factory`` (name, seed, intrinsics) → World."""
+    episode), ``envelope`` (conventions.envelope; default the service's), ``budget_views`` (default the
+    envelope's, initial views included), ``frame_size`` (32), ``render_size`` ((160, 120): the BoV's SIFT runs
+    on these; the coverage reward needs only the 32² frames, so (48, 36) suffices there), ``bov`` (BagOfViews
+    kwargs), ``action_mode``, ``path_weight``, ``reward`` ("bov": eq. 4.23; "surface": depth-hit voxels;
+    "coverage": ground-truth surface samples newly covered, planner.policy.coverage), ``memory`` (add the
+    mission-memory vector to the observation), ``termination`` ("pass": the thesis's one pass round the target;
+    "budget": only the budget ends an episode, and with ``memory`` it is observable, so it is a true end),
+    ``samples`` (surface samples per world), ``world_factory`` (name, seed, intrinsics) → World."""
 
     metadata = {"render_modes": []}
 
@@ -229,7 +255,8 @@ class ViewPlanningEnv(gym.Env):
                  hfov_deg: float = 70.0, bov: dict | None = None, action_mode: str = "relative",
                  path_weight: float = 0.0, world_factory: WorldFactory | None = None,
                  max_cached_worlds: int = 8, reward: str = "bov",
-                 envelope: Envelope | str | dict | None = None) -> None:
+                 envelope: Envelope | str | dict | None = None, memory: bool = False,
+                 termination: str = "pass", samples: int = 2000) -> None:
         super().__init__()
         if not scenes:
             raise ValueError("need at least one scene")
@@ -237,6 +264,10 @@ class ViewPlanningEnv(gym.Env):
         budget_views = self.envelope.budget_views if budget_views is None else int(budget_views)
         if budget_views <= self.envelope.n_initial:
             raise ValueError(f"budget_views must exceed the envelope's {self.envelope.n_initial} initial views")
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARDS)}")
+        if termination not in TERMINATIONS:
+            raise ValueError(f"unknown termination {termination!r}; choose one of {', '.join(TERMINATIONS)}")
         self.scenes = [str(s) for s in scenes]
         self.variants = [int(v) for v in variants]
         self.budget_views = int(budget_views)
@@ -246,13 +277,14 @@ class ViewPlanningEnv(gym.Env):
                            **(bov or {})}
         self.action_mode = action_mode
         self.path_weight = float(path_weight)
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; choose one of {', '.join(REWARDS)}")
         self.reward_kind = reward
+        self.memory, self.termination, self.n_samples = bool(memory), termination, int(samples)
+        self.rule = CoverageRule.for_envelope(self.envelope)
         self.world_factory = world_factory or FlightsimWorld
         self.max_cached_worlds = int(max_cached_worlds)
         self._worlds: dict[tuple[str, int], World] = {}
-        self.observation_space = observation_space(self.frame_size)
+        self._samples: dict[tuple[str, int], SurfaceSamples] = {}
+        self.observation_space = observation_space(self.frame_size, self.memory)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.world: World | None = None
         self.ctx: PlanContext | None = None
@@ -263,9 +295,19 @@ class ViewPlanningEnv(gym.Env):
         key = (name, variant)
         if key not in self._worlds:
             if len(self._worlds) >= self.max_cached_worlds:
-                self._worlds.pop(next(iter(self._worlds)))
+                old = next(iter(self._worlds))
+                self._worlds.pop(old)
+                self._samples.pop(old, None)
             self._worlds[key] = self.world_factory(name, variant, self.intrinsics)
         return self._worlds[key]
+
+    def surface_samples(self, name: str, variant: int) -> SurfaceSamples:
+        """The world's ground-truth surface samples (built once per world: the reward's precomputed part)."""
+        key = (name, variant)
+        if key not in self._samples:
+            target, scene = world_meshes(self._world(name, variant))
+            self._samples[key] = SurfaceSamples(target, scene, self.n_samples, seed=variant, rule=self.rule)
+        return self._samples[key]
 
     def _capture(self, vp: Viewpoint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pose = self.ctx.pose(vp)
@@ -282,25 +324,31 @@ class ViewPlanningEnv(gym.Env):
         self.world = self._world(name, variant)
         self.scene_name, self.variant = name, variant
         self.ctx = scene_shell(self.world, self.intrinsics, self.budget_views, self.envelope)
-        from planner.bov import BagOfViews  # sklearn/cv2 heavy; paid only when an episode starts
+        self.bov = None
+        if self.reward_kind == "bov":
+            from planner.bov import BagOfViews  # sklearn/cv2 heavy; paid only when the BoV shapes the reward
 
-        self.bov = BagOfViews(seed=int(self.np_random.integers(2**31 - 1)), **self.bov_kwargs)
-        self.builder = ObservationBuilder(self.ctx, self.frame_size, self.action_mode)
+            self.bov = BagOfViews(seed=int(self.np_random.integers(2**31 - 1)), **self.bov_kwargs)
+        self.builder = ObservationBuilder(self.ctx, self.frame_size, self.action_mode, self.memory)
         self.views: list[Viewpoint] = []
         self.rewards: list[float] = []
         self.swept = 0.0
         self.path_m = 0.0
         self.passes = PassTracker(int(self.bov_kwargs.get("n_ranges", PASS_SECTORS)))
         self.surface = SurfaceTracker(np.asarray(self.world.target_bbox, dtype=np.float64), self.intrinsics,
-                                      n_initial=self.envelope.n_initial)
+                                      n_initial=self.envelope.n_initial) if self.reward_kind == "surface" else None
+        self.coverage = CoverageTracker(self.surface_samples(name, variant), self.intrinsics, self.rule)
         for vp in bov_initial_views(self.ctx, self.np_random):
             self.passes.add(vp)
             rgb, depth, pose = self._capture(vp)
-            self.surface.add(depth, pose)
-            self.bov.update(rgb, vp, force=True)
+            if self.surface is not None:
+                self.surface.add(depth, pose)
+            if self.bov is not None:
+                self.bov.update(rgb, vp, force=True)
+            self.coverage.add(pose)
             self.builder.push(rgb, vp)
             self.views.append(vp)
-        return self.builder.observation(), {"scene": name, "variant": variant,
+        return self.builder.observation(), {"scene": name, "variant": variant, "coverage": self.coverage.coverage,
                                             "views": np.array([v.as_array() for v in self.views])}
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
@@ -309,11 +357,17 @@ class ViewPlanningEnv(gym.Env):
         vp = self.builder.action_to_viewpoint(action)
         prev = self.views[-1]
         rgb, depth, pose = self._capture(vp)
-        upd = self.bov.update(rgb, vp)
-        new_voxels = self.surface.add(depth, pose)
+        upd = self.bov.update(rgb, vp) if self.bov is not None else None
+        new_voxels = self.surface.add(depth, pose) if self.surface is not None else 0
+        new_cov = self.coverage.add(pose)
         leg = travel_m(self.ctx.center, prev, vp)
         self.path_m += leg
-        reward = upd.reward if self.reward_kind == "bov" else 100.0 * new_voxels / max(1, self.surface.initial)
+        if self.reward_kind == "bov":
+            reward = upd.reward
+        elif self.reward_kind == "surface":
+            reward = 100.0 * new_voxels / max(1, self.surface.initial)
+        else:
+            reward = 100.0 * new_cov
         if self.path_weight > 0:
             reward -= self.path_weight * leg / (math.pi * 0.5 * (self.ctx.r_min + self.ctx.r_max))
         self.swept += wrap_angle(vp.azimuth - prev.azimuth)
@@ -321,61 +375,17 @@ class ViewPlanningEnv(gym.Env):
         self.builder.push(rgb, vp)
         self.views.append(vp)
         self.rewards.append(float(reward))
-        terminated = self.passes.complete
-        truncated = not terminated and len(self.views) >= self.budget_views
+        at_budget = len(self.views) >= self.budget_views
+        if self.termination == "pass":
+            terminated = self.passes.complete
+            truncated = not terminated and at_budget
+        else:  # the budget is the mission's end; observable through the memory's budget share
+            terminated, truncated = (at_budget, False) if self.memory else (False, at_budget)
         # plain values only (no timings) so equal seeds give equal infos, as check_env demands
-        info = {"viewpoint": vp.as_array(), "bov_reward": upd.reward, "bov_accepted": upd.accepted,
-                "range_id": upd.range_id, "n_features": upd.n_features, "path_m": self.path_m,
+        info = {"viewpoint": vp.as_array(), "bov_reward": upd.reward if upd else 0.0,
+                "bov_accepted": upd.accepted if upd else False, "range_id": upd.range_id if upd else -1,
+                "n_features": upd.n_features if upd else 0, "path_m": self.path_m,
                 "swept": self.swept, "sectors_seen": len(self.passes.seen), "new_surface_voxels": new_voxels,
-                "depth": depth, "pose": pose,
-                "rgb": rgb}
+                "coverage": self.coverage.coverage, "new_coverage": new_cov,
+                "depth": depth, "pose": pose, "rgb": rgb}
         return self.builder.observation(), float(reward), bool(terminated), bool(truncated), info
-
-
-class BoxWorld:
-    """A textured box on a ground plane, ray-cast with Open3D: a stand-in world for tests and smoke runs that
-    need no flightsim scene (the checker texture gives SIFT something to find)."""
-
-    def __init__(self, size: tuple[float, float, float] = (10.0, 8.0, 8.0), intrinsics: Intrinsics | None = None,
-                 seed: int = 0) -> None:
-        import open3d as o3d
-
-        self.intrinsics = intrinsics or Intrinsics.from_hfov()
-        sx, sy, sz = size
-        self.target_bbox = np.array([[-sx / 2, -sy / 2, 0.0], [sx / 2, sy / 2, sz]])
-        self.target_center = self.target_bbox.mean(axis=0)
-        box = o3d.geometry.TriangleMesh.create_box(sx, sy, sz).translate((-sx / 2, -sy / 2, 0.0))
-        ground = o3d.geometry.TriangleMesh.create_box(400.0, 400.0, 0.1).translate((-200.0, -200.0, -0.1))
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(box))
-        self._scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(ground))
-        self._phase = np.random.default_rng(seed).uniform(0, 6.28, 3)
-
-    def render(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        import open3d as o3d
-
-        i = self.intrinsics
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(i.K), o3d.core.Tensor(np.linalg.inv(pose)), i.width, i.height)
-        ans = self._scene.cast_rays(rays)
-        t = ans["t_hit"].numpy()
-        hit = np.isfinite(t)
-        r = rays.numpy()
-        p = r[..., :3] + r[..., 3:] * np.where(hit, t, 0)[..., None]
-        n = np.abs(ans["primitive_normals"].numpy())
-        # face-aligned checker of varying scale + shading by normal: distinct, SIFT-friendly appearance
-        c = (np.floor(p[..., 0] * 1.3 + self._phase[0]) + np.floor(p[..., 1] * 0.9 + self._phase[1])
-             + np.floor(p[..., 2] * 1.7 + self._phase[2])) % 2
-        g = (60 + 120 * c + 60 * np.sin(p[..., 0] * 0.7 + p[..., 2] * 1.1)) * (0.5 + 0.5 * n.max(axis=-1))
-        g = np.where(hit, g, 200.0)
-        rgb = np.stack([g, 0.9 * g + 20 * n[..., 0], 0.8 * g + 30 * n[..., 2]], axis=-1)
-        depth = np.where(hit, t, 0.0).astype(np.float32)
-        return np.clip(rgb, 0, 255).astype(np.uint8), depth
-
-
-def box_world_factory(name: str, seed: int, intrinsics: Intrinsics) -> World:
-    """``world_factory`` for ViewPlanningEnv building BoxWorlds (``name`` "box" or "box:SX,SY,SZ")."""
-    size = (10.0, 8.0, 8.0)
-    if ":" in name:
-        size = tuple(float(x) for x in name.split(":", 1)[1].split(","))
-    return BoxWorld(size, intrinsics, seed)

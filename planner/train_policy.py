@@ -37,6 +37,9 @@ class TrainSpec:
     action_mode: str = "relative"
     path_weight: float = 0.0
     reward: str = "bov"
+    memory: bool = False  # the mission-memory observation (planner.policy.memory)
+    termination: str = "pass"  # "pass" (thesis) or "budget"
+    samples: int = 2000  # ground-truth surface samples per world (reward "coverage")
     bov: dict = field(default_factory=lambda: {"elevation_bins": 2})
     learning_starts: int = 200
     train_freq: int = 2  # one gradient step per 2 views: Table 4.1 leaves the ratio open, CPU time does not
@@ -51,7 +54,8 @@ class TrainSpec:
         return {"budget_views": env.budget_views if self.budget_views is None else int(self.budget_views),
                 "envelope": env.to_dict(), "frame_size": self.frame_size,
                 "render_size": list(self.render_size), "action_mode": self.action_mode,
-                "path_weight": self.path_weight, "reward": self.reward, "bov": dict(self.bov)}
+                "path_weight": self.path_weight, "reward": self.reward, "bov": dict(self.bov),
+                "memory": self.memory, "termination": self.termination, "samples": self.samples}
 
 
 def make_env(spec: TrainSpec, world_factory: Callable | None = None):
@@ -62,7 +66,8 @@ def make_env(spec: TrainSpec, world_factory: Callable | None = None):
     env = ViewPlanningEnv(scenes=list(spec.scenes), variants=list(spec.variants), budget_views=spec.budget_views,
                           frame_size=spec.frame_size, render_size=tuple(spec.render_size), bov=dict(spec.bov),
                           action_mode=spec.action_mode, path_weight=spec.path_weight, reward=spec.reward,
-                          world_factory=world_factory, envelope=spec.envelope,
+                          world_factory=world_factory, envelope=spec.envelope, memory=spec.memory,
+                          termination=spec.termination, samples=spec.samples,
                           max_cached_worlds=max(8, len(spec.scenes) * len(spec.variants)))
     return Monitor(env)
 
@@ -194,7 +199,8 @@ def evaluate(weights: str | Path | None, scenes: Sequence[str], variants: Sequen
     env = ViewPlanningEnv(scenes=list(scenes), variants=list(variants), budget_views=env_cfg["budget_views"],
                           frame_size=env_cfg["frame_size"], render_size=tuple(env_cfg["render_size"]),
                           bov=dict(env_cfg["bov"]), action_mode=env_cfg["action_mode"],
-                          world_factory=world_factory, envelope=env_cfg.get("envelope"))
+                          world_factory=world_factory, envelope=env_cfg.get("envelope"),
+                          memory=bool(env_cfg.get("memory", False)), termination=env_cfg.get("termination", "pass"))
     env.action_space.seed(seed)
     returns, lengths = [], []
     for ep in range(episodes * len(scenes) * len(variants)):

@@ -28,7 +28,7 @@ import numpy as np
 
 from conventions.camera import Viewpoint
 from conventions.envelope import Envelope
-from planner.base import Observation, PlanContext, Planner, bov_initial_views
+from planner.base import Observation, PlanContext, Planner, bov_initial_views, travel_m
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
@@ -55,7 +55,7 @@ def load_policy(path: str) -> tuple[Any, dict]:
 
     meta = json.loads((Path(path) / "policy.json").read_text())
     env_cfg = meta["env"]
-    policy = ThesisSACPolicy(observation_space(int(env_cfg["frame_size"])),
+    policy = ThesisSACPolicy(observation_space(int(env_cfg["frame_size"]), bool(env_cfg.get("memory", False))),
                              spaces.Box(-1.0, 1.0, (3,), np.float32), lr_schedule=lambda _: 0.0)
     state = torch.load(Path(path) / "policy.pt", map_location="cpu", weights_only=True)
     missing, unexpected = policy.load_state_dict(state, strict=False)
@@ -77,7 +77,10 @@ class SACPlanner(Planner):
         env_cfg = self.meta["env"]
         self.trained_envelope = Envelope.from_dict(env_cfg.get("envelope"))
         self.envelope_note = self._check_envelope(str(options.get("envelope_mismatch", "adapt")))
-        self.builder = ObservationBuilder(self.policy_ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]))
+        self.memory = bool(env_cfg.get("memory", False))
+        self.pass_termination = env_cfg.get("termination", "pass") == "pass"
+        self.builder = ObservationBuilder(self.policy_ctx, int(env_cfg["frame_size"]), str(env_cfg["action_mode"]),
+                                          self.memory)
         self.passes = PassTracker(int(self.meta["env"].get("bov", {}).get("n_ranges", 8)))
         self.last_action: np.ndarray | None = None
 
@@ -114,7 +117,7 @@ class SACPlanner(Planner):
         self.passes.seen.clear()  # recount from the issued views: stays right across load_state
         for v in self.issued:
             self.passes.add(v)
-        if self.passes.complete:
+        if self.pass_termination and self.passes.complete:
             return None  # one full pass around the target (every azimuth sector seen): the thesis's termination
         if not self.builder.frames:
             raise RuntimeError("the SAC planner needs the initial views observed before it can propose")
@@ -127,12 +130,18 @@ class SACPlanner(Planner):
     def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
         views = np.array([v.as_array() for v in self.builder.views]).reshape(-1, 3)
-        return {}, {"frames": frames, "views": views}
+        history = np.array([v.as_array() for v in self.builder.history]).reshape(-1, 3)
+        return {}, {"frames": frames, "views": views, "history": history}
 
     def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
         self._check_envelope(str(self.options.get("envelope_mismatch", "adapt")))
-        self.builder = ObservationBuilder(self.policy_ctx, self.builder.frame_size, self.builder.action_mode)
+        self.builder = ObservationBuilder(self.policy_ctx, self.builder.frame_size, self.builder.action_mode,
+                                          self.memory)
         for f, v in zip(arrays["frames"][-N_FRAMES:], arrays["views"][-N_FRAMES:], strict=True):
             self.builder.frames.append(f.astype(np.uint8))
             self.builder.views.append(Viewpoint(*map(float, v)))
+        history = [Viewpoint(*map(float, v)) for v in arrays.get("history", arrays["views"])]
+        self.builder.history = history
+        self.builder.path_m = sum(travel_m(self.policy_ctx.center, a, b)
+                                  for a, b in zip(history[:-1], history[1:], strict=True))
 

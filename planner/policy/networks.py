@@ -63,8 +63,9 @@ class ActorEncoder(nn.Module):
 
     out_dim = 128
 
-    def __init__(self, frame_size: int, hidden: int = 4) -> None:
+    def __init__(self, frame_size: int, hidden: int = 4, memory_dim: int = 0) -> None:
         super().__init__()
+        self.memory_dim = int(memory_dim)
         self.convlstm = ConvLSTM(1, hidden, 3)
         self.convs = nn.Sequential(_conv_bn(hidden, 32, 2), _conv_bn(32, 32, 2), _conv_bn(32, 3, 1))
         side = (frame_size + 3) // 4
@@ -72,13 +73,17 @@ class ActorEncoder(nn.Module):
                                     nn.Linear(256, 128), nn.ReLU())
         self.loc_lstm = nn.LSTM(3, 128, num_layers=3, batch_first=True)
         self.loc_fc = nn.Sequential(nn.Linear(128, 128), nn.ReLU(), nn.Linear(128, 128), nn.ReLU())
-        self.joint = nn.Sequential(nn.Linear(256, 128), nn.ReLU())
+        if self.memory_dim:  # the mission memory (planner.policy.memory): every view so far, not just the window
+            self.mem_fc = nn.Sequential(nn.Linear(self.memory_dim, 128), nn.ReLU(), nn.Linear(128, 128), nn.ReLU())
+        self.joint = nn.Sequential(nn.Linear(256 + (128 if self.memory_dim else 0), 128), nn.ReLU())
 
-    def forward(self, frames: torch.Tensor, locations: torch.Tensor) -> torch.Tensor:
+    def forward(self, frames: torch.Tensor, locations: torch.Tensor,
+                memory: torch.Tensor | None = None) -> torch.Tensor:
         o = self.obs_fc(self.convs(self.convlstm(frames.unsqueeze(2))))
         seq, _ = self.loc_lstm(locations)
         loc = self.loc_fc(seq[:, -1])
-        return self.joint(torch.cat([o, loc], dim=1))
+        parts = [o, loc] + ([self.mem_fc(memory)] if self.memory_dim else [])
+        return self.joint(torch.cat(parts, dim=1))
 
 
 class CriticFrameEncoder(nn.Module):

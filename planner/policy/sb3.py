@@ -25,6 +25,10 @@ TABLE_4_1: dict[str, Any] = {"batch_size": 8, "learning_rate": 5e-4, "ent_coef":
                              "buffer_size": 1_000_000, "tau": 0.01, "gamma": 0.99}
 
 
+def _memory_dim(space: spaces.Dict) -> int:
+    return int(space["memory"].shape[0]) if "memory" in space.spaces else 0
+
+
 def _frames_size(space: spaces.Dict) -> tuple[int, int]:
     t, h, _ = space["frames"].shape
     return t, h
@@ -34,10 +38,11 @@ class ActorFeatures(BaseFeaturesExtractor):
     def __init__(self, observation_space: spaces.Dict, convlstm_hidden: int = 4) -> None:
         super().__init__(observation_space, ActorEncoder.out_dim)
         _, size = _frames_size(observation_space)
-        self.net = ActorEncoder(size, convlstm_hidden)
+        self.net = ActorEncoder(size, convlstm_hidden, _memory_dim(observation_space))
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.net(obs["frames"], obs["locations"])  # frames already /255 by SB3's preprocess_obs
+        # frames already /255 by SB3's preprocess_obs
+        return self.net(obs["frames"], obs["locations"], obs.get("memory"))
 
 
 class CriticFeatures(BaseFeaturesExtractor):
@@ -45,12 +50,17 @@ class CriticFeatures(BaseFeaturesExtractor):
 
     def __init__(self, observation_space: spaces.Dict) -> None:
         t, size = _frames_size(observation_space)
-        self.loc_dim = int(observation_space["locations"].shape[0] * observation_space["locations"].shape[1])
+        # the memory vector joins the locations in the Q-heads' location branch
+        self.loc_dim = int(observation_space["locations"].shape[0] * observation_space["locations"].shape[1]
+                           + _memory_dim(observation_space))
         super().__init__(observation_space, CriticFrameEncoder.out_dim + self.loc_dim)
         self.net = CriticFrameEncoder(t, size)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.net(obs["frames"]), obs["locations"].flatten(1)], dim=1)
+        parts = [self.net(obs["frames"]), obs["locations"].flatten(1)]
+        if "memory" in obs:
+            parts.append(obs["memory"])
+        return torch.cat(parts, dim=1)
 
 
 class BranchCritic(ContinuousCritic):

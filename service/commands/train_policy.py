@@ -43,8 +43,16 @@ def train_policy(
                                     "view) or absolute (the thesis's literal wording)."),
     path_weight: float = typer.Option(_D["path_weight"], "--path-weight", help="Optional travel penalty per half "
                                       "orbit (0 = the thesis reward, eq. 4.23)."),
-    reward: str = typer.Option(_D["reward"], "--reward", help="bov (eq. 4.23, the thesis) or surface (target "
-                               "surface newly seen by the view's depth)."),
+    reward: str = typer.Option(_D["reward"], "--reward", help="bov (eq. 4.23, the thesis), surface (depth-hit "
+                               "voxels) or coverage (ground-truth surface samples newly covered)."),
+    memory: bool = typer.Option(_D["memory"], "--memory/--no-memory", help="Observe the mission memory (every "
+                                "view so far, planner.policy.memory), not only the last 5 views."),
+    termination: str = typer.Option(_D["termination"], "--termination", help="pass (the thesis: one pass round "
+                                    "the target ends an episode) or budget."),
+    samples: int = typer.Option(_D["samples"], "--samples", help="Ground-truth surface samples per world "
+                                "(reward coverage)."),
+    render_size: str = typer.Option(_csv(_D["render_size"]), "--render-size", help="W,H of the training renders "
+                                    "(the BoV's SIFT runs on them; the coverage reward needs only the frames)."),
     elevation_bins: int = typer.Option(_D["bov"]["elevation_bins"], "--elevation-bins", help="BoV vocabularies "
                                        "per azimuth range."),
     checkpoint_every: int = typer.Option(_D["checkpoint_every"], "--checkpoint-every", help="Steps between "
@@ -66,7 +74,8 @@ def train_policy(
 
     spec = TrainSpec(scenes=[s.strip() for s in scenes.split(",") if s.strip()], variants=_variants(variants),
                      steps=steps, seed=seed, out=out, resume=resume, envelope=envelope, budget_views=budget,
-                     frame_size=frame_size, action_mode=action_mode, path_weight=path_weight, reward=reward,
+                     frame_size=frame_size, memory=memory, termination=termination, samples=samples,
+                     render_size=tuple(int(x) for x in render_size.split(",")), action_mode=action_mode, path_weight=path_weight, reward=reward,
                      bov={**_D["bov"], "elevation_bins": elevation_bins},
                      checkpoint_every=checkpoint_every, threads=threads,
                      command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))

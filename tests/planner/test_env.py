@@ -92,7 +92,7 @@ def test_relative_locations_turn_with_the_camera() -> None:
 
 
 def test_mesh_file_scene(tmp_path) -> None:
-    open3d = pytest.importorskip("open3d")
+    import open3d  # a required dependency: missing, the test fails instead of skipping
     mesh = open3d.geometry.TriangleMesh.create_box(6.0, 4.0, 5.0).translate((-3.0, -2.0, 0.0))
     mesh.compute_vertex_normals()
     path = tmp_path / "hut.ply"
@@ -115,4 +115,64 @@ def test_surface_reward_pays_for_new_surface_only() -> None:
     _, r_same, *_, info = env.step(np.array([0.0, 0.0, 0.0], np.float32))  # the same view again
     assert info["new_surface_voxels"] == 0 and r_same == 0.0
     with pytest.raises(ValueError, match="unknown reward"):
-        _env(reward="coverage")
+        _env(reward="novelty")
+
+
+def _inspect_env(**kw) -> ViewPlanningEnv:
+    return _env(envelope="inspection", reward="coverage", memory=True, termination="budget", **kw)
+
+
+def test_coverage_reward_is_ground_truth_surface_newly_covered() -> None:
+    env = _inspect_env()
+    check_env(env, skip_render_check=True)
+    _, info = env.reset(seed=1)
+    assert 0.0 < info["coverage"] < 0.5  # the initial views see part of the box, closely enough
+    b = env.builder
+    cur = env.views[-1]
+    _, r_same, *_, i_same = env.step(b.viewpoint_to_action(cur))  # the same view again: nothing new, no travel
+    assert i_same["new_coverage"] == 0.0 and r_same == pytest.approx(0.0, abs=1e-9)
+    close = Viewpoint(0.0, cur.azimuth + math.pi / 4, cur.elevation)  # between two initial views, at the standoff
+    _, r_new, *_, i_new = env.step(b.viewpoint_to_action(env.ctx.clamp(close)))
+    assert i_new["new_coverage"] > 0 and r_new == pytest.approx(100.0 * i_new["new_coverage"])
+    assert i_new["coverage"] == pytest.approx(i_same["coverage"] + i_new["new_coverage"])
+
+
+def test_surface_samples_respect_occlusion_range_and_incidence() -> None:
+    from conventions.camera import Intrinsics, look_at_pose
+    from planner.policy.coverage import CoverageRule, SurfaceSamples
+    from planner.policy.worlds import BoxWorld
+
+    w = BoxWorld((10.0, 8.0, 8.0))
+    target, scene = w.coverage_meshes()
+    s = SurfaceSamples(target, scene, 3000, seed=0)
+    # the footprint on the ground (a sixth of the box's area) is unreachable: all but a sliver is dropped
+    assert len(s) < 2700 and np.mean(s.points[:, 2] < 1e-6) < 0.03
+    intr = Intrinsics.from_hfov(64, 48, 70)
+    pose = look_at_pose(np.array([30.0, 0.0, 4.0]), np.array([0.0, 0.0, 4.0]))  # facing the +x wall
+    vis = s.visible(pose, intr, CoverageRule())
+    front = np.abs(s.points[:, 0] - 5.0) < 1e-6
+    back = np.abs(s.points[:, 0] + 5.0) < 1e-6
+    assert vis[front].mean() > 0.9 and not vis[back].any()  # the far wall is hidden by the box itself
+    assert not s.visible(pose, intr, CoverageRule(max_range_m=20.0)).any()  # 25 m away: too far for detail
+    # grazing: the ±y walls are seen at ~90° incidence from here and do not count under a 60° rule
+    side = np.abs(np.abs(s.points[:, 1]) - 4.0) < 1e-6
+    assert not s.visible(pose, intr, CoverageRule(max_incidence_deg=60.0))[side].any()
+
+
+def test_memory_remembers_views_older_than_the_window_and_budget_ends() -> None:
+    env = _inspect_env(budget_views=14)
+    obs, _ = env.reset(seed=2)
+    first = obs["memory"].copy()
+    assert env.observation_space.contains(obs)
+    done, n = False, 0
+    while not done:  # creep 10° a view: the window's last 5 views forget the start, the memory does not
+        obs, _, term, trunc, _ = env.step(np.array([0.0, 10 / 180, 0.0], np.float32))
+        n, done = n + 1, term or trunc
+    assert term and not trunc and n == 14 - env.envelope.n_initial  # the budget is a true end: it is observed
+    assert obs["memory"][-2] == pytest.approx(1.0)  # the budget share is full
+    from planner.policy.memory import AZ_BINS, EL_BINS
+
+    visited = obs["memory"][: AZ_BINS * EL_BINS]
+    assert (visited > -1).sum() > (first[: AZ_BINS * EL_BINS] > -1).sum()
+    # the initial views (spread round the target) are still in the memory though the window lost them
+    assert (visited > -1).sum() >= env.envelope.n_initial

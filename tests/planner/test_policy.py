@@ -85,21 +85,24 @@ def test_shipped_policy_inference(weights: str) -> None:
     views = p.initial_views()
     assert len(views) == 5
     times = []
+    # CPU time of this process, not wall-clock: under `pytest -n 2` on a shared machine the wall clock
+    # measures the neighbours (issue 18); the CPU a decision costs does not depend on them
+    clock = time.process_time
 
     def see(v):
         pose = viewpoint_pose(ctx.center, v)
         rgb, d = world.render(pose)
-        t = time.perf_counter()
+        t = clock()
         p.observe(Observation(rgb, d, pose, v))
-        return time.perf_counter() - t
+        return clock() - t
 
     for v in views:
         see(v)
     blob = None
     while True:
-        t = time.perf_counter()
+        t = clock()
         v = p.next_view()
-        dt = time.perf_counter() - t
+        dt = clock() - t
         if v is None:
             break
         times.append(dt + see(v))
@@ -107,8 +110,43 @@ def test_shipped_policy_inference(weights: str) -> None:
         if len(views) == 6:
             blob = p.state_bytes()
     assert 6 <= len(views) <= 15 and all(ctx.contains(v) for v in views)
-    assert np.median(times) < 0.1  # the issue's bar: next viewpoint in ≤ 100 ms on this CPU
+    assert np.median(times) < 0.1  # the issue's bar: next viewpoint in ≤ 100 ms of CPU
     q = type(p).from_state(blob)
     assert q.issued == views[:6]
     # the restored planner continues the same mission (or ends it the same way)
     assert q.next_view() == (views[6] if len(views) > 6 else None)
+
+
+def test_memory_policy_trains_on_coverage_and_flies_with_its_history(tmp_path) -> None:
+    from conventions.envelope import INSPECTION
+    from planner.policy.memory import MEMORY_DIM
+    from planner.train_policy import TrainSpec, train
+
+    spec = TrainSpec(scenes=["box"], frame_size=16, render_size=(48, 36), out=tmp_path, steps=16, learning_starts=8,
+                     checkpoint_every=100, envelope="inspection", reward="coverage", memory=True,
+                     termination="budget", samples=400)
+    train(spec, progress=False, world_factory=box_world_factory)
+    meta = json.loads((tmp_path / "policy.json").read_text())
+    assert meta["env"]["memory"] and meta["env"]["envelope"]["mode"] == "inspection"
+    ctx = PlanContext.from_bbox(np.array([[-5, -4, 0], [5, 4, 8.0]]), Intrinsics.from_hfov(48, 36, 70),
+                                envelope=INSPECTION)
+    p = make_planner("sac", ctx, seed=0, weights=str(tmp_path))
+    assert p.envelope_note is None and p.memory
+    world = BoxWorld(intrinsics=ctx.intrinsics)
+
+    def see(planner, v):
+        pose = ctx.pose(v)
+        rgb, d = world.render(pose)
+        planner.observe(Observation(rgb, d, pose, v))
+
+    for v in p.initial_views():
+        see(p, v)
+    for _ in range(4):
+        see(p, p.next_view())
+    obs = p.builder.observation()
+    assert obs["memory"].shape == (MEMORY_DIM,)
+    # the memory spans every view flown, beyond the 5-view window, and survives a restart
+    assert len(p.builder.history) == len(p.issued) > len(p.builder.views)
+    q = type(p).from_state(p.state_bytes())
+    assert np.allclose(q.builder.observation()["memory"], obs["memory"])
+    assert q.next_view() == p.next_view()
