@@ -107,13 +107,16 @@ def test_fusion_and_refine_benches_smoke(tmp_path):
     assert (tmp_path / "tavern_full_distance.png").is_file()
     survey = next((tmp_path / "datasets").iterdir())
     stamp = (survey / "frames.jsonl").stat().st_mtime_ns
-    r = run_refine(quick=True, meshes=[], out_dir=tmp_path, options={"views": "8", "random_seeds": "1"})
+    # two ranges over 8 views: Algorithm 1 has to choose (with 8 ranges every view opens its own and is kept)
+    r = run_refine(quick=True, meshes=[], out_dir=tmp_path,
+                   options={"views": "8", "random_seeds": "1", "ranges": "2"})
     assert (survey / "frames.jsonl").stat().st_mtime_ns == stamp  # the survey was reused, not re-rendered
-    for k in ("views_full", "views_kept", "chamfer_full_m", "chamfer_kept_m", "hausdorff_full_m",
-              "hausdorff_kept_m", "coverage_full", "coverage_kept", "bov_update_ms", "chamfer_random_m",
-              "coverage_random"):
-        assert r[k] is not None, k
-    assert r["views_full"] == 8 and 1 <= r["views_kept"] <= 8
+    assert r["views_full"] == 8 and 2 <= r["views_kept"] < 8
+    assert r["chamfer_full_m"] < 0.15 and r["coverage_full"] > 0.95  # ground-truth depth, 8 views
+    # what refinement is for: the kept views reconstruct the target better than a random subset of the same
+    # size (seeded: Chamfer 0.10 vs 0.50 m, coverage 0.95 vs 0.59)
+    assert r["chamfer_kept_m"] < r["chamfer_random_m"] and r["coverage_kept"] > r["coverage_random"]
+    assert r["coverage_kept"] > 0.85 and r["bov_update_ms"] > 0
     # same survey, same fusion settings: the full set's metrics agree between the two benches
     assert abs(r["chamfer_full_m"] - f["chamfer_m"]) < 0.1 * f["chamfer_m"]
     assert set(r["per_scene"]) == {"tavern"}

@@ -93,11 +93,8 @@ def test_split_has_no_variant_overlap(tmp_path):
 
 
 def test_structure_geometry_equals_scene_generator():
-    from planner.voxel.shapes import _structure_mesh, structures_available
-
-    if not structures_available():
-        pytest.skip("flightsim.scenes is not in this build")
     from flightsim.scenes import load_scene
+    from planner.voxel.shapes import _structure_mesh
 
     ours = _structure_mesh("bridge", 12)
     ref = load_scene("bridge", 12, clutter=False).reference_mesh()

@@ -1,36 +1,26 @@
 """Helpers of the dashboard end-to-end test: a live `uavscan serve` on a free loopback port, API keys, a
-ground station that flies a mission over HTTP with rendered frames, and headless Chromium.
-
-Run as a script, ``python tests/service/dashboard_helpers.py serve --port P --data-dir D`` serves the app with
-the dashboard router included: the fallback for as long as service/app.py does not include it itself."""
+ground station that flies a mission over HTTP with rendered frames, and headless Chromium."""
 
 from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import httpx
 import numpy as np
+from helpers import free_tcp_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 ROOT = Path(__file__).resolve().parents[2]
 # the tavern scene's target: ground centre at the ENU origin, 13.0 × 16.0 × 11.5 m (flightsim procedural)
 TARGET = {"lat_deg": 48.1374, "lon_deg": 11.5755, "alt_m": 519.0, "radius_m": 8.0, "height_m": 11.5}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def dashboard_mounted() -> bool:
@@ -60,17 +50,14 @@ class Server:
     """`uavscan serve` as a subprocess on a free loopback port (classical perception: no weights needed)."""
 
     def __init__(self, data_dir: Path, log_path: Path):
-        self.port = free_port()
+        # the product serves the dashboard or the test fails: a launcher of the test's own would hide a
+        # service/app.py that stopped including it
+        if not dashboard_mounted():
+            raise AssertionError("GET /dashboard is not 200: service/app.py does not include service.dashboard")
+        self.port = free_tcp_port()
         self.base = f"http://127.0.0.1:{self.port}"
-        args = ["--host", "127.0.0.1", "--port", str(self.port), "--data-dir", str(data_dir),
-                "--perception", "classical", "--log-level", "warning"]
-        if dashboard_mounted():
-            cmd = [str(Path(sys.executable).with_name("uavscan")), "serve", *args]
-        else:
-            warnings.warn("service/app.py does not include service.dashboard.router yet: serving the app through "
-                          "dashboard_helpers.py's launcher, which includes it", stacklevel=2)
-            cmd = [sys.executable, str(Path(__file__).resolve()), "serve", *args]
-        self.mounted_by_app = cmd[1] == "serve"
+        cmd = [str(Path(sys.executable).with_name("uavscan")), "serve", "--host", "127.0.0.1", "--port",
+               str(self.port), "--data-dir", str(data_dir), "--perception", "classical", "--log-level", "warning"]
         env = {**os.environ, "OMP_NUM_THREADS": "1", "UAVSCAN_PERCEPTION_THREADS": "1"}
         self.log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT)
@@ -198,26 +185,3 @@ def wait_for(fn, timeout: float = 20.0, interval: float = 0.1, what: str = "cond
             last = e
         time.sleep(interval)
     raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
-
-
-def _serve(argv: list[str]) -> None:
-    import argparse
-
-    import uvicorn
-
-    sys.path.insert(0, str(ROOT))
-    from service import dashboard
-    from service.app import create_app
-    from service.config import Settings
-
-    p = argparse.ArgumentParser()
-    for a in ("--host", "--port", "--data-dir", "--perception", "--log-level"):
-        p.add_argument(a)
-    a = p.parse_args(argv)
-    app = create_app(Settings(host=a.host, port=int(a.port), data_dir=Path(a.data_dir), perception=a.perception))
-    app.include_router(dashboard.router)
-    uvicorn.run(app, host=a.host, port=int(a.port), log_level=a.log_level)
-
-
-if __name__ == "__main__" and sys.argv[1:2] == ["serve"]:
-    _serve(sys.argv[2:])

@@ -7,11 +7,12 @@ from __future__ import annotations
 import glob
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+
+from helpers import free_tcp_port
 
 
 def pg_bin() -> Path | None:
@@ -20,12 +21,6 @@ def pg_bin() -> Path | None:
         return Path(found[-1]).parent
     which = shutil.which("initdb")
     return Path(which).parent if which else None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager
@@ -43,7 +38,7 @@ def postgres_server():
         shutil.chown(root, "postgres")
         shutil.chown(sock, "postgres")
     pre = ["runuser", "-u", "postgres", "--"] if as_root else []
-    port = _free_port()
+    port = free_tcp_port()
     log = root / "server.log"
 
     def run(*args: str) -> None:

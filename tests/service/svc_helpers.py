@@ -74,13 +74,10 @@ class LiveServer:
     """The app under uvicorn on a free loopback port, in a thread (for peers that need real HTTP)."""
 
     def __init__(self, app):
-        import socket
-
         import uvicorn
+        from helpers import free_tcp_port
 
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = s.getsockname()[1]
+        self.port = free_tcp_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))
 

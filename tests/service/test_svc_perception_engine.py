@@ -2,6 +2,7 @@
 same depth as frame-by-frame inference, and one frame's bad input fails only that frame."""
 
 import threading
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -45,27 +46,62 @@ def test_network_runs_on_its_own_thread(engine):
     assert seen and set(seen) == {"perception"}
 
 
-def test_batched_depth_matches_frame_by_frame(engine):
-    frames = [_frame(s) for s in range(4)]
+class _Gate:
+    """Holds the network's first call until the frames submitted behind it are waiting in the engine's queue,
+    so what the queue does with them is observed, not raced: the frames enter through ``perceive`` only."""
+
+    def __init__(self, engine: PerceptionEngine, waiting: int):
+        self.engine, self.waiting, self.sizes = engine, waiting, []
+        self.release = threading.Event()
+        orig = engine._net.predict_batch
+
+        def predict_batch(items, **kw):
+            self.sizes.append(len(items))
+            if len(self.sizes) == 1:
+                assert self.release.wait(60), "the queued frames never arrived"
+            return orig(items, **kw)
+
+        engine._net.predict_batch = predict_batch
+
+    def submit(self, frames: list, ex: ThreadPoolExecutor) -> list[Future]:
+        first = ex.submit(self.engine.perceive, *frames[0], K)
+        while not self.sizes:  # the network thread holds frame 0
+            time.sleep(0.01)
+        rest = [ex.submit(self.engine.perceive, *f, K) for f in frames[1:]]
+        end = time.monotonic() + 60
+        while self.engine._queue.qsize() < self.waiting and time.monotonic() < end:  # read only, to wait
+            time.sleep(0.01)
+        self.release.set()
+        return [first, *rest]
+
+
+def test_queued_frames_coalesce_into_one_batch_with_the_same_depth(engine):
+    frames = [_frame(s) for s in range(5)]
     single = [engine.perceive(r, s, K).depth for r, s in frames]
-    futs = [Future() for _ in frames]
-    engine._run_batch([(r, s, K, f, True) for (r, s), f in zip(frames, futs, strict=True)])
-    assert engine.batches[4] == 1
-    for f, d in zip(futs, single, strict=True):
-        np.testing.assert_allclose(f.result().depth, d, rtol=1e-4, atol=1e-3)
+    engine.batches.clear()
+    gate = _Gate(engine, waiting=4)
+    with ThreadPoolExecutor(5) as ex:
+        futs = gate.submit(frames, ex)
+        got = [f.result(timeout=120).depth for f in futs]
+    # frame 0 alone, then the four that queued up behind it in one network call
+    assert gate.sizes == [1, 4] and engine.batches == {1: 1, 4: 1}
+    for d, ref in zip(got, single, strict=True):
+        np.testing.assert_allclose(d, ref, rtol=1e-4, atol=1e-3)
 
 
 def test_bad_frame_in_a_batch_fails_alone(engine):
     good = _frame(1)
     nan = good[1].copy()
     nan[0, 0] = np.nan
-    futs = [Future(), Future(), Future()]
-    engine._run_batch([(good[0], good[1], K, futs[0], True), (good[0], nan, K, futs[1], True),
-                       (good[0], good[1], K, futs[2], True)])
-    assert futs[0].result().depth.shape == (H, W)
-    assert futs[2].result().depth.shape == (H, W)
-    with pytest.raises(ValueError, match="NaN"):
-        futs[1].result()
+    gate = _Gate(engine, waiting=3)
+    with ThreadPoolExecutor(4) as ex:
+        futs = gate.submit([good, good, (good[0], nan), good], ex)
+        assert futs[1].result(timeout=120).depth.shape == (H, W)
+        assert futs[3].result(timeout=120).depth.shape == (H, W)
+        with pytest.raises(ValueError, match="NaN"):
+            futs[2].result(timeout=120)
+    # the batch of three failed as a whole and was re-run frame by frame
+    assert gate.sizes == [1, 3, 1, 1, 1]
 
 
 def test_concurrent_frames_of_two_sizes_all_answered(engine):

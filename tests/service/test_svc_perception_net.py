@@ -84,3 +84,37 @@ def test_events_accept_api_key_query(client, settings):
     r = c.get(f"/v1/missions/{mid}/events?follow=false&api_key={key}")
     assert r.status_code == 200 and "event: state" in r.text
     assert c.get(f"/v1/missions/{mid}?api_key={key}").status_code == 401  # only the event stream
+
+
+def test_default_perception_is_the_shipped_network(tmp_path):
+    """The service as shipped (perception=auto, MC dropout T=4, the committed perception/weights) on rendered
+    tavern frames: the network serves, not the classical fallback that a missing or corrupt weights file
+    falls back to with only a log line, and its completion beats IP-Basic on the same sparse samples."""
+    from dashboard_helpers import TARGET, GroundStation
+    from svc_helpers import post_frame
+
+    from conventions.frames import png16_to_depth
+    from perception.baselines import ip_basic
+    from perception.models.metrics import DepthAccumulator
+
+    gs = GroundStation(160, 120)  # renders the tavern in a thread while the app loads
+    s = Settings(data_dir=tmp_path / "data", perception_threads=1)
+    assert s.perception == "auto" and s.perception_weights is None and s.perception_mc_samples == 4
+    net, ipb = DepthAccumulator(), DepthAccumulator()
+    with TestClient(create_app(s)) as c:
+        assert c.get("/healthz").json()["perception"] == "network"
+        body = mission_body(target=dict(TARGET), budget={"max_views": 2, "max_path_m": 2000})
+        m = c.post("/v1/missions", json=body).json()
+        c.post(f"/v1/missions/{m['id']}/start")
+        for i in range(2):
+            view = c.get(f"/v1/missions/{m['id']}/next-view").json()["view"]
+            f = gs.frame(view, m["target"]["center_enu"], seed=i)
+            assert post_frame(c, m["id"], f, {"mission_seq": i}).status_code == 200
+            r = c.get(f"/v1/missions/{m['id']}/frames/{i}/completed.png")
+            near = f.depth < 60.0  # the far ground beyond the 16-bit PNG's range is not scored (like the bench)
+            net.add(png16_to_depth(np.asarray(Image.open(io.BytesIO(r.content)))), f.depth, near)
+            ipb.add(ip_basic(f.sparse_depth), f.depth, near)
+        frames = c.get(f"/v1/missions/{m['id']}/frames").json()["frames"]
+    assert [f["perception"] for f in frames] == ["network", "network"]
+    assert all("uncertainty" in f["files"] for f in frames)
+    assert net.rmse < 0.7 * ipb.rmse, (net.rmse, ipb.rmse)  # the perception bench's bar

@@ -3,6 +3,7 @@ import math
 import time
 
 import numpy as np
+from helpers import free_udp_port
 from svc_helpers import INTR, fly, frame_at, mission_body, textured
 
 from conventions.camera import Viewpoint, viewpoint_pose
@@ -18,7 +19,7 @@ def _finished(client, mid):
     raise AssertionError("reconstruction did not finish")
 
 
-def test_reconstruction_and_downloads(client):
+def test_reconstruction_and_downloads(client, tmp_path):
     mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 4, "max_path_m": 2000})).json()["id"]
     assert client.post(f"/v1/missions/{mid}/reconstruction").status_code == 409  # nothing to fuse yet
     client.post(f"/v1/missions/{mid}/start")
@@ -27,13 +28,46 @@ def test_reconstruction_and_downloads(client):
     assert r.status_code == 202, r.text
     j = _finished(client, mid)
     assert j["state"] == "done", j
-    assert j["metrics"]["frames"] == 4 and 0.0 <= j["metrics"]["coverage_estimate"] <= 1.0
+    m = j["metrics"]
+    assert m["frames"] == m["frames_integrated"] == 4
     ply = client.get(f"/v1/missions/{mid}/reconstruction/mesh.ply")
     assert ply.status_code == 200 and ply.content.startswith(b"ply")
+    # the served mesh is the one measured: its vertices lie in the target box (+ fusion margin), and the
+    # reference-free coverage is the share of the 36 azimuth sectors about the target centre that they fill
+    import open3d as o3d
+
+    (tmp_path / "mesh.ply").write_bytes(ply.content)
+    verts = np.asarray(o3d.io.read_triangle_mesh(str(tmp_path / "mesh.ply")).vertices)
+    assert len(verts) == m["vertices"] > 100
+    target = client.get(f"/v1/missions/{mid}").json()["target"]
+    lo, hi = np.asarray(target["bbox_enu"])
+    pad = 6.01 * m["voxel_size_m"]  # perception.tsdf keeps the box + truncation (4 voxels) + 2 voxels
+    assert np.all(verts >= lo - pad) and np.all(verts <= hi + pad)
+    from service.recon import azimuth_coverage
+
+    cams = np.array([f["position_enu"] for f in client.get(f"/v1/missions/{mid}/frames").json()["frames"]])
+    assert m["coverage_estimate"] == azimuth_coverage(verts, np.asarray(target["center_enu"]), cams) > 0.1
+
     glb = client.get(f"/v1/missions/{mid}/reconstruction/mesh.glb")
     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
     assert client.get(f"/v1/missions/{mid}/reconstruction/preview.png").content[:4] == b"\x89PNG"
     assert client.get(f"/v1/missions/{mid}/reconstruction/other.txt").status_code == 404
+
+
+def test_azimuth_coverage_counts_sectors_about_the_centre():
+    from service.recon import azimuth_coverage
+
+    c = np.array([5.0, -3.0, 0.0])
+    az = np.linspace(0, 2 * math.pi, 3600, endpoint=False)  # a whole ring of surface about c
+    ring = np.stack([c[0] + 4 * np.cos(az), c[1] + 4 * np.sin(az), np.ones_like(az)], axis=1)
+    around = c + 20 * np.stack([np.cos(az[::300]), np.sin(az[::300]), np.zeros(12)], axis=1)
+    assert azimuth_coverage(ring, c, around) == 1.0
+    # photographed from the east only: surface everywhere, but only the sectors within 45° of it count
+    east = azimuth_coverage(ring, c, c + np.array([[20.0, 0.0, 5.0]]))
+    assert 0.2 < east < 0.35
+    half = ring[(az > 0.1) & (az < math.pi - 0.1)]  # surface on the north half only, cameras all round
+    assert 0.4 < azimuth_coverage(half, c, around) <= 0.5
+    assert azimuth_coverage(np.zeros((0, 3)), c, around) == 0.0
 
 
 def test_plan_export_loads_in_mavsdk(client):
@@ -51,14 +85,10 @@ def test_plan_export_loads_in_mavsdk(client):
     assert sum(it["command"] == 16 for it in items) >= 3
 
     async def parse():
-        import socket
-
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", 0))
-            port = sock.getsockname()[1]
+        port = free_udp_port()
         # a bare MAVSDK autopilot (it heartbeats by itself) gives the ground station a system to import with
         ap = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
         gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))

@@ -5,11 +5,13 @@ import json
 import time
 
 import numpy as np
+import open3d as o3d
 import pytest
 import trimesh
 from fastapi.testclient import TestClient
-from svc_helpers import INTR, fly, mission_body, textured
+from svc_helpers import INTR, mission_body, post_frame, textured
 
+from conventions.camera import look_at_pose
 from conventions.frames import Frame
 from conventions.wire import encode_frame
 from service import apikeys
@@ -34,6 +36,33 @@ def keyed(settings):
     db.dispose()
     with TestClient(create_app(settings)) as c:
         yield c, {"X-API-Key": ka}, {"X-API-Key": kb}
+
+
+def _box_scene() -> o3d.t.geometry.RaycastingScene:
+    scene = o3d.t.geometry.RaycastingScene()
+    m = trimesh.creation.box(extents=(8.0, 8.0, 6.0))
+    m.apply_translation((0.0, 0.0, 3.0))
+    scene.add_triangles(np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32))
+    return scene
+
+
+def _fly_box(c, mid: str, n: int, h: dict) -> None:
+    """The ground-station loop with frames of the real box: ray-cast depth at the proposed view, looking at
+    the target's centre, 2 % of it as the sparse sensor samples."""
+    scene = _box_scene()
+    center = np.asarray(c.get(f"/v1/missions/{mid}", headers=h).json()["target"]["center_enu"], float)
+    for i in range(n):
+        view = c.get(f"/v1/missions/{mid}/next-view", headers=h).json()["view"]
+        pose = look_at_pose(np.asarray(view["enu"], float), center)
+        rays = scene.create_rays_pinhole(o3d.core.Tensor(INTR.K), o3d.core.Tensor(np.linalg.inv(pose)),
+                                         INTR.width, INTR.height)
+        depth = scene.cast_rays(rays)["t_hit"].numpy()
+        depth[~np.isfinite(depth)] = 0.0
+        keep = np.random.default_rng(i).random(depth.shape) < 0.02
+        f = Frame(rgb=textured(i), depth=None, pose=pose, intrinsics=INTR,
+                  sparse_depth=np.where(keep, depth, 0.0).astype(np.float32), timestamp=float(i))
+        r = post_frame(c, mid, f, {"mission_seq": i}, h)
+        assert r.status_code == 200, r.text
 
 
 def _put(c, name: str, data: bytes, h: dict):
@@ -99,7 +128,7 @@ def test_upload_use_and_isolation(keyed):
     assert r.status_code == 201, r.text
     mid = r.json()["id"]
     c.post(f"/v1/missions/{mid}/start", headers=ha)
-    fly(c, mid, 3, headers=ha)
+    _fly_box(c, mid, 3, ha)
     r = c.post(f"/v1/missions/{mid}/reconstruction", json={"reference_mesh": "../box.ply"}, headers=ha)
     assert r.status_code == 422 and _loc_msg(r)[0] == ["body", "reference_mesh"]
     r = c.post(f"/v1/missions/{mid}/reconstruction", json={"reference_mesh": "other.ply"}, headers=ha)
@@ -109,7 +138,10 @@ def test_upload_use_and_isolation(keyed):
     j = _wait_recon(c, mid, ha)
     assert j["state"] == "done", j
     m = j["metrics"]
-    assert m["chamfer_m"] is not None and 0 < m["chamfer_m"] < 10 and 0.0 <= m["coverage"] <= 1.0
+    # frames of the box fused and measured against the box: the error is a fraction of a voxel-ish, not the
+    # metres a wrong reference, frame or offset gives (a measurement against the wrong mesh scores ≥ 1 m)
+    assert m["chamfer_m"] < 0.35, m  # seeded: 0.22 m at 0.25 m voxels
+    assert 0.6 < m["coverage"] <= 1.0, m  # seeded: 0.90 (the views see the box's sides and roof)
     assert m["n_reference_points"] > 0
 
     # deleted: the mission's default no longer resolves, and reconstruction says so instead of failing later

@@ -3,12 +3,12 @@ service arms, takes off, uploads each view as a mission item; each camera trigge
 Losing the vehicle pauses the mission; a vehicle coming back resumes it to completion."""
 
 import asyncio
-import socket
 import threading
 import time
 
 import httpx
 import numpy as np
+from helpers import free_udp_port
 from svc_helpers import INTR, TARGET, LiveServer, mission_body, sparse_depth, textured
 
 from conventions.frames import Frame
@@ -64,9 +64,7 @@ def _wait(pred, timeout: float, what: str):
 
 
 def test_vehicle_link_flies_pauses_and_resumes(settings):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        udp = s.getsockname()[1]
+    udp = free_udp_port()
     with LiveServer(create_app(settings)) as srv:
         c = httpx.Client(base_url=srv.base, timeout=60)
         body = mission_body(budget={"max_views": 4, "max_path_m": 2000}, vehicle_url=f"udpin://127.0.0.1:{udp}")
