@@ -87,9 +87,12 @@ class TSDFFusion:
         return self._rays_cache
 
     def integrate(self, depth: np.ndarray | None, pose: np.ndarray, intrinsics: Intrinsics,
-                  rgb: np.ndarray | None = None) -> bool:
+                  rgb: np.ndarray | None = None, confidence: np.ndarray | None = None, levels: int = 3) -> bool:
         """Fuses one frame (depth float32 metres, 0 = none; pose world_from_camera). Returns False when the
-        frame was skipped for having no usable depth."""
+        frame was skipped for having no usable depth. ``confidence`` (H×W in [0, 1], perception.gate) weights
+        the frame per pixel: Open3D's integration adds weight 1 per call, so the pixels with confidence above
+        k / ``levels`` are integrated once more for each k — integer weights 1 … ``levels`` (the running
+        average of repeated identical observations is the weighted average)."""
         if depth is None or np.asarray(depth).size == 0:
             self.frames_skipped += 1
             return False
@@ -106,7 +109,18 @@ class TSDFFusion:
             return False
         d_max = float(d[valid].max()) + self.trunc + self.voxel_size
         color = np.zeros((*d.shape, 3), np.uint8) if rgb is None else np.ascontiguousarray(rgb[..., :3], np.uint8)
-        self._integrate(d, color, np.linalg.inv(pose), intrinsics, d_max)
+        extrinsic = np.linalg.inv(pose)
+        if confidence is None:
+            self._integrate(d, color, extrinsic, intrinsics, d_max)
+        else:
+            conf = np.asarray(confidence, np.float32)
+            if conf.shape != d.shape:
+                raise ValueError(f"confidence is {conf.shape}, depth is {d.shape}")
+            for k in range(max(1, int(levels))):
+                dk = np.where(conf > k / max(1, int(levels)), d, 0.0).astype(np.float32)
+                if not (dk > 0).any():
+                    break
+                self._integrate(dk, color, extrinsic, intrinsics, d_max)
         self.frames_integrated += 1
         return True
 

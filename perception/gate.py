@@ -1,0 +1,83 @@
+"""Which pixels of a *completed* depth map are evidence about the target, and how much (issue 15 part 3).
+
+Completing a 0.7 % sparse sensor fills every pixel, and TSDF fusion of every filled pixel falls apart as views
+are added: each view's errors (≈ 1 m RMSE) land at different places and pile up as floaters. A pixel is fused
+only where the completion is believable, each test measured on its own in docs/reconstruction.md:
+
+- **range**: its depth lies within the target's bounding sphere seen from the camera (camera → centre
+  distance ± the box's half diagonal): what completion fills in front of or behind the target (far ground,
+  sky extrapolated from the last returns) is not evidence about it;
+- **support**: it is within ``support_px`` pixels of a sensor return — far from every return (sky, far
+  background, big holes) the network extrapolates;
+- **edges**: it is not at a depth discontinuity (local depth range over a ``edge_px`` window above
+  ``edge_rel`` × depth): completion blends foreground and background there, the classic flying pixels;
+- **sigma**: its MC-dropout standard deviation is at most ``sigma_rel`` × depth.
+
+The kept pixels carry a confidence in (0, 1] (1 − σ / (``sigma_rel`` · depth), floored at ``min_conf``), which
+:class:`perception.tsdf.TSDFFusion` turns into integer TSDF weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import cv2
+import numpy as np
+
+from conventions.camera import Intrinsics
+
+
+@dataclass(frozen=True)
+class CompletionGate:
+    range_margin_rel: float | None = 0.0  # None: off; else the sphere's radius grown by this fraction
+    support_px: float | None = 12.0
+    edge_rel: float | None = 0.05
+    edge_px: int = 5
+    sigma_rel: float | None = 0.05
+    min_conf: float = 0.2
+    weight_levels: int = 3  # confidence → TSDF weight 1 … levels; 1 = unweighted
+
+    def with_(self, **kw) -> CompletionGate:
+        return replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+NO_GATE = CompletionGate(range_margin_rel=None, support_px=None, edge_rel=None, sigma_rel=None, weight_levels=1)
+DEFAULT_GATE = CompletionGate()
+
+
+def gate_completed(depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics, bbox: np.ndarray,
+                   sigma: np.ndarray | None = None, sparse: np.ndarray | None = None,
+                   gate: CompletionGate = DEFAULT_GATE) -> tuple[np.ndarray, np.ndarray]:
+    """(depth with the rejected pixels set to 0, confidence in [0, 1] per pixel; 0 where rejected).
+    ``sigma`` (MC-dropout std, metres) and ``sparse`` (the sensor's returns) are needed only by their tests;
+    a test whose input is missing is skipped."""
+    d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    if d.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"depth is {d.shape}, intrinsics say {(intrinsics.height, intrinsics.width)}")
+    keep = d > 0
+    if gate.range_margin_rel is not None:
+        b = np.asarray(bbox, np.float64).reshape(2, 3)
+        centre = b.mean(axis=0)
+        dist = float(np.linalg.norm(np.asarray(pose, np.float64)[:3, 3] - centre))
+        rad = 0.5 * float(np.linalg.norm(b[1] - b[0])) * (1.0 + gate.range_margin_rel)
+        keep &= (d >= dist - rad) & (d <= dist + rad)
+    if gate.support_px is not None and sparse is not None:
+        no_return = (np.asarray(sparse) <= 0).astype(np.uint8)
+        if no_return.all():
+            keep[:] = False
+        else:
+            keep &= cv2.distanceTransform(no_return, cv2.DIST_L2, 3) <= gate.support_px
+    if gate.edge_rel is not None:
+        k = np.ones((gate.edge_px, gate.edge_px), np.uint8)
+        filled = np.where(d > 0, d, 0.0).astype(np.float32)
+        lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)).astype(np.float32), k)
+        keep &= (cv2.dilate(filled, k) - lo) <= gate.edge_rel * np.maximum(d, 1e-3)
+    conf = keep.astype(np.float32)
+    if gate.sigma_rel is not None and sigma is not None:
+        rel = np.asarray(sigma, np.float32) / np.maximum(d, 1e-3)
+        keep &= rel <= gate.sigma_rel
+        conf = np.where(keep, np.clip(1.0 - rel / gate.sigma_rel, gate.min_conf, 1.0), 0.0).astype(np.float32)
+    return np.where(keep, d, 0.0).astype(np.float32), np.where(keep, conf, 0.0).astype(np.float32)
