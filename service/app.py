@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import fcntl
 import logging
+import math
 import os
+import re
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.api.deps import AppContext
 from service.config import Settings
@@ -81,6 +87,43 @@ async def _too_large(send, limit: int) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
+def json_safe(v, depth: int = 0):
+    """A JSON-serialisable copy: non-finite floats as strings, bytes and other objects as short text."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if v is None or isinstance(v, bool | int | float | str):
+        return v
+    if depth > 8:
+        return "…"
+    if isinstance(v, dict):
+        return {str(k): json_safe(x, depth + 1) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x, depth + 1) for x in v]
+    if isinstance(v, bytes):
+        return v[:200].decode("utf-8", "replace")
+    return jsonable_encoder(str(v)[:200])
+
+
+def _allowed_methods(app: FastAPI, scope: dict) -> list[str]:
+    """The methods the OpenAPI document gives the request's path (the contract clients read)."""
+    path = scope.get("path", "")
+    methods: set[str] = set()
+    for template, ops in app.openapi().get("paths", {}).items():
+        if re.fullmatch(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(template)), path):
+            methods |= {m.upper() for m in ops}
+    return sorted(methods)
+
+
+def _record(request: Request, status: int) -> None:
+    ctx = getattr(request.state, "ctx", None)
+    if ctx is None:
+        return
+    ctx.metrics.requests.labels(method=request.method, status=str(status)).inc()
+    if status >= 500:
+        route = request.scope.get("route")
+        ctx.metrics.server_errors.labels(route=getattr(route, "path", "unmatched"), status=str(status)).inc()
+
+
 class DataDirInUse(RuntimeError):
     pass
 
@@ -133,7 +176,8 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         factory = link_factory
         if factory is None:
             from service.vehicle import run_link as factory
-        manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics)
+        manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics,
+                                 settings.capture_tolerance_m)
         from service.recon import ReconService
         from service.references import ReferenceMeshes
 
@@ -148,13 +192,31 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
             perception.close()
             db.dispose()
 
-    app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan)
+    from service import redact
+
+    redact.install()
+    # docs_url/redoc_url None: service/api/docs.py serves both pages with local assets
+    app = FastAPI(title="uavscan mission service", version="1", description=DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
     from service import dashboard
-    from service.api import exports, frames, missions, recon, references, system
+    from service.api import docs, exports, frames, missions, recon, references, system
+    from service.models import FrameMeta, MissionOptions
 
     for r in (system.router, missions.router, frames.router, recon.router, references.router, dashboard.router,
-              exports.router):
+              docs.router, exports.router):
         app.include_router(r)
+    docs.finish_openapi(app, (FrameMeta, MissionOptions))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(req: Request, exc: StarletteHTTPException):
+        if exc.status_code == 405:  # Starlette names only the first matching route's methods; a path has several
+            exc.headers = {**(exc.headers or {}), "Allow": ", ".join(_allowed_methods(app, req.scope))}
+        return await http_exception_handler(req, exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_req: Request, exc: RequestValidationError):
+        # pydantic echoes the input: a NaN there would make the 422 itself unserialisable (a 500)
+        return JSONResponse({"detail": json_safe(exc.errors())}, status_code=422)
 
     @app.exception_handler(MissionConflict)
     async def _conflict(_req: Request, exc: MissionConflict):
@@ -166,10 +228,12 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
 
     @app.middleware("http")
     async def _count(request: Request, call_next):
-        resp = await call_next(request)
-        ctx = getattr(request.state, "ctx", None)
-        if ctx is not None:
-            ctx.metrics.requests.labels(method=request.method, status=str(resp.status_code)).inc()
+        try:
+            resp = await call_next(request)
+        except Exception:  # unhandled: Starlette's outermost middleware turns it into the 500
+            _record(request, 500)
+            raise
+        _record(request, resp.status_code)
         return resp
 
     app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)

@@ -31,6 +31,12 @@ class Settings(BaseSettings):
     perception_weights: Path | None = Field(None, description="Network weights file (default: the shipped "
                                             "perception/weights/ for perception_config).")
     perception_config: str = Field("default", max_length=64, description="Network configuration name of the weights.")
+    capture_tolerance_m: float = Field(2.0, gt=0, description="A frame taken farther than this from the view it "
+                                       "answers is stored as stale and not counted as that view.")
+    detection_min_score: float = Field(0.25, ge=0, le=1, description="A mission from a detection needs one "
+                                       "scored at least this (the detector reports its noise too).")
+    detection_min_depth_points: int = Field(5, ge=0, description="Measured (sparse) depth points a detection box "
+                                            "must hold: completion extrapolates into the sky.")
     link_connect_timeout_s: float = Field(20.0, gt=0)
     link_reconnect_s: float = Field(2.0, gt=0)
 

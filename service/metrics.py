@@ -14,6 +14,8 @@ class Metrics:
             buckets=(0.01, 0.025, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0))
         self.requests = Counter("uavscan_http_requests_total", "HTTP requests", ["method", "status"],
                                 registry=self.registry)
+        self.server_errors = Counter("uavscan_http_server_errors_total", "HTTP 5xx responses, by route template",
+                                     ["route", "status"], registry=self.registry)
         self.running = Gauge("uavscan_missions_running", "Missions with a live runner", registry=self.registry)
 
     def observe_frame(self, seconds: float, accepted: bool) -> None:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
 import re
 from enum import StrEnum
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -55,8 +54,15 @@ def _check_reference(v: str | None) -> str | None:
     return v
 
 
+# SQLite INTEGER is a signed 64-bit value; JSON numbers beyond it would overflow at the insert (a 500)
+MAX_DB_INT = 2**63 - 1
+# Positions (m) about a mission origin: far beyond any geofence (≤ 50 km), well inside float precision
+MAX_ENU_M = 1e6
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN/Infinity (and 1e999, which JSON parsers read as inf) are never valid: 422 naming the field
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class LatLon(_Model):
@@ -66,6 +72,15 @@ class LatLon(_Model):
 
 class GeoPoint(LatLon):
     alt_m: float = Field(..., ge=-500, le=9000, description="Altitude above mean sea level (m).")
+
+
+class GeoOut(_Model):
+    """A geodetic point the server reports (computed, or the vehicle's telemetry): no input ranges, so a value
+    derived from valid input (a target centre above 9000 m) never fails the response."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = Field(..., description="Altitude above mean sea level (m).")
 
 
 class IntrinsicsModel(_Model):
@@ -80,6 +95,12 @@ class IntrinsicsModel(_Model):
         {"fx": 228.5, "fy": 228.5, "cx": 159.5, "cy": 119.5, "width": 320, "height": 240}]})
 
 
+# The schema says what the model validator enforces: radius_m or footprint, given and not null
+_RADIUS_OR_FOOTPRINT = {"anyOf": [
+    {"required": ["radius_m"], "properties": {"radius_m": {"type": "number"}}},
+    {"required": ["footprint"], "properties": {"footprint": {"type": "array"}}}]}
+
+
 class ExplicitTarget(GeoPoint):
     """A target given by its ground centre (lat/lon/alt AMSL) and a rough size: a radius and height, or a
     footprint polygon and height."""
@@ -89,7 +110,7 @@ class ExplicitTarget(GeoPoint):
     footprint: list[LatLon] | None = Field(None, min_length=3, max_length=256,
                                            description="Footprint polygon (≥ 3 vertices); overrides radius_m.")
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", json_schema_extra={**_RADIUS_OR_FOOTPRINT, "examples": [
         {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0, "radius_m": 8.0, "height_m": 12.0}]})
 
     @model_validator(mode="after")
@@ -161,10 +182,10 @@ class DetectionInfo(_Model):
 
 class TargetOut(_Model):
     source: Literal["explicit", "detection"]
-    origin: GeoPoint = Field(..., description="Geodetic origin of the mission's ENU frame.")
+    origin: GeoOut = Field(..., description="Geodetic origin of the mission's ENU frame.")
     center_enu: list[float] = Field(..., description="Target centre (ENU, m) — the viewpoint sphere's centre.")
     bbox_enu: list[list[float]] = Field(..., description="[[xmin,ymin,zmin],[xmax,ymax,zmax]] (ENU, m).")
-    center: GeoPoint
+    center: GeoOut
     radius_m: float
     height_m: float
     detection: DetectionInfo | None = None
@@ -197,7 +218,9 @@ class LinkOut(_Model):
     url: str | None = None
     state: str = "none"
     detail: str = ""
-    position: GeoPoint | None = None
+    position: GeoOut | None = None
+    position_enu: list[float] | None = Field(None, description="`position` in the mission's ENU frame (m), "
+                                             "converted by the server (conventions.geo) so clients need no geodesy.")
     mission_progress: list[int] | None = None
 
 
@@ -211,7 +234,7 @@ class MissionOut(_Model):
     budget: Budget
     safety: SafetyLimits
     intrinsics: IntrinsicsModel
-    home: GeoPoint | None
+    home: GeoOut | None
     vehicle_url: str | None
     frames: int
     accepted: int
@@ -222,6 +245,16 @@ class MissionOut(_Model):
     link: LinkOut
     created_at: float
     updated_at: float
+
+    @model_validator(mode="after")
+    def _link_enu(self) -> MissionOut:
+        p = self.link.position
+        if p is not None and self.link.position_enu is None:
+            from conventions.geo import geodetic_to_enu
+
+            enu = geodetic_to_enu(p.lat_deg, p.lon_deg, p.alt_m, self.target.origin.model_dump())
+            self.link.position_enu = [float(x) for x in enu]
+        return self
 
 
 class MissionList(_Model):
@@ -251,6 +284,10 @@ class FrameResult(_Model):
                                           "answers (m); null when no view was pending.")
 
 
+_PoseRow = Annotated[list[Annotated[float, Field(ge=-MAX_ENU_M, le=MAX_ENU_M)]],
+                     Field(min_length=4, max_length=4)]
+
+
 class FrameMeta(_Model):
     """The ``meta`` part of a frame upload."""
 
@@ -258,20 +295,17 @@ class FrameMeta(_Model):
 
     timestamp: float = 0.0
     intrinsics: IntrinsicsModel
-    pose: list[list[float]] = Field(..., description="4×4 world_from_camera, ENU about `origin` (or the "
-                                    "mission's origin when omitted).")
+    pose: list[_PoseRow] = Field(..., min_length=4, max_length=4, description="4×4 world_from_camera, ENU "
+                                 f"about `origin` (or the mission's origin when omitted); entries within "
+                                 f"±{MAX_ENU_M:g} m.")
     origin: GeoPoint | None = None
-    mission_seq: int | None = Field(None, ge=0, description="Client frame number; a retry with the same "
-                                    "number is answered from the stored result.")
-
-    @field_validator("pose")
-    @classmethod
-    def _pose(cls, v: list[list[float]]) -> list[list[float]]:
-        if len(v) != 4 or any(len(row) != 4 for row in v):
-            raise ValueError("pose must be a 4×4 matrix")
-        if not all(math.isfinite(x) for row in v for x in row):
-            raise ValueError("pose contains NaN or infinite values")
-        return v
+    mission_seq: int | None = Field(None, ge=0, le=MAX_DB_INT, description="Client frame number; a retry with "
+                                    "the same number is answered from the stored result.")
+    lat_deg: float | None = Field(None, ge=-90, le=90, description="The camera's own geodetic fix (used to "
+                                  "place a detection when `origin` is omitted).")
+    lon_deg: float | None = Field(None, ge=-180, le=180)
+    alt_m: float | None = Field(None, ge=-500, le=9000, description="AMSL.")
+    has_depth: bool = Field(False, description="WebSocket stream only: a depth message follows the RGB one.")
 
 
 class NextView(_Model):
@@ -308,13 +342,14 @@ class FrameList(_Model):
 
 
 class ReconOut(_Model):
-    id: str
+    id: str | None = Field(..., description="The job id; null while the mission has no job (state `none`).")
     mission_id: str
-    state: Literal["queued", "running", "done", "failed"]
+    state: Literal["none", "queued", "running", "done", "failed"] = Field(
+        ..., description="`none`: no reconstruction was started yet (POST …/reconstruction starts one).")
     params: dict
     metrics: dict
     error: str | None
-    created_at: float
+    created_at: float | None
     finished_at: float | None
     downloads: dict[str, str] = Field(default_factory=dict)
 
@@ -323,20 +358,14 @@ class ReconCreate(_Model):
     voxel_size_m: float | None = Field(None, gt=0.005, le=5.0, description="Default from the target size.")
     use: Literal["completed", "sparse"] = "completed"
     reference_mesh: str | None = _reference_field("for Chamfer/Hausdorff/coverage (default: the mission's)")
-    reference_offset_enu: list[float] | None = Field(None, min_length=3, max_length=3, description="Shift (m) "
-                                                     "taking the reference mesh into the mission's ENU frame.")
+    reference_offset_enu: list[Annotated[float, Field(ge=-1e5, le=1e5)]] | None = Field(
+        None, min_length=3, max_length=3, description="Shift (m) taking the reference mesh into the mission's "
+        "ENU frame (each component within ±100 km).")
 
     @field_validator("reference_mesh")
     @classmethod
     def _reference(cls, v: str | None) -> str | None:
         return _check_reference(v)
-
-    @field_validator("reference_offset_enu")
-    @classmethod
-    def _finite(cls, v: list[float] | None) -> list[float] | None:
-        if v is not None and not all(math.isfinite(x) and abs(x) < 1e5 for x in v):
-            raise ValueError("reference_offset_enu must be finite")
-        return v
 
 
 class ReferenceMeshOut(_Model):

@@ -44,17 +44,40 @@ def explicit_target(t: dict) -> dict:
 
 
 def pick_box(boxes: list[list[float]], labels: list[str], scores: list[float], box_index: int | None,
-             label: str | None) -> int:
+             label: str | None, min_score: float = 0.0) -> int:
+    """The detection to make the target from. One scored under ``min_score`` is refused: the detector reports
+    its noise too (a 0.06 'bridge' in a frame without one), and a mission planned around noise flies nowhere."""
     if not boxes:
         raise ValueError("detection: perception found no target in the frame (pass `box` to name it)")
     if box_index is not None:
         if not 0 <= box_index < len(boxes):
             raise ValueError(f"box_index: {box_index} out of range, the frame has {len(boxes)} detections")
-        return box_index
-    cands = [i for i in range(len(boxes)) if label is None or labels[i] == label]
-    if not cands:
-        raise ValueError(f"label: no detection of class {label!r} (found {sorted(set(labels))})")
-    return max(cands, key=lambda i: scores[i])
+        i, field = box_index, "box_index"
+    else:
+        cands = [i for i in range(len(boxes)) if label is None or labels[i] == label]
+        if not cands:
+            raise ValueError(f"label: no detection of class {label!r} (found {sorted(set(labels))})")
+        i, field = max(cands, key=lambda i: scores[i]), "label" if label is not None else "detection"
+    if scores[i] < min_score:
+        raise ValueError(f"{field}: the {labels[i]!r} detection scores {scores[i]:.3f}, under the minimum "
+                         f"{min_score:g} (UAVSCAN_DETECTION_MIN_SCORE): too weak to be a target; pass `box` to "
+                         "name the target yourself")
+    return i
+
+
+def depth_support(sparse: np.ndarray | None, box: list[float], min_points: int) -> None:
+    """Refuses a box with too few *measured* depth points: completion extrapolates into the sky (it extends the
+    top valid depth upward), so a box of sky would otherwise become a structure at that range."""
+    if sparse is None or min_points <= 0:
+        return
+    h, w = sparse.shape[:2]
+    x0, y0 = max(0, int(np.floor(box[0]))), max(0, int(np.floor(box[1])))
+    x1, y1 = min(w, int(np.ceil(box[2]))), min(h, int(np.ceil(box[3])))
+    inside = np.asarray(sparse[y0:y1, x0:x1], np.float64) if x1 > x0 and y1 > y0 else np.zeros(0)
+    n = int(np.count_nonzero(np.isfinite(inside) & (inside > 0)))
+    if n < min_points:
+        raise ValueError(f"box: {n} measured depth points inside the box (need at least {min_points}, "
+                         "UAVSCAN_DETECTION_MIN_DEPTH_POINTS): it shows no surface the sensor reached (sky?)")
 
 
 def detection_target(depth: np.ndarray, pose: np.ndarray, intr: Intrinsics, box: list[float],

@@ -3,30 +3,28 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 from collections.abc import AsyncIterable
 
-from fastapi import (
-    APIRouter,
-    Depends,
-    File,
-    Form,
-    HTTPException,
-    Query,
-    UploadFile,
-    WebSocket,
-    WebSocketDisconnect,
-)
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
-from pydantic import ValidationError
+from starlette.datastructures import FormData, UploadFile
 
 from service import apikeys
 from service.api.deps import AppContext, ctx, owned_mission, owned_mission_q
 from service.api.errors import unprocessable
+from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
 from service.db import Mission
-from service.models import FINISHED_STATES, FrameList, FrameMeta, FrameResult, NextView
+from service.models import (
+    FINISHED_STATES,
+    LIVE_STATES,
+    MAX_DB_INT,
+    FrameList,
+    FrameMeta,
+    FrameResult,
+    NextView,
+)
 from service.runner import FrameIn, FrameRejected, MissionConflict
 from service.store import MissionFiles, events_after, frames_of, get_owned, image_kinds
 
@@ -35,24 +33,26 @@ NOT_FOUND = {404: {"description": "No such mission for this API key"}}
 
 
 def parse_frame_meta(meta: str | bytes) -> dict:
-    try:
-        fm = FrameMeta.model_validate_json(meta)
-    except ValidationError as e:
-        err = e.errors()[0]
-        loc = ["body", "meta", *[str(x) for x in err["loc"]]]
-        raise unprocessable(tuple(loc), f"{'.'.join(loc[1:])}: {err['msg']}") from e
-    d = fm.model_dump(mode="json")
-    return {**json.loads(meta), **d}
+    raw = strict_json(meta, ("body", "meta"))
+    if not isinstance(raw, dict):
+        raise unprocessable(("body", "meta"), f"meta: expected a JSON object, got {type(raw).__name__}")
+    d = validate_part(FrameMeta, raw, ("body", "meta")).model_dump(mode="json")
+    return {**raw, **d}
 
 
-async def read_depth_part(part: UploadFile | None) -> tuple[bytes | None, str]:
-    if part is None:
+async def read_depth_part(form: FormData) -> tuple[bytes | None, str]:
+    data = await part_bytes(form, "sparse_depth")
+    if data is None:
         return None, "png"
-    data = await part.read()
-    if not data:
-        return None, "png"
-    kind = "npy" if data[:6] == b"\x93NUMPY" or (part.filename or "").endswith(".npy") else "png"
-    return data, kind
+    part = form.get("sparse_depth")
+    name = part.filename if isinstance(part, UploadFile) else ""
+    return data, "npy" if data[:6] == b"\x93NUMPY" or (name or "").endswith(".npy") else "png"
+
+
+FRAME_BODY = multipart_body(["rgb", "meta"], {
+    "rgb": binary("RGB PNG/JPEG; size must match meta.intrinsics"),
+    "meta": ref(FrameMeta, "JSON, as a field (`-F \"meta=<meta.json\"`) or a file (`-F meta=@meta.json`)"),
+    "sparse_depth": binary("Sparse depth: 16-bit PNG (mm) or .npy (m)")}, ("meta",))
 
 
 async def _submit(c: AppContext, mission_id: str, fi: FrameIn) -> dict:
@@ -67,18 +67,17 @@ async def _submit(c: AppContext, mission_id: str, fi: FrameIn) -> dict:
 
 @router.post("/missions/{mission_id}/frames", response_model=FrameResult,
              summary="Post a captured frame; returns its utility, reward and the next viewpoint",
-             responses={**NOT_FOUND, 409: {"description": "Mission not running"},
-                        413: {"description": "Upload too large"}, 422: {"description": "Bad frame"}})
-async def post_frame(
-    rgb: UploadFile = File(..., description="RGB PNG/JPEG; size must match meta.intrinsics"),
-    meta: str = Form(..., description="JSON: timestamp, intrinsics, pose (4×4 world_from_camera ENU), "
-                     "origin, mission_seq"),
-    sparse_depth: UploadFile | None = File(None, description="Sparse depth: 16-bit PNG (mm) or .npy (m)"),
-    m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
-) -> dict:
-    meta_d = parse_frame_meta(meta)
-    depth, kind = await read_depth_part(sparse_depth)
-    return await _submit(c, m.id, FrameIn(rgb=await rgb.read(), depth=depth, depth_kind=kind, meta=meta_d))
+             responses={**NOT_FOUND, 409: {"description": "Mission not running"}, 422: {"description": "Bad frame"}},
+             openapi_extra=FRAME_BODY)
+async def post_frame(request: Request, m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
+    if m.state not in LIVE_STATES:  # before reading the upload: the state, not the frame, is what is wrong
+        raise HTTPException(409, f"mission is {m.state}; frames go to a started mission (POST …/start) that "
+                            "has not finished")
+    form = await read_form(request)
+    meta_d = parse_frame_meta(await part_bytes(form, "meta", required=True))
+    depth, kind = await read_depth_part(form)
+    rgb = await part_bytes(form, "rgb", required=True)
+    return await _submit(c, m.id, FrameIn(rgb=rgb, depth=depth, depth_kind=kind, meta=meta_d))
 
 
 @router.get("/missions/{mission_id}/next-view", response_model=NextView, responses=NOT_FOUND,
@@ -98,7 +97,8 @@ def list_frames(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx
         "utility": f.utility, "reward": f.reward, "range_id": f.range_id, "viewpoint": f.viewpoint,
         "position_enu": [row[3] for row in f.pose[:3]], "lat_deg": f.geo["lat_deg"], "lon_deg": f.geo["lon_deg"],
         "alt_m": f.geo["alt_m"], "processing_ms": f.processing_ms, "perception": f.files.get("perception", ""),
-        "files": image_kinds(f.files)} for f in rows]}
+        "files": image_kinds(f.files), "view_seq": f.view_seq, "capture_error_m": f.capture_error_m,
+        "stale": bool(f.stale)} for f in rows]}
 
 
 @router.get("/missions/{mission_id}/frames/{seq}/{kind}.png", response_class=FileResponse,
@@ -118,7 +118,8 @@ def frame_image(seq: int, kind: str, m: Mission = Depends(owned_mission), c: App
             summary="Server-Sent Events: state changes, frames, proposed views, progress, link, reconstruction")
 async def events(
     m: Mission = Depends(owned_mission_q), c: AppContext = Depends(ctx),
-    after: int = Query(0, ge=0, description="Replay events after this id (Last-Event-ID works too)"),
+    after: int = Query(0, ge=0, le=MAX_DB_INT, description="Replay events after this id (Last-Event-ID works "
+                       "too)"),
     follow: bool = Query(True, description="Keep streaming until the mission finishes"),
 ) -> AsyncIterable[ServerSentEvent]:
     last = after

@@ -3,29 +3,54 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 import uuid
 
 import numpy as np
-from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
-from pydantic import ValidationError
+from fastapi import APIRouter, Depends, Request, Response
 from sqlalchemy import select
 
 from conventions.geo import enu_to_geodetic
 from service import engines
 from service.api.deps import AppContext, ctx, owned_mission, owner
 from service.api.errors import unprocessable
+from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
 from service.api.references import check_reference
 from service.db import Mission
-from service.models import MissionCreate, MissionList, MissionOptions, MissionOut
+from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut
 from service.runner import FrameRejected
 from service.store import add_event, default_intrinsics, mission_out
-from service.target import detection_target, explicit_target, pick_box
+from service.target import depth_support, detection_target, explicit_target, pick_box
 
 router = APIRouter(prefix="/v1", tags=["missions"])
 NOT_FOUND = {404: {"description": "No such mission for this API key"}}
 CONFLICT = {409: {"description": "The mission's state forbids this"}}
+
+
+def _box_index(raw: bytes | None) -> int | None:
+    if raw is None or raw.strip() in (b"", b"null"):
+        return None
+    try:
+        i = int(raw)
+    except ValueError:
+        i = -1
+    if not 0 <= i <= 1000:
+        raise unprocessable(("body", "box_index"), "box_index: an integer in [0, 1000]")
+    return i
+
+
+_BOX_SCHEMA = {"anyOf": [{"type": "array", "minItems": 4, "maxItems": 4,
+                          "items": {"type": "number", "minimum": 0, "maximum": 4096}}, {"type": "null"}],
+               "description": "JSON [x0, y0, x1, y1] (pixels): use this box instead of a detection"}
+DETECTION_BODY = multipart_body(["rgb", "meta"], {
+    "rgb": binary("RGB PNG/JPEG"),
+    "meta": ref(FrameMeta, "Frame meta JSON (intrinsics, pose, origin or the camera's lat/lon/alt), as a field "
+                "or a file"),
+    "sparse_depth": binary("16-bit PNG (mm) or .npy (m)"),
+    "mission": ref(MissionOptions, "MissionOptions JSON (planner, budget, safety, vehicle_url…)"),
+    "box_index": {"type": "integer", "minimum": 0, "maximum": 1000, "description": "Pick this detection"},
+    "label": {"type": "string", "maxLength": 32, "description": "Pick the best detection of this class"},
+    "box": _BOX_SCHEMA}, ("meta", "mission", "box"))
 
 
 def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",)) -> dict:
@@ -66,43 +91,39 @@ def create_mission(body: MissionCreate, who: str = Depends(owner), c: AppContext
 
 @router.post("/missions/from-detection", status_code=201, response_model=MissionOut,
              summary="Create a mission from a frame in which the target is seen",
-             responses={413: {"description": "Upload too large"},
-                        422: {"description": "Bad frame, no detection, or bad options"}})
-async def create_from_detection(
-    rgb: UploadFile = File(..., description="RGB PNG/JPEG"),
-    meta: str = Form(..., description="Frame meta JSON (intrinsics, pose, origin or lat/lon/alt)"),
-    sparse_depth: UploadFile | None = File(None, description="16-bit PNG (mm) or .npy (m)"),
-    mission: str = Form("{}", description="MissionOptions JSON (planner, budget, safety, vehicle_url…)"),
-    box_index: int | None = Form(None, ge=0, le=1000, description="Pick this detection"),
-    label: str | None = Form(None, max_length=32, description="Pick the best detection of this class"),
-    box: str | None = Form(None, description="JSON [x0, y0, x1, y1]: use this box instead of a detection"),
-    who: str = Depends(owner), c: AppContext = Depends(ctx),
-) -> dict:
-    try:
-        opts = MissionOptions.model_validate_json(mission)
-    except ValidationError as e:
-        where = [str(x) for x in e.errors()[0]["loc"]]
-        raise unprocessable(("body", "mission", *where), _first_error(e)) from e
+             responses={422: {"description": "Bad frame, no (or too weak a) detection, a box without depth, "
+                                          "or bad options"}},
+             openapi_extra=DETECTION_BODY)
+async def create_from_detection(request: Request, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:
+    form = await read_form(request)
+    raw = await part_bytes(form, "mission")
+    opts = validate_part(MissionOptions, strict_json(raw, ("body", "mission")) if raw else {}, ("body", "mission"))
     spec = _spec(c, who, opts, ("body", "mission"))
     from service.api.frames import parse_frame_meta, read_depth_part
 
-    meta_d = parse_frame_meta(meta)
-    depth_bytes, depth_kind = await read_depth_part(sparse_depth)
+    meta_d = parse_frame_meta(await part_bytes(form, "meta", required=True))
+    depth_bytes, depth_kind = await read_depth_part(form)
     from service.runner import FrameIn
 
-    fi = FrameIn(rgb=await rgb.read(), depth=depth_bytes, depth_kind=depth_kind, meta=meta_d)
+    fi = FrameIn(rgb=await part_bytes(form, "rgb", required=True), depth=depth_bytes, depth_kind=depth_kind,
+                 meta=meta_d)
+    box_index = _box_index(await part_bytes(form, "box_index"))
+    label = (await part_bytes(form, "label") or b"").decode("utf-8", "replace") or None
+    if label is not None and len(label) > 32:
+        raise unprocessable(("body", "label"), "label: at most 32 characters")
     given_box = None
-    if box:
-        try:
-            given_box = [float(x) for x in json.loads(box)]
-            assert len(given_box) == 4 and all(np.isfinite(given_box))
-        except (ValueError, TypeError, AssertionError) as e:
-            raise unprocessable(("body", "box"), "box must be a JSON list [x0, y0, x1, y1]") from e
+    if raw_box := await part_bytes(form, "box"):
+        parsed = strict_json(raw_box, ("body", "box"))
+        if parsed is not None:
+            if not (isinstance(parsed, list) and len(parsed) == 4
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) for x in parsed)):
+                raise unprocessable(("body", "box"), "box must be a JSON list [x0, y0, x1, y1]")
+            given_box = [float(x) for x in parsed]
     frame_origin = meta_d.get("origin") or _origin_from_camera(meta_d)
     mgr = c.manager
 
     def work() -> dict:
-        frame, sparse = mgr._decode(fi)
+        frame, sparse = mgr.decode(fi)
         try:
             per = mgr.perception.perceive(frame.rgb, sparse, frame.intrinsics)
         except ValueError as e:
@@ -111,11 +132,13 @@ async def create_from_detection(
             chosen, lab, score = given_box, label or "given", 1.0
         else:
             try:
-                i = pick_box(per.boxes, per.labels, per.scores, box_index, label)
+                i = pick_box(per.boxes, per.labels, per.scores, box_index, label,
+                             c.settings.detection_min_score)
             except ValueError as e:
                 raise FrameRejected(str(e)) from e
             chosen, lab, score = per.boxes[i], per.labels[i], per.scores[i]
         try:
+            depth_support(sparse, chosen, c.settings.detection_min_depth_points)
             return detection_target(per.depth, np.asarray(frame.pose), frame.intrinsics, chosen, frame_origin,
                                     lab, float(score))
         except ValueError as e:
@@ -126,11 +149,6 @@ async def create_from_detection(
     except FrameRejected as e:
         raise unprocessable(("body", str(e).split(":")[0]), str(e)) from e
     return _insert(c, who, spec, target)
-
-
-def _first_error(e: ValidationError) -> str:
-    err = e.errors()[0]
-    return f"{'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
 
 
 def _origin_from_camera(meta: dict) -> dict:

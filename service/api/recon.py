@@ -13,7 +13,7 @@ from service.db import Mission, ViewRecord
 from service.models import ReconCreate, ReconOut
 from service.plan_export import build_plan, dumps_plan
 from service.recon import job_out
-from service.store import latest_job
+from service.store import captures_of, latest_job
 
 router = APIRouter(prefix="/v1", tags=["reconstruction"])
 NOT_FOUND = {404: {"description": "No such mission (or no reconstruction yet)"}}
@@ -39,13 +39,15 @@ def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_miss
     return c.recon.start(m.id, params)
 
 
-@router.get("/missions/{mission_id}/reconstruction", response_model=ReconOut, responses=NOT_FOUND,
-            summary="The latest reconstruction job: state and metrics")
+@router.get("/missions/{mission_id}/reconstruction", response_model=ReconOut,
+            responses={404: {"description": "No such mission for this API key"}},
+            summary="The latest reconstruction job: state and metrics (state `none` before the first one)")
 def get_recon(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
     with c.db.session() as s:
         j = latest_job(s, m.id)
-    if j is None:
-        raise HTTPException(404, "no reconstruction for this mission yet")
+    if j is None:  # a new mission has its (empty) reconstruction resource: 200, not a 404 for something created
+        return {"id": None, "mission_id": m.id, "state": "none", "params": {}, "metrics": {}, "error": None,
+                "created_at": None, "finished_at": None, "downloads": {}}
     return job_out(j)
 
 
@@ -82,6 +84,10 @@ def plan(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
         for p in v.get("via", []):
             lat, lon, _ = enu_to_geodetic(np.asarray(p), origin)
             v["via_geo"].append({"lat_deg": lat, "lon_deg": lon, "rel_alt_m": float(p[2] - home_z)})
-    body = dumps_plan(build_plan(home, views))
+    plan_d = build_plan(home, views)
+    if include != "planned":  # where each photo was taken, beside the view it answered (QGC ignores the key)
+        with c.db.session() as s:
+            plan_d["captures"] = captures_of(s, m.id)
+    body = dumps_plan(plan_d)
     return Response(body, media_type="application/json",
                     headers={"Content-Disposition": f'attachment; filename="{m.id}.plan"'})

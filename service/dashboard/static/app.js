@@ -330,8 +330,9 @@ function onEvent(s, type, d) {
       renderProgress(d.frames, d.max_views, d.accepted, d.path_m);
       break;
     case "link":
-      m.link = d;
+      m.link = d;  // events carry the geodetic position only: the mission resource has its ENU
       drawScene();
+      later(s, "missionTimer", refreshMission);
       break;
     case "reconstruction":
       later(s, "reconTimer", refreshRecon);
@@ -408,6 +409,7 @@ async function refreshRecon(s) {
     if (!(e instanceof ApiError && e.status === 404)) { if (sel === s) showError(e); return; }
   }
   if (sel !== s) return;
+  if (j && j.state === "none") j = null;  // the mission has no reconstruction yet
   const prev = s.recon;
   s.recon = j;
   renderRecon(s, prev);
@@ -631,14 +633,6 @@ function initScene() {
   }, { passive: false });
 }
 
-// geodetic → local ENU about the mission origin, flat-earth: only to place the vehicle marker on screen
-function geoToEnu(p, o) {
-  const R = 6378137.0;
-  const rad = Math.PI / 180;
-  return [(p.lon_deg - o.lon_deg) * rad * R * Math.cos(o.lat_deg * rad), (p.lat_deg - o.lat_deg) * rad * R,
-    p.alt_m - o.alt_m];
-}
-
 function sphericalToEnu(c, r, az, el) {
   return [c[0] + r * Math.cos(el) * Math.cos(az), c[1] + r * Math.cos(el) * Math.sin(az), c[2] + r * Math.sin(el)];
 }
@@ -714,7 +708,7 @@ function drawScene() {
   sel.frames.forEach((f) => { sight(f.position_enu, "rgba(63,143,216,0.25)"); dot(f.position_enu, 4, f.accepted ? "#3f8fd8" : null, "#3f8fd8"); });
   // vehicle: the link's live position when a vehicle is connected, else where the last frame was taken
   let vehicle = null;
-  if (m.link && m.link.position) vehicle = geoToEnu(m.link.position, m.target.origin);
+  if (m.link && m.link.position_enu) vehicle = m.link.position_enu;  // the server converts (conventions.geo)
   else if (flown.length) vehicle = flown[flown.length - 1];
   if (next) {
     sight(next.enu, "rgba(255,159,67,0.6)");
