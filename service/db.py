@@ -16,6 +16,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     Boolean,
+    Enum,
     Float,
     ForeignKey,
     Integer,
@@ -24,9 +25,14 @@ from sqlalchemy import (
     UniqueConstraint,
     create_engine,
     event,
+    inspect,
+    text,
 )
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+
+from service.models import MissionState
+from service.records import Spec, Target, View
 
 
 class Base(DeclarativeBase):
@@ -47,7 +53,10 @@ class Mission(Base):
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     owner: Mapped[str] = mapped_column(String(32), index=True)
     name: Mapped[str] = mapped_column(String(200), default="")
-    state: Mapped[str] = mapped_column(String(16), default="created", index=True)
+    # stored as the enum's values (the strings databases written before the enum hold)
+    state: Mapped[MissionState] = mapped_column(
+        Enum(MissionState, native_enum=False, length=16, values_callable=lambda e: [x.value for x in e]),
+        default=MissionState.CREATED, index=True)
     planner: Mapped[str] = mapped_column(String(32))
     spec: Mapped[dict[str, Any]] = mapped_column(JSON)  # normalised creation request (see service.models)
     target: Mapped[dict[str, Any]] = mapped_column(JSON)  # origin, centre, bbox (ENU), source
@@ -65,6 +74,18 @@ class Mission(Base):
     # deferred: a BoV state is megabytes, and a status read or a frame's commit must not load it
     planner_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     bov_state: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
+
+    @property
+    def spec_rec(self) -> Spec:
+        return Spec.from_dict(self.spec)
+
+    @property
+    def target_rec(self) -> Target:
+        return Target.from_dict(self.target)
+
+    @property
+    def next_view_rec(self) -> View | None:
+        return View.from_dict(self.next_view)
 
 
 class FrameRecord(Base):
@@ -88,6 +109,10 @@ class FrameRecord(Base):
     processing_ms: Mapped[float] = mapped_column(Float)
     files: Mapped[dict[str, Any]] = mapped_column(JSON)  # relative paths under the mission directory
     result: Mapped[dict[str, Any]] = mapped_column(JSON)  # the acknowledged response, replayed on retry
+    # the proposed view this frame answered; None when it was taken off that view (stale) or none was pending
+    view_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    capture_error_m: Mapped[float | None] = mapped_column(Float, nullable=True)
+    stale: Mapped[bool] = mapped_column(Boolean, default=False)
 
 
 class ViewRecord(Base):
@@ -133,6 +158,7 @@ class Database:
         if url.startswith("sqlite"):
             event.listen(self.engine, "connect", _sqlite_pragmas)
         Base.metadata.create_all(self.engine)
+        _add_missing_columns(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -142,6 +168,20 @@ class Database:
 
     def dispose(self) -> None:
         self.engine.dispose()
+
+
+# columns added after the first release: create_all does not alter existing tables
+_ADDED = {"frames": {"view_seq": "INTEGER", "capture_error_m": "FLOAT", "stale": "BOOLEAN DEFAULT FALSE"}}
+
+
+def _add_missing_columns(engine: Engine) -> None:
+    insp = inspect(engine)
+    for table, cols in _ADDED.items():
+        have = {c["name"] for c in insp.get_columns(table)}
+        with engine.begin() as conn:
+            for name, ddl in cols.items():
+                if name not in have:
+                    conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
 
 
 def _sqlite_pragmas(dbapi_conn, _record) -> None:

@@ -24,6 +24,9 @@ from service.store import MissionFiles, add_event, frames_of
 
 log = logging.getLogger(__name__)
 SECTORS = 36  # azimuth sectors of the coverage estimate (10° each)
+SEEN_HALF_WIDTH = math.radians(45.0)  # a camera's azimuth sees the target's surface facing within this of it
+
+
 def job_out(j: ReconJob) -> dict:
     dl = {}
     if j.state == "done":
@@ -33,14 +36,22 @@ def job_out(j: ReconJob) -> dict:
             "error": j.error, "created_at": j.created_at, "finished_at": j.finished_at, "downloads": dl}
 
 
-def azimuth_coverage(points: np.ndarray, center: np.ndarray) -> float:
-    """Fraction of the 36 azimuth sectors about the target centre that hold reconstructed surface: a
-    reference-free estimate of how much of the target's circumference the mission captured."""
-    if len(points) == 0:
+def azimuth_coverage(points: np.ndarray, center: np.ndarray, cameras: np.ndarray) -> float:
+    """Share of the 36 azimuth sectors about the target centre that hold reconstructed surface *and* were
+    photographed from within 45° of azimuth: a reference-free estimate of how much of the circumference the
+    mission captured. Surface alone is no estimate: the fused faces of three views, and the ground about
+    the target, reach into every sector."""
+    if len(points) == 0 or len(cameras) == 0:
         return 0.0
+    width = 2 * math.pi / SECTORS
     az = np.arctan2(points[:, 1] - center[1], points[:, 0] - center[0]) % (2 * math.pi)
-    counts = np.bincount((az // (2 * math.pi / SECTORS)).astype(int).clip(0, SECTORS - 1), minlength=SECTORS)
-    return float(np.mean(counts >= max(3, len(points) // (SECTORS * 50))))
+    counts = np.bincount((az // width).astype(int).clip(0, SECTORS - 1), minlength=SECTORS)
+    surface = counts >= max(3, len(points) // (SECTORS * 50))
+    mid = (np.arange(SECTORS) + 0.5) * width
+    cam = np.arctan2(cameras[:, 1] - center[1], cameras[:, 0] - center[0])
+    gap = np.abs((mid[:, None] - cam[None, :] + math.pi) % (2 * math.pi) - math.pi)
+    seen = np.any(gap <= SEEN_HALF_WIDTH + width / 2, axis=1)
+    return float(np.mean(surface & seen))
 
 
 def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path,
@@ -61,7 +72,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     t0 = time.perf_counter()
     poses = []
     for f in frames:
-        if kind not in f.files:
+        if kind not in f.files or f.stale:  # a stale frame answered no view: it is not the mission's data
             continue
         depth = png16_to_depth(read_png(files.path(f.files[kind])))
         rgb = read_png(files.path(f.files["rgb"]), rgb=True)
@@ -84,11 +95,12 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     metrics: dict = {
         "frames": len(frames), "frames_integrated": fusion.frames_integrated, "voxel_size_m": fusion.voxel_size,
         "vertices": int(len(verts)), "triangles": int(len(mesh.triangles)), "fuse_s": round(fuse_s, 3),
-        "coverage_estimate": azimuth_coverage(verts, center), "depth": kind,
+        "coverage_estimate": azimuth_coverage(verts, center, np.array([p[:3, 3] for p in poses]).reshape(-1, 3)),
+        "depth": kind,
     }
     ref_name = params.get("reference_mesh") or spec.get("reference_mesh")
     if ref_name:
-        from perception.metrics import reconstruction_metrics
+        from perception.metrics import target_metrics
 
         ref = (references or ReferenceMeshes(data_dir / "references")).load(owner, ref_name)
         # the reference is in the scene's frame; the mission frame differs by the origin offset
@@ -96,10 +108,12 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         ref.translate(shift)
         # measured against the reference's own extent: cropping it to the *estimated* box would score only
         # the part of the target the estimate happened to cover
+        # and, as everywhere (docs/design.md metrics), only the surface the 288-view hemisphere scan of the
+        # target's shell can see; coverage_all / chamfer_all_m count all of it
         ab = ref.get_axis_aligned_bounding_box()
         ref_box = np.array([ab.get_min_bound(), ab.get_max_bound()])
-        rm = reconstruction_metrics(mesh, ref, fusion.voxel_size, target_bbox=ref_box)
-        metrics.update({k: v for k, v in rm.items() if isinstance(v, int | float) or v is None})
+        rm = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=ref_box)
+        metrics.update({k: v for k, v in rm.items() if isinstance(v, int | float | str) or v is None})
     return metrics
 
 

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.records import Safety
+
 
 @dataclass
 class SafetyVerdict:
@@ -44,24 +46,24 @@ def segment_hits_box(a: np.ndarray, b: np.ndarray, bbox: np.ndarray) -> bool:
 
 
 class SafetyGate:
-    def __init__(self, bbox: np.ndarray, home: np.ndarray, limits: dict, max_path_m: float):
+    def __init__(self, bbox: np.ndarray, home: np.ndarray, limits: Safety | dict, max_path_m: float):
         self.bbox = np.asarray(bbox, dtype=np.float64)
         self.home = np.asarray(home, dtype=np.float64)
-        self.limits = limits
+        self.limits = limits if isinstance(limits, Safety) else Safety(**limits)
         self.max_path_m = float(max_path_m)
-        s = float(limits["standoff_m"])
+        s = float(self.limits.standoff_m)
         self.keepout = np.stack([self.bbox[0] - s, self.bbox[1] + s])  # target bounds grown by the standoff
 
     def _alt_ok(self, p: np.ndarray) -> bool:
         rel = p[2] - self.home[2]
-        return self.limits["min_alt_m"] - 1e-6 <= rel <= self.limits["max_alt_m"] + 1e-6
+        return self.limits.min_alt_m - 1e-6 <= rel <= self.limits.max_alt_m + 1e-6
 
     def _fence_ok(self, p: np.ndarray) -> bool:
-        return float(np.linalg.norm(p[:2] - self.home[:2])) <= self.limits["geofence_radius_m"] + 1e-6
+        return float(np.linalg.norm(p[:2] - self.home[:2])) <= self.limits.geofence_radius_m + 1e-6
 
     def point_ok(self, p: np.ndarray) -> list[str]:
         bad = []
-        if point_box_distance(p, self.bbox) < self.limits["standoff_m"] - 1e-6:
+        if point_box_distance(p, self.bbox) < self.limits.standoff_m - 1e-6:
             bad.append("standoff")
         if not self._alt_ok(p):
             bad.append("altitude")
@@ -77,18 +79,18 @@ class SafetyGate:
         if not np.all(np.isfinite(p)):
             return SafetyVerdict(False, p, reasons=["non-finite position"])
         # altitude: clamp into the band (a view slightly too low is still worth taking from the limit)
-        lo_z = self.home[2] + self.limits["min_alt_m"]
-        hi_z = self.home[2] + self.limits["max_alt_m"]
+        lo_z = self.home[2] + self.limits.min_alt_m
+        hi_z = self.home[2] + self.limits.max_alt_m
         if not lo_z <= p[2] <= hi_z:
             p[2] = min(max(p[2], lo_z), hi_z)
             adjusted, reasons = True, reasons + ["altitude clamped"]
         # standoff: push the waypoint away from the look-at point until it clears the grown bounds
-        if point_box_distance(p, self.bbox) < self.limits["standoff_m"]:
+        if point_box_distance(p, self.bbox) < self.limits.standoff_m:
             d = p - look_at
             n = float(np.linalg.norm(d))
             d = d / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
             for _ in range(200):
-                if point_box_distance(p, self.bbox) >= self.limits["standoff_m"]:
+                if point_box_distance(p, self.bbox) >= self.limits.standoff_m:
                     break
                 p = p + 0.5 * d
             adjusted, reasons = True, reasons + ["pushed out to the standoff"]

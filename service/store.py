@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from conventions.camera import Intrinsics
 from conventions.frames import atomic_write, depth_to_png16, write_png
-from service.db import EventRecord, FrameRecord, Mission, ReconJob
+from service.db import EventRecord, FrameRecord, Mission, ReconJob, ViewRecord
 
 
 def default_intrinsics() -> dict:
@@ -51,6 +51,19 @@ def frames_of(s: Session, mission_id: str) -> list[FrameRecord]:
                           .order_by(FrameRecord.seq)))
 
 
+def captures_of(s: Session, mission_id: str) -> list[dict]:
+    """Where each photo was taken (the frame's pose) beside the view it answered: the flown record."""
+    views = {r.seq: r.data for r in s.scalars(select(ViewRecord).where(ViewRecord.mission_id == mission_id))}
+    out = []
+    for f in frames_of(s, mission_id):
+        v = views.get(f.view_seq) if f.view_seq is not None else None
+        out.append({"frame_seq": f.seq, "view_seq": f.view_seq, "stale": bool(f.stale),
+                    "capture_error_m": f.capture_error_m,
+                    "taken": {**f.geo, "enu": [row[3] for row in f.pose[:3]]},
+                    "proposed": ({k: v[k] for k in ("lat_deg", "lon_deg", "alt_m", "enu")} if v else None)})
+    return out
+
+
 def latest_job(s: Session, mission_id: str) -> ReconJob | None:
     return s.scalar(select(ReconJob).where(ReconJob.mission_id == mission_id)
                     .order_by(ReconJob.created_at.desc()).limit(1))
@@ -71,14 +84,18 @@ class MissionFiles:
         self.root = Path(data_dir) / "missions" / mission_id
 
     def write_frame(self, seq: int, rgb_upload: bytes, rgb_kind: str, sparse_upload: bytes | None,
-                    sparse: np.ndarray | None, completed: np.ndarray, variance: np.ndarray | None = None) -> dict:
+                    sparse: np.ndarray | None, completed: np.ndarray | None,
+                    variance: np.ndarray | None = None) -> dict:
         """The uploaded images are kept byte for byte (no re-encoding: it was the costliest write); a .npy
         sparse map is stored as the 16-bit millimetre PNG of the dataset format. The MC-dropout variance (m²)
-        is stored as its standard deviation σ, 16-bit PNG in millimetres like depth (uncertainty/)."""
+        is stored as its standard deviation σ, 16-bit PNG in millimetres like depth (uncertainty/). A frame
+        that was not perceived (stale) has no completed depth."""
         name = f"{seq:06d}"
-        files = {"rgb": f"rgb/{name}.{rgb_kind}", "completed": f"completed/{name}.png"}
+        files = {"rgb": f"rgb/{name}.{rgb_kind}"}
         atomic_write(self.root / files["rgb"], rgb_upload)
-        write_png(self.root / files["completed"], depth_to_png16(completed))
+        if completed is not None:
+            files["completed"] = f"completed/{name}.png"
+            write_png(self.root / files["completed"], depth_to_png16(completed))
         if variance is not None:
             files["uncertainty"] = f"uncertainty/{name}.png"
             sigma = np.sqrt(np.clip(np.nan_to_num(np.asarray(variance, np.float64)), 0.0, None))

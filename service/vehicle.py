@@ -1,8 +1,10 @@
 """The vehicle link (MAVSDK 4, `mavsdk.asyncio`, GROUND_STATION): connect, wait for the autopilot, take
-home, arm, take off, then upload each proposed view as a mission item (lat, lon, relative altitude, yaw
-towards the target, gimbal pitch, one photo) and start it; the vehicle's camera trigger posts the frame to
-the frames endpoint, whose answer is the next view. Link loss pauses the mission; reconnecting resumes it
-(re-uploading the current view). At the end: return to launch."""
+home, then launch (arm, take off) or, when the vehicle is already airborne (the service restarted during
+a mission), take it over without arming; upload each proposed view as a mission item (lat, lon, relative
+altitude, yaw towards the target, gimbal pitch, one photo) and start it; the vehicle's camera trigger posts
+the frame to the frames endpoint, whose answer is the next view. Link loss pauses the mission; reconnecting
+resumes it (re-uploading the current view). At the end: return to launch, followed until the vehicle has
+landed (commanded again if the vehicle drops out of it), so the link state never stays "returning"."""
 
 from __future__ import annotations
 
@@ -11,42 +13,49 @@ import contextlib
 import logging
 import math
 
-from service.db import Mission
-from service.models import FINISHED_STATES
+import numpy as np
+
+from conventions.geo import enu_to_geodetic
+from service.models import FINISHED_STATES, MissionState
+from service.records import LinkState, View
 
 log = logging.getLogger(__name__)
 
 CRUISE_M_S = 4.0
 ACCEPT_RADIUS_M = 0.7
+RTL_TIMEOUT_S = 600.0  # wall time the link follows a returning vehicle before it gives up on seeing it land
+RTL_RETRIES = 5
+VIEW_RETRY_S = 5.0  # a view flown with no frame arriving this long after: upload it again (a refused upload)
+VIEW_RETRIES = 3
 
 
-def mission_items(view: dict, home_alt_offset: float = 0.0) -> list:
+def mission_items(view: View, origin: dict) -> list:
     """MAVSDK MissionItems for one view: its detour points (no photo) then the view itself (photo)."""
     from mavsdk.plugins.mission import MissionItem
 
     nan = math.nan
     items = []
-    for via in view.get("via_geo", []):
-        items.append(MissionItem(via["lat_deg"], via["lon_deg"], via["rel_alt_m"], CRUISE_M_S, True, nan, nan,
+    for p in view.via:
+        lat, lon, _ = enu_to_geodetic(np.asarray(p), origin)
+        items.append(MissionItem(lat, lon, float(p[2] - view.home_z), CRUISE_M_S, True, nan, nan,
                                  MissionItem.CameraAction.NONE, nan, nan, ACCEPT_RADIUS_M * 2, nan, nan,
                                  MissionItem.VehicleAction.NONE))
-    items.append(MissionItem(view["lat_deg"], view["lon_deg"], view["rel_alt_m"], CRUISE_M_S, False,
-                             view["gimbal_pitch_deg"], nan, MissionItem.CameraAction.TAKE_PHOTO, 1.0, nan,
-                             ACCEPT_RADIUS_M, view["yaw_deg"], nan, MissionItem.VehicleAction.NONE))
+    items.append(MissionItem(view.lat_deg, view.lon_deg, view.rel_alt_m, CRUISE_M_S, False,
+                             view.gimbal_pitch_deg, nan, MissionItem.CameraAction.TAKE_PHOTO, 1.0, nan,
+                             ACCEPT_RADIUS_M, view.yaw_deg, nan, MissionItem.VehicleAction.NONE))
     return items
 
 
-def _with_via_geo(view: dict, origin: dict, home_z: float) -> dict:
-    import numpy as np
+class Link:
+    """The link's state as the API shows it (Mission.link), written through the manager."""
 
-    from conventions.geo import enu_to_geodetic
+    def __init__(self, manager, rt, url: str):
+        self.manager, self.rt, self.url = manager, rt, url
 
-    out = dict(view)
-    out["via_geo"] = []
-    for p in view.get("via", []):
-        lat, lon, _ = enu_to_geodetic(np.asarray(p), origin)
-        out["via_geo"].append({"lat_deg": lat, "lon_deg": lon, "rel_alt_m": float(p[2] - home_z)})
-    return out
+    async def set(self, state: LinkState, detail: str = "", mission_state: MissionState | None = None,
+                  event: bool = True, **extra) -> None:
+        await self.manager.set_link(self.rt.id, {"url": self.url, "state": state, "detail": detail, **extra},
+                                    state=mission_state, event=event)
 
 
 async def run_link(manager, rt, url: str) -> None:
@@ -54,33 +63,28 @@ async def run_link(manager, rt, url: str) -> None:
 
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     mav = Mavsdk(cfg)
-    link = {"url": url, "state": "connecting", "detail": ""}
-    manager.set_link(rt.id, link)
+    link = Link(manager, rt, url)
+    await link.set(LinkState.CONNECTING)
     try:
         await mav.add_any_connection(url)
         while True:
             drone = await mav.first_autopilot(timeout_s=10.0)
             if drone is not None:
                 break
-            manager.set_link(rt.id, {**link, "state": "waiting", "detail": "no autopilot heard yet"})
+            await link.set(LinkState.WAITING, "no autopilot heard yet")
         await _fly(manager, rt, drone, link)
     except asyncio.CancelledError:
         raise
     except Exception as e:
         log.exception("vehicle link of mission %s failed", rt.id)
-        manager.set_link(rt.id, {**link, "state": "failed", "detail": str(e)[:300]})
-        await manager._finish(rt.id, "failed", f"vehicle link failed: {e}")
+        await link.set(LinkState.FAILED, str(e)[:300])
+        await manager.finish(rt.id, MissionState.FAILED, f"vehicle link failed: {e}")
     finally:
         with contextlib.suppress(Exception):
             mav.destroy()
 
 
-def _mission(manager, mid: str) -> Mission | None:
-    with manager.db.session() as s:
-        return s.get(Mission, mid)
-
-
-async def _fly(manager, rt, drone, link: dict) -> None:
+async def _fly(manager, rt, drone, link: Link) -> None:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -88,69 +92,160 @@ async def _fly(manager, rt, drone, link: dict) -> None:
 
     action, mission, tel = ActionAsync(drone), MissionAsync(drone), TelemetryAsync(drone)
     home_d = await _home(tel)
-    manager.set_home_if_unset(rt.id, home_d)
-    manager.set_link(rt.id, {**link, "state": "connected", "detail": "autopilot found", "position": home_d})
+    await manager.set_home_if_unset(rt.id, home_d)
+    await link.set(LinkState.CONNECTED, "autopilot found", position=home_d)
     await rt.ready.wait()
-    m = _mission(manager, rt.id)
+    m = await manager.mission(rt.id)
     if m is None or m.state in FINISHED_STATES:
         return
-    await _airborne(action, mission, tel, m)
-    manager.set_link(rt.id, {**link, "state": "flying", "detail": "airborne"})
-    tele_task = asyncio.create_task(_telemetry(manager, rt, tel, link))
+    await link.set(LinkState.FLYING, await _launch_or_take_over(action, mission, tel, m))
+    tele_task = asyncio.create_task(_telemetry(link, tel))
     uploaded: int | None = None
     connected = True
+    watch = ViewWatch()
     try:
         while True:
-            m = _mission(manager, rt.id)
+            m = await manager.mission(rt.id)
             if m is None or m.state in FINISHED_STATES:
                 break
             ok = await drone.is_connected()
             try:
                 if not ok and connected:
                     connected = False
-                    manager.set_link(rt.id, {**link, "state": "lost", "detail": "no heartbeat"}, state="paused")
+                    await link.set(LinkState.LOST, "no heartbeat", MissionState.PAUSED)
                 elif ok and not connected:
                     uploaded = None  # the vehicle may have lost its mission: upload again
-                    await _airborne(action, mission, tel, m)  # or come back on the ground
+                    detail = await _launch_or_take_over(action, mission, tel, m)  # it may have landed meanwhile
                     connected = True
-                    manager.set_link(rt.id, {**link, "state": "flying", "detail": "reconnected"}, state="running")
-                view = m.next_view
-                if connected and view is not None and view["seq"] != uploaded:
-                    home_z = float(view["enu"][2] - view["rel_alt_m"])
-                    items = mission_items(_with_via_geo(view, m.target["origin"], home_z))
-                    await mission.upload_mission(MissionPlan(items))
+                    await link.set(LinkState.FLYING, f"reconnected; {detail}", MissionState.RUNNING)
+                view = m.next_view_rec
+                again = (connected and view is not None and view.seq == uploaded
+                         and watch.lapsed(await mission.is_mission_finished()))
+                if connected and view is not None and (view.seq != uploaded or again):
+                    await mission.upload_mission(MissionPlan(mission_items(view, m.target_rec.origin)))
                     await mission.start_mission()
-                    uploaded = view["seq"]
-                    manager.set_link(rt.id, {**link, "state": "flying", "detail": f"flying to view {view['seq']}"})
+                    watch.uploaded(again)
+                    uploaded = view.seq
+                    await link.set(LinkState.FLYING, f"flying to view {view.seq}" + (
+                        f" again (no frame came {VIEW_RETRY_S:g} s after it was flown)" if again else ""))
             except Exception as e:  # a command lost with the link: pause, and retry once the vehicle is back
                 log.warning("mission %s: vehicle command failed (%s); pausing until the link is back", rt.id, e)
                 if connected:
                     connected = False
-                    manager.set_link(rt.id, {**link, "state": "lost", "detail": f"command failed: {e}"[:200]},
-                                     state="paused")
+                    await link.set(LinkState.LOST, f"command failed: {e}"[:200], MissionState.PAUSED)
                 await asyncio.sleep(0.5)
             rt.view_changed.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(rt.view_changed.wait(), timeout=1.0)
     finally:
         tele_task.cancel()
+        await _return_home(drone, action, tel, link)
+
+
+class ViewWatch:
+    """Notices a view the vehicle has flown without a frame answering it (its upload was refused, or the
+    frame lost), so the link can fly it again; a few times per view, never while the vehicle still flies it."""
+
+    def __init__(self) -> None:
+        self.at, self.finished_since, self.retries = 0.0, None, 0
+
+    def uploaded(self, again: bool) -> None:
+        self.at, self.finished_since = asyncio.get_running_loop().time(), None
+        self.retries = self.retries + 1 if again else 0
+
+    def lapsed(self, finished: bool) -> bool:
+        now = asyncio.get_running_loop().time()
+        if not finished or now - self.at < 2.0:  # the previous mission's progress may still be reported
+            self.finished_since = None
+            return False
+        self.finished_since = self.finished_since or now
+        return self.retries < VIEW_RETRIES and now - self.finished_since > VIEW_RETRY_S
+
+
+async def _first(gen, accept=lambda v: True, timeout_s: float = 3.0):
+    """The first value of a telemetry subscription that ``accept`` takes, or None after the timeout (a
+    polled value may still be the plugin's default when no message has arrived since it was created)."""
+    async def first():
+        async for v in gen:
+            if accept(v):
+                return v
+        return None
+
+    try:
+        return await asyncio.wait_for(first(), timeout=timeout_s)
+    except TimeoutError:
+        return None
+    finally:
         with contextlib.suppress(Exception):
-            await asyncio.wait_for(action.return_to_launch(), timeout=10)
-            manager.set_link(rt.id, {**link, "state": "returning", "detail": "return to launch"})
+            await gen.aclose()
 
 
-async def _airborne(action, mission, tel, m: Mission) -> None:
+async def vehicle_airborne(tel) -> tuple[bool, bool]:
+    """(armed, in the air) from fresh telemetry: the landed state of EXTENDED_SYS_STATE, the heartbeat's arm bit."""
+    from mavsdk.plugins.telemetry import LandedState
+
+    landed = await _first(tel.subscribe_landed_state(), lambda v: v != LandedState.UNKNOWN)
+    armed = await _first(tel.subscribe_armed())
+    if armed is None:
+        armed = await tel.armed()
+    in_air = (landed in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING) if landed is not None
+              else await tel.in_air())
+    return bool(armed), bool(in_air)
+
+
+async def _launch_or_take_over(action, mission, tel, m) -> str:
+    """Arms and takes off a vehicle on the ground; an airborne one (a restart of the service mid-mission, a
+    reconnect) is taken over as it is: arming an airborne vehicle is denied and would fail the mission."""
     with contextlib.suppress(Exception):
         await mission.set_return_to_launch_after_mission(False)
-    if not await tel.armed():
+    armed, in_air = await vehicle_airborne(tel)
+    if armed and in_air:
+        return "took over the airborne vehicle"
+    if not armed:
         await action.arm()
-    if not await tel.in_air():
-        await action.set_takeoff_altitude(float(max(m.spec["safety"]["min_alt_m"] + 3.0, 8.0)))
-        await action.takeoff()
-        for _ in range(600):
-            if await tel.in_air():
-                break
-            await asyncio.sleep(0.1)
+    await action.set_takeoff_altitude(float(max(m.spec_rec.safety.min_alt_m + 3.0, 8.0)))
+    await action.takeoff()
+    for _ in range(600):
+        if await tel.in_air():
+            break
+        await asyncio.sleep(0.1)
+    return "airborne"
+
+
+async def _return_home(drone, action, tel, link: Link) -> None:
+    """RTL, then follow the vehicle to the ground: the link says "landed" once it is down and disarmed. A
+    vehicle seen hovering outside RTL (a mission item completing after the command) is told again."""
+    from mavsdk.plugins.telemetry import FlightMode, LandedState
+
+    loop = asyncio.get_running_loop()
+    sent, t0 = 0, loop.time()
+    last_cmd = -1e9
+    last_pos = 0.0
+    while loop.time() - t0 < RTL_TIMEOUT_S:
+        connected = await drone.is_connected()
+        if connected:
+            landed, armed = await tel.landed_state(), await tel.armed()
+            if landed == LandedState.ON_GROUND and not armed:
+                await link.set(LinkState.LANDED, "landed and disarmed")
+                return
+            mode = await tel.flight_mode()
+            hovering = mode in (FlightMode.HOLD, FlightMode.MISSION) and landed != LandedState.ON_GROUND
+            if sent < RTL_RETRIES and (sent == 0 or (hovering and loop.time() - last_cmd > 2.0)):
+                try:
+                    await asyncio.wait_for(action.return_to_launch(), timeout=10)
+                    sent, last_cmd = sent + 1, loop.time()
+                    await link.set(LinkState.RETURNING, "return to launch" if sent == 1 else
+                                   f"return to launch (commanded again: the vehicle was in {mode.name})")
+                except Exception as e:  # lost with the link; the vehicle's own failsafe brings it home
+                    log.warning("return to launch not acknowledged (%s)", e)
+            elif loop.time() - last_pos > 2.0:
+                last_pos = loop.time()
+                with contextlib.suppress(Exception):
+                    p = await tel.position()
+                    await link.set(LinkState.RETURNING, "return to launch", event=False, position={
+                        "lat_deg": p.latitude_deg, "lon_deg": p.longitude_deg, "alt_m": p.absolute_altitude_m})
+        await asyncio.sleep(0.25)
+    await link.set(LinkState.FAILED, f"the vehicle was not seen landing within {RTL_TIMEOUT_S:.0f} s")
 
 
 async def _home(tel, timeout_s: float = 30.0) -> dict:
@@ -167,13 +262,12 @@ async def _home(tel, timeout_s: float = 30.0) -> dict:
     raise TimeoutError("the autopilot published no home position")
 
 
-async def _telemetry(manager, rt, tel, link: dict) -> None:
+async def _telemetry(link: Link, tel) -> None:
     last = 0.0
     loop = asyncio.get_running_loop()
     async for p in tel.subscribe_position():
         if loop.time() - last < 2.0:
             continue
         last = loop.time()
-        manager.set_link(rt.id, {**link, "state": "flying", "position": {
-            "lat_deg": p.latitude_deg, "lon_deg": p.longitude_deg, "alt_m": p.absolute_altitude_m}},
-            event=False)
+        await link.set(LinkState.FLYING, "", event=False, position={
+            "lat_deg": p.latitude_deg, "lon_deg": p.longitude_deg, "alt_m": p.absolute_altitude_m})

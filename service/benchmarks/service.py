@@ -132,6 +132,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     for opt in ("perception", "perception_mc_samples", "perception_threads", "workers"):
         if opt in options:
             os.environ[f"UAVSCAN_{opt.upper()}"] = str(options[opt])
+    # its clients post a fixed orbit, not the proposed views: without this every frame but the first would be
+    # stale (not perceived, not planned), and the figure would time less than a mission's frame costs
+    os.environ.setdefault("UAVSCAN_CAPTURE_TOLERANCE_M", "1e9")
     svc = ServiceProcess(data_dir, out_dir / "service.log")
     try:
         health = svc.wait_ready()

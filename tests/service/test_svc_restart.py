@@ -21,12 +21,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(data_dir: Path, port: int) -> subprocess.Popen:
+def _serve(data_dir: Path, port: int, log: Path | None = None) -> subprocess.Popen:
+    """`uavscan serve` on data_dir; its stderr to ``log`` when given (a vehicle link's MAVSDK logging would
+    fill an unread pipe and block the service)."""
     exe = Path(sys.executable).parent / "uavscan"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    err = open(log, "ab") if log is not None else subprocess.PIPE  # noqa: SIM115 (the child holds it)
     p = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data-dir", str(data_dir),
                           "--perception", "classical", "--log-level", "warning"], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                         stdout=subprocess.DEVNULL, stderr=err)
     for _ in range(300):
         try:
             if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
@@ -34,7 +37,8 @@ def _serve(data_dir: Path, port: int) -> subprocess.Popen:
         except httpx.HTTPError:
             pass
         if p.poll() is not None:
-            raise AssertionError(f"serve exited: {p.stderr.read().decode()[-2000:]}")
+            tail = p.stderr.read() if p.stderr is not None else Path(log).read_bytes()
+            raise AssertionError(f"serve exited: {tail.decode()[-2000:]}")
         time.sleep(0.1)
     p.kill()
     raise AssertionError("serve did not come up")
@@ -52,8 +56,9 @@ def test_sigkill_mid_mission_loses_nothing(tmp_path):
     try:
         mid = httpx.post(f"{base}/v1/missions", json=mission_body(), timeout=30).json()["id"]
         view = httpx.post(f"{base}/v1/missions/{mid}/start", timeout=60).json()["next_view"]
-        acked = []
+        acked, flown = [], []
         for i in range(3):
+            flown.append(view)
             r = _post(base, mid, view, i)
             assert r.status_code == 200, r.text
             acked.append(r.json()["seq"])
@@ -64,10 +69,16 @@ def test_sigkill_mid_mission_loses_nothing(tmp_path):
         m = httpx.get(f"{base}/v1/missions/{mid}", timeout=30).json()
         assert m["state"] == "running" and m["frames"] == 3
         assert m["next_view"] == view  # the view proposed before the kill is still the one to fly
-        # a retry of the last acknowledged frame is recognised, not counted twice
-        r = _post(base, mid, m["next_view"], 2)
-        assert r.json()["duplicate"] is True
-        i = 3
+        # a retry of the last acknowledged frame (same number, capture time and pose) is recognised, not
+        # counted twice
+        r = _post(base, mid, flown[2], 2)
+        assert r.json()["duplicate"] is True and r.json()["seq"] == 2
+        assert httpx.get(f"{base}/v1/missions/{mid}", timeout=30).json()["frames"] == 3
+        # the same number and time from another place is another frame (a vehicle numbers items per upload)
+        r = _post(base, mid, view, 2)
+        assert r.status_code == 200 and r.json()["duplicate"] is False and r.json()["seq"] == 3, r.text
+        acked.append(r.json()["seq"])
+        view, i = r.json()["next_view"], 3
         while True:
             r = _post(base, mid, view, i)
             assert r.status_code == 200, r.text

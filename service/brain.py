@@ -1,0 +1,69 @@
+"""A mission's planner, Bag of Views and safety gate, and the safe next view they propose. Rebuilt from the
+database (planner state, BoV state, pending initial views) after a restart or a failed commit."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import numpy as np
+
+from conventions.camera import Viewpoint, position_to_viewpoint, viewpoint_position, yaw_towards
+from conventions.geo import enu_to_geodetic, geodetic_to_enu, yaw_to_heading_deg
+from service import engines
+from service.db import Mission
+from service.records import View
+from service.safety import SafetyGate, SafetyVerdict
+
+MAX_PROPOSALS = 8  # unsafe proposals tolerated per step before the mission ends for want of a safe view
+
+
+class Brain:
+    def __init__(self, m: Mission):
+        spec, target = m.spec_rec, m.target_rec
+        self.center, self.bbox, self.origin = target.center, target.bbox, target.origin
+        self.intr = spec.intrinsics
+        home = spec.home
+        self.home = (geodetic_to_enu(home["lat_deg"], home["lon_deg"], home["alt_m"], self.origin)
+                     if home else np.array([self.center[0], self.center[1], self.bbox[0][2]]))
+        self.gate = SafetyGate(self.bbox, self.home, spec.safety, spec.budget.max_path_m)
+        if m.planner_state:
+            self.planner = engines.planner_from_state(m.planner_state)
+        else:
+            start = np.asarray(m.last_position) if m.last_position else self.home
+            ctx = engines.make_context(m.target, self.intr, asdict(spec.budget), start)
+            self.planner = engines.new_planner(m.planner, ctx, spec.seed)
+        self.bov = engines.bov_from_bytes(m.bov_state) if m.bov_state else engines.new_bov(spec.seed)
+        self.pending: list[list[float]] = list(m.pending_views or [])
+        self.fresh = not m.planner_state
+
+    def init_views(self) -> None:
+        self.pending = [v.as_array().tolist() for v in self.planner.initial_views()]
+
+    def view(self, seq: int, kind: str, pos: np.ndarray, verdict: SafetyVerdict) -> View:
+        vp = position_to_viewpoint(self.center, pos)
+        lat, lon, alt = enu_to_geodetic(pos, self.origin)
+        return View(
+            seq=seq, kind=kind, r_m=vp.r, azimuth_rad=vp.azimuth, elevation_rad=vp.elevation,
+            enu=[float(x) for x in pos], lat_deg=lat, lon_deg=lon, alt_m=alt,
+            rel_alt_m=float(pos[2] - self.home[2]), yaw_deg=yaw_to_heading_deg(yaw_towards(pos, self.center)),
+            gimbal_pitch_deg=-math.degrees(vp.elevation), via=[[float(x) for x in v] for v in verdict.via],
+            safety={"ok": True, "adjusted": verdict.adjusted, "reasons": verdict.reasons})
+
+    def propose(self, seq: int, current: np.ndarray | None, path_m: float) -> tuple[View | None, list, str | None]:
+        """Next safe view, the rejected proposals on the way, and the end reason when there is none."""
+        rejected = []
+        for _ in range(MAX_PROPOSALS):
+            if self.pending:
+                vp, kind = Viewpoint(*self.pending.pop(0)), "initial"
+            else:
+                vp, kind = self.planner.next_view(), "planned"
+                if vp is None:
+                    return None, rejected, "planner finished (budget, path or full pass)"
+            pos = viewpoint_position(self.center, vp)
+            verdict = self.gate.check(current, pos, path_m, self.center)
+            if verdict.ok:
+                return self.view(seq, kind, verdict.position, verdict), rejected, None
+            rejected.append({"r": vp.r, "azimuth": vp.azimuth, "elevation": vp.elevation,
+                             "reasons": verdict.reasons})
+        return None, rejected, "no safe view: the planner kept proposing unsafe views"
