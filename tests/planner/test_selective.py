@@ -72,20 +72,24 @@ def test_random_sample_distinct():
 
 
 def test_bench_voxel_quick_contract(tmp_path):
+    """The shipped SAE + VAE (planner/voxel/weights) on one unseen variant per class: selective sampling
+    keeps the outlier views out and reconstructs better than random views (seeded: quick gives 0.351 vs
+    0.326 IoU, outlier share 0.008 vs 0.167). An untrained or corrupted vae.pt scores IoU ≈ 0."""
     from planner.benchmarks.voxel import run
     from planner.voxel.train import WEIGHTS_DIR
 
-    if not (WEIGHTS_DIR / "vae.pt").exists():
-        pytest.skip("no committed weights")
     r = run(quick=True, meshes=[], out_dir=tmp_path, options={"cache": str(tmp_path / "cache")})
-    assert {"iou_selective", "iou_random", "classes"} <= r.keys()
-    assert 0.0 <= r["iou_selective"] <= 1.0 and 0.0 <= r["iou_random"] <= 1.0
-    assert r["objects"] == len(r["classes"]) >= 6  # quick: one unseen variant per class
-    for v in r["classes"].values():
-        assert 0.0 <= v["iou_selective"] <= 1.0 and 0.0 <= v["iou_random"] <= 1.0
+    assert r["weights"] == str(WEIGHTS_DIR)  # the shipped ones: --quick trains its own only when they are gone
+    assert r["objects"] == len(r["classes"]) >= 12  # quick: one unseen variant per class, all 12 classes
     assert (tmp_path / "voxel_quick.png").stat().st_size > 10_000
-    # trained weights reconstruct far better than the trivial empty prediction (IoU 0)
-    assert r["iou_random"] > 0.1
+    # the trained VAE reconstructs far better than the trivial empty prediction, and the SAE's utility ranks
+    # views usefully on its own
+    assert r["iou_random"] > 0.25 and r["sae_iou_mean"] > 0.2
+    # what selective sampling is for: the ORB test rejects the outlier (close-up) views random draws keep,
+    # and the views it picks reconstruct better
+    assert r["outlier_share_selective"] < 0.5 * r["outlier_share_random"]
+    assert r["iou_selective"] > r["iou_random"]
+    assert r["classes_selective_better"] >= 5
 
 
 def _featureless() -> np.ndarray:
