@@ -107,11 +107,11 @@ def json_safe(v, depth: int = 0):
 def _allowed_methods(app: FastAPI, scope: dict) -> list[str]:
     """The methods the OpenAPI document gives the request's path (the contract clients read)."""
     path = scope.get("path", "")
-    methods: set[str] = set()
+    matches: dict[int, set[str]] = {}  # by parameter count: a literal segment wins (from-detection ≠ {mission_id})
     for template, ops in app.openapi().get("paths", {}).items():
         if re.fullmatch(re.sub(r"\\\{[^}]*\\\}", "[^/]+", re.escape(template)), path):
-            methods |= {m.upper() for m in ops}
-    return sorted(methods)
+            matches.setdefault(template.count("{"), set()).update(m.upper() for m in ops)
+    return sorted(matches[min(matches)]) if matches else []
 
 
 def _record(request: Request, status: int) -> None:

@@ -108,6 +108,8 @@ def test_405_lists_every_method_of_the_path(client):
     r = client.request("PATCH", "/v1/missions")
     assert r.status_code == 405
     assert sorted(x.strip() for x in r.headers["allow"].split(",")) == ["GET", "POST"]
+    r = client.request("PATCH", "/v1/missions/from-detection")  # not /v1/missions/{mission_id}'s methods
+    assert r.status_code == 405 and r.headers["allow"] == "POST"
 
 
 def test_target_without_a_size_is_invalid_in_the_schema_too(client):

@@ -1,23 +1,48 @@
-"""Property-based fuzzing of every documented operation (the served document equals the committed one, which
-test_committed_openapi_is_current checks): no input may produce a 5xx. The endless SSE stream is left out."""
+"""schemathesis `--checks all` on the committed OpenAPI document (test_committed_openapi_is_current keeps it equal
+to the served one), as a user runs it: the CLI against a live server, with an API key, `/start` and the endless
+SSE stream left out, tests/service/schemathesis.toml's stated exceptions. Every check must pass: no 5xx, no
+undocumented status code or header, no schema-valid request rejected, no created resource missing.
 
-import tempfile
+Everything it makes (data dir, lock, database, the CLI's .schemathesis/ cache, the report) lives in the test's
+tmp_path: nothing is created when the module is collected."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
 from pathlib import Path
 
-import schemathesis
-from hypothesis import HealthCheck, settings
+from svc_helpers import LiveServer
 
+from service import apikeys
 from service.app import create_app
 from service.config import Settings
+from service.db import Database
+from service.openapi_doc import PATH
 
-_DATA = Path(tempfile.mkdtemp(prefix="uavscan-fuzz-"))
-APP = create_app(Settings(data_dir=_DATA, perception="classical", perception_threads=1,
-                          max_upload_bytes=1_000_000))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP).exclude(path_regex=r".*/events$")
+CONFIG = Path(__file__).with_name("schemathesis.toml")
+EXAMPLES = 12  # per operation and phase; the coverage phase adds its own boundary cases
 
 
-@schema.parametrize()
-@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-def test_no_server_errors(case):
-    resp = case.call()
-    assert resp.status_code < 500, f"{case.method} {case.formatted_path} → {resp.status_code}: {resp.text[:300]}"
+def test_schemathesis_all_checks_pass(tmp_path):
+    settings = Settings(data_dir=tmp_path / "data", perception="classical", perception_threads=1,
+                        max_upload_bytes=1_000_000)
+    settings.data_dir.mkdir(parents=True)
+    db = Database(settings.resolved_database_url())
+    _, key = apikeys.create_key(db, "fuzz")
+    db.dispose()
+    exe = Path(sys.executable).with_name("schemathesis")
+    report = tmp_path / "report"
+    with LiveServer(create_app(settings)) as srv:
+        p = subprocess.run(
+            [str(exe), "--config-file", str(CONFIG), "run", str(PATH), "--url", srv.base, "-H", f"X-API-Key: {key}",
+             "--checks", "all", "--exclude-path-regex", ".*/(start|events)$", "--workers", "1", "--seed", "1",
+             "--max-examples", str(EXAMPLES), "--no-shrink", "--report", "json", "--report-dir", str(report)],
+            cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    out = json.loads(next(report.glob("json-*.json")).read_text())
+    cases = out["test_cases"]
+    print(json.dumps({"schemathesis": {"cases": cases["generated"], "failures": cases["unique_failures"],
+                                       "operations": out["operations"]["tested"]}}))
+    assert p.returncode == 0 and cases["unique_failures"] == 0, p.stdout[-6000:]
+    assert out["operations"]["tested"] >= 20 and cases["generated"] > 500
