@@ -126,10 +126,7 @@ async def events(
     ev = c.manager.waiter(m.id)
     idle_since = time.monotonic()
     while True:
-        with c.db.session() as s:
-            rows = events_after(s, m.id, last)
-            state = s.get(Mission, m.id)
-            finished = state is None or state.state in FINISHED_STATES
+        rows, finished = await asyncio.to_thread(_events_page, c, m.id, last)  # the session off the loop
         for r in rows:
             last = r.id
             yield ServerSentEvent(data={**r.data, "ts": r.ts}, event=r.type, id=str(r.id))
@@ -147,6 +144,19 @@ async def events(
                 yield ServerSentEvent(comment="keep-alive")
 
 
+def _events_page(c: AppContext, mission_id: str, after: int) -> tuple[list, bool]:
+    with c.db.session() as s:
+        rows = events_after(s, mission_id, after)
+        state = s.get(Mission, mission_id)
+        return rows, state is None or state.state in FINISHED_STATES
+
+
+def _stream_mission(c: AppContext, mission_id: str, key: str | None) -> Mission | None:
+    who = apikeys.lookup(c.db, key) if key else (None if apikeys.any_keys(c.db) else apikeys.LOCAL_OWNER)
+    with c.db.session() as s:
+        return get_owned(s, mission_id, who) if who else None
+
+
 @router.websocket("/missions/{mission_id}/stream")
 async def stream(ws: WebSocket, mission_id: str):
     """Push frames continuously: send a JSON text message (the meta) followed by one binary message (the RGB
@@ -154,9 +164,7 @@ async def stream(ws: WebSocket, mission_id: str):
     is answered with the FrameResult JSON (or {"error", "status"})."""
     c: AppContext = ws.state.ctx
     key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
-    who = apikeys.lookup(c.db, key) if key else (None if apikeys.any_keys(c.db) else apikeys.LOCAL_OWNER)
-    with c.db.session() as s:
-        m = get_owned(s, mission_id, who) if who else None
+    m = await asyncio.to_thread(_stream_mission, c, mission_id, key)  # database lookups off the event loop
     if m is None:
         await ws.close(code=4404, reason="mission not found")
         return

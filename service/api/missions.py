@@ -148,7 +148,7 @@ async def create_from_detection(request: Request, who: str = Depends(owner), c: 
         target = await asyncio.get_running_loop().run_in_executor(mgr.pool, work)
     except FrameRejected as e:
         raise unprocessable(("body", str(e).split(":")[0]), str(e)) from e
-    return _insert(c, who, spec, target)
+    return await asyncio.to_thread(_insert, c, who, spec, target)
 
 
 def _origin_from_camera(meta: dict) -> dict:
@@ -184,14 +184,14 @@ async def delete_mission(m: Mission = Depends(owned_mission), c: AppContext = De
              summary="Start (or resume) a mission: connects the vehicle when it has one, proposes the first view")
 async def start_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
     await c.manager.start(m.id)  # MissionConflict → 409 by the app's exception handler
-    return _fresh(c, m.id)
+    return await asyncio.to_thread(_fresh, c, m.id)  # no database session on the event loop
 
 
 @router.post("/missions/{mission_id}/abort", response_model=MissionOut, responses={**NOT_FOUND, **CONFLICT},
              summary="Abort: the vehicle returns to launch")
 async def abort_mission(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx)) -> dict:
     await c.manager.abort(m.id)  # MissionConflict → 409 by the app's exception handler
-    return _fresh(c, m.id)
+    return await asyncio.to_thread(_fresh, c, m.id)  # no database session on the event loop
 
 
 def _fresh(c: AppContext, mission_id: str) -> dict:
