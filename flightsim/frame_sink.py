@@ -54,17 +54,25 @@ class DatasetSink(FrameSink):
 
 
 class HttpSink(FrameSink):
-    """POSTs each frame as multipart (conventions/wire.py); retries transient failures, never raises."""
+    """POSTs each frame as multipart (conventions/wire.py); never raises.
 
-    def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 10.0, retries: int = 3):
+    A transient failure (connection refused, timeout, 5xx) is retried with exponential backoff for up to
+    ``retry_for_s`` (and at most ``retries`` attempts when given): a frame outlives a server restart. A 4xx is
+    the receiver refusing this frame; resending it cannot help, so it is counted as failed at once.
+    """
+
+    def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 10.0, retries: int | None = None,
+                 retry_for_s: float = 60.0, backoff_s: float = 0.25, max_backoff_s: float = 4.0):
         import httpx
 
         super().__init__()
         self.url = url
         headers = {"X-API-Key": api_key} if api_key else {}
         self._client = httpx.Client(timeout=timeout_s, headers=headers)
-        self.retries = retries
+        self.retries, self.retry_for_s = retries, retry_for_s
+        self.backoff_s, self.max_backoff_s = backoff_s, max_backoff_s
         self.last_error: str | None = None
+        self.attempts = 0
 
     def deliver(self, frame: Frame, meta: dict) -> None:
         import httpx
@@ -72,20 +80,29 @@ class HttpSink(FrameSink):
         from conventions.wire import encode_frame
 
         files, data = encode_frame(frame, meta)
-        for attempt in range(self.retries):
+        t0, delay, attempt = time.monotonic(), self.backoff_s, 0
+        while True:
+            attempt += 1
+            self.attempts += 1
             try:
                 r = self._client.post(self.url, files=files, data=data)
                 if r.status_code < 300:
                     self.delivered += 1
                     return
                 self.last_error = f"HTTP {r.status_code}: {r.text[:200]}"
-                if r.status_code < 500:  # the receiver rejected this frame: resending it cannot help
+                if r.status_code < 500:
                     break
             except httpx.HTTPError as e:
                 self.last_error = f"{type(e).__name__}: {e}"
-            time.sleep(0.2 * (attempt + 1))
+            if self.retries is not None and attempt >= self.retries:
+                break
+            if time.monotonic() - t0 + delay > self.retry_for_s:
+                break
+            time.sleep(delay)
+            delay = min(delay * 2.0, self.max_backoff_s)
         self.failed += 1
-        log.error("frame %s not delivered to %s: %s", meta.get("mission_seq"), self.url, self.last_error)
+        log.error("frame %s not delivered to %s after %d attempts: %s", meta.get("mission_seq"), self.url, attempt,
+                  self.last_error)
 
     def close(self) -> None:
         self._client.close()

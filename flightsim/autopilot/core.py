@@ -164,7 +164,7 @@ class Autopilot:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks = []
-        self.camera.close()
+        await asyncio.to_thread(self.camera.close)
         for p in ("direct", "action", "telemetry", "params"):
             plugin = getattr(self, p, None)
             if plugin is not None:
@@ -222,9 +222,9 @@ class Autopilot:
         self.modes.mission_replaced(bool(items))
         self._gates = None  # can_auto_mode depends on having a mission
 
-    async def _capture(self) -> None:
+    def _capture(self) -> None:
         ex = self.executor
-        await self.camera.shoot(self.vehicle.state, ex.gimbal_pitch_deg, ex.gimbal_yaw_deg, ex.current_seq)
+        self.camera.trigger(self.vehicle.state, ex.gimbal_pitch_deg, ex.gimbal_yaw_deg, ex.current_seq)
 
     # --- actions & modes ---------------------------------------------------------------------------------------
     def _publish_mode_soon(self, mode: str) -> None:

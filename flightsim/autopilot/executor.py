@@ -43,10 +43,15 @@ Send = Callable[[str, dict], Awaitable[None]]
 
 class ItemExecutor:
     """Flies ``mission`` item by item. ``send`` carries MISSION_ITEM_REACHED / MISSION_CURRENT out, ``capture`` is
-    the camera trigger, ``on_complete`` is told when the last item is done (the mode machine then holds)."""
+    the camera trigger (it must not block), ``on_complete`` is told when the last item is done.
+
+    Every upload starts a new ``generation``; an item completion is applied only to the mission (generation) it
+    was reached in, and its state change happens before anything is awaited, so a mission replaced (or a mode
+    changed) while a message is being sent never has another mission's completion applied to it.
+    """
 
     def __init__(self, vehicle: F450, local: LocalFrame, validator: MissionValidator, rtl: ReturnToLaunch,
-                 send: Send, capture: Callable[[], Awaitable[None]], on_complete: Callable[[], None],
+                 send: Send, capture: Callable[[], None], on_complete: Callable[[], None],
                  cruise_speed: float = 5.0):
         self.vehicle, self.local, self.validator, self.rtl = vehicle, local, validator, rtl
         self._send, self._capture, self._on_complete = send, capture, on_complete
@@ -57,6 +62,9 @@ class ItemExecutor:
         self.gimbal_yaw_deg = 0.0  # relative to the vehicle's heading
         self.speed = float(cruise_speed)
         self.item_started = False
+        self.generation = 0
+        self.active = False  # in mission mode
+        self.stale_completions = 0
         self._item_timer = 0.0
         self._interval: tuple[float, float] | None = None  # (period s, next capture sim time)
         self._item_target = np.zeros(3)
@@ -65,6 +73,7 @@ class ItemExecutor:
 
     # --- what the mission protocol and the mode machine change --------------------------------------------------
     def adopt(self, items: list[RawItem]) -> None:
+        self.generation += 1
         self.mission = list(items)
         self.current_seq = 0
         self.item_started = False
@@ -85,9 +94,11 @@ class ItemExecutor:
             self.current_seq, self.mission_state = 0, MISSION_STATE_NOT_STARTED
         self.mission_state = MISSION_STATE_ACTIVE
         self.item_started = False
+        self.active = True
 
     def pause(self) -> None:
         self.item_started = False
+        self.active = False
         if self.mission_state == MISSION_STATE_ACTIVE:
             self.mission_state = MISSION_STATE_PAUSED
 
@@ -99,18 +110,20 @@ class ItemExecutor:
 
     # --- flying ---------------------------------------------------------------------------------------------------
     async def step(self, st: VehicleState) -> None:
+        gen = self.generation
         if self._interval is not None and st.time_s >= self._interval[1]:
             self._interval = (self._interval[0], st.time_s + self._interval[0])
-            await self._capture()
+            self._capture()
         for _ in range(32):  # several non-navigation items can complete within one tick
-            if self.current_seq >= len(self.mission):
+            # a send below yields to the loop: an upload or a mode change may have come in meanwhile
+            if gen != self.generation or not self.active or self.current_seq >= len(self.mission):
                 return
             it = self.mission[self.current_seq]
-            if not await self.run_item(it, self.vehicle.state):
+            if not self.run_item(it, self.vehicle.state):
                 return
-            await self.complete_item()
+            await self.complete_item(gen)
 
-    async def run_item(self, it: RawItem, st: VehicleState) -> bool:
+    def run_item(self, it: RawItem, st: VehicleState) -> bool:
         """Advances item ``it``; True when it is done."""
         v = self.vehicle
         first = not self.item_started
@@ -164,13 +177,13 @@ class ItemExecutor:
             if interval > 0 and count != 1:
                 self._interval = (interval, st.time_s)
             else:
-                await self._capture()
+                self._capture()
             return True
         if c == CMD_IMAGE_STOP_CAPTURE:
             self._interval = None
             return True
         if c == CMD_DIGICAM_CONTROL:
-            await self._capture()
+            self._capture()
             return True
         if c == CMD_LAND:
             if first:
@@ -184,14 +197,20 @@ class ItemExecutor:
             return False
         return True
 
-    async def complete_item(self) -> None:
+    async def complete_item(self, generation: int | None = None) -> None:
+        """The current item is done: advance (now), then tell the link. ``generation``: the mission the item was
+        reached in; a completion from a mission replaced since is dropped."""
+        if generation is not None and generation != self.generation:
+            self.stale_completions += 1
+            return
         seq = self.current_seq
-        await self._send("MISSION_ITEM_REACHED", {"seq": seq})
         self.current_seq += 1
         self.item_started = False
         done = self.current_seq >= len(self.mission)
         if done:
             self.mission_state = MISSION_STATE_COMPLETE
-        await self._send("MISSION_CURRENT", self.mission_current(True))
+        current = self.mission_current(True)
         if done:
             self._on_complete()
+        await self._send("MISSION_ITEM_REACHED", {"seq": seq})
+        await self._send("MISSION_CURRENT", current)

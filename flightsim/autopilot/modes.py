@@ -63,7 +63,7 @@ class ModeMachine:
 
     def mission_complete(self) -> None:
         self._event(f"mission complete ({len(self.executor.mission)} items)")
-        if self.vehicle.armed:
+        if self.vehicle.armed and self.mode == "MISSION":  # never override a mode entered meanwhile (RTL)
             self.enter("HOLD")
 
     async def control(self) -> None:
@@ -74,11 +74,12 @@ class ModeMachine:
             self._landed_since = self._landed_since if self._landed_since is not None else st.time_s
             if st.time_s - self._landed_since > 1.0:
                 self._landed_since = None
+                gen = self.executor.generation
                 v.disarm()
                 await self._on_disarmed()
                 self._event("landed and disarmed")
                 if self.mode == "MISSION":
-                    await self.executor.complete_item()
+                    await self.executor.complete_item(gen)
                 self.mode = "READY"
                 self._publish("READY")
                 return

@@ -61,7 +61,7 @@ def orbit_mission(n: int = 10, radius: float = 20.0, alt: float = 10.0, home: Ge
     return items
 
 
-def pymavlink_download(port: int, timeout_s: float = 10.0, sysid: int = 201) -> list:
+def pymavlink_download(port: int, timeout_s: float = 30.0, sysid: int = 201) -> list:
     """Independent peer: MISSION_REQUEST_LIST → COUNT → REQUEST_INT per item → ITEM_INT → ACK (MAVLink 2)."""
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
@@ -158,11 +158,11 @@ async def fly_link_mission(n_items: int = 10, speedup: float = 20.0, render_fn=N
             await asyncio.sleep(0.2)
         res["seconds"] = round(time.perf_counter() - t0, 2)
         res["sim_seconds"] = round(ap.vehicle.state.time_s, 1)
-        res["frames_rendered"] = ap.frames_sent
         res["rejections"] = list(ap.rejections)
     finally:
         gcs.destroy()
-        await ap.stop()
+        await ap.stop()  # lets the frames still in delivery go out
+    res["frames_rendered"] = ap.frames_sent
     return res
 
 

@@ -239,8 +239,54 @@ def test_pause_holds_position_and_resume_finishes():
                 assert np.linalg.norm(ap.vehicle.state.position - p0) < 1.5
                 await mission.start_mission()
                 assert await _wait(mission.is_mission_finished, 60)
-                assert ap.frames_sent == 5
+                assert await _wait(lambda: _async(ap.frames_sent == 5), 10)
             finally:
                 gcs.destroy()
 
     asyncio.run(main())
+
+
+def _view(e, n, alt=8.0):
+    """One MAVSDK MissionItem: fly to (e, n, alt), face north, take a photo."""
+    from mavsdk.plugins.mission import MissionItem
+
+    g = LocalFrame(HOME).to_geodetic((e, n, alt))
+    return MissionItem(g.lat_deg, g.lon_deg, alt, 5.0, False, -15.0, math.nan, MissionItem.CameraAction.TAKE_PHOTO,
+                       math.nan, math.nan, 1.0, 0.0, math.nan, MissionItem.VehicleAction.NONE)
+
+
+def test_slow_frame_delivery_does_not_stall_the_flight_or_skip_the_next_view():
+    """The receiver holds the first frame while the ground station uploads and starts the next view (what the
+    service does): the vehicle flies on, and the next frame is taken at the next view, not the previous one."""
+    import threading
+
+    gate, got = threading.Event(), []
+
+    def sink(frame, meta):
+        got.append(frame.pose[:3, 3].copy())
+        if len(got) == 1:
+            gate.wait(20)
+
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render, sink=sink, speedup=20):
+            gcs, action, mission, _, _ = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionPlan
+
+                await mission.upload_mission(MissionPlan([_view(10.0, 0.0)]))
+                await action.arm()
+                await mission.start_mission()
+                assert await _wait(lambda: _async(len(got) == 1), 60)
+                await mission.upload_mission(MissionPlan([_view(-10.0, 0.0)]))
+                await mission.start_mission()
+                await asyncio.sleep(2.0)  # 40 s of sim time: the next view is flown while frame 1 is held
+                gate.set()
+                assert await _wait(lambda: _async(len(got) == 2), 30)
+            finally:
+                gate.set()
+                gcs.destroy()
+
+    asyncio.run(main())
+    assert got[0] == pytest.approx([10.0, 0.0, 8.0], abs=1.2)
+    assert got[1] == pytest.approx([-10.0, 0.0, 8.0], abs=1.2)

@@ -129,7 +129,7 @@ class Flight:
     async def send(self, name, fields):
         self.sent.append((name, fields))
 
-    async def shoot(self):
+    def shoot(self):
         self.shots.append(self.vehicle.state.position.copy())
 
     async def disarmed(self):
@@ -162,6 +162,53 @@ def test_executor_flies_items_and_mode_machine_lands_without_a_socket():
         st = f.vehicle.state
         assert st.on_ground and np.hypot(*st.position[:2]) < 1.0 and f.modes.mode == "READY"
         assert "link told: disarmed" in f.events
+
+    asyncio.run(main())
+
+
+def test_completion_from_a_replaced_mission_is_dropped():
+    """A new mission adopted while the link is told of the old one's item: the new mission flies from item 0."""
+    async def main():
+        f = Flight()
+        new = [_wp(0, -8, 0, 6.0), RawItem(seq=1, frame=2, command=2000)]
+        plain_send = f.send
+
+        async def send(name, fields):
+            await plain_send(name, fields)
+            if name == "MISSION_ITEM_REACHED" and len(f.ex.mission) == 3:  # an upload lands during this send
+                f.ex.adopt(new)
+                f.modes.enter("MISSION")
+
+        f.ex._send = send
+        f.ex.adopt([_wp(0, 0, 0, 6.0, command=22), _wp(1, 8, 0, 6.0), RawItem(seq=2, frame=2, command=2000)])
+        f.vehicle.arm()
+        f.modes.enter("MISSION")
+        assert await f.run(lambda: f.ex.mission_state == MISSION_STATE_COMPLETE and f.ex.mission == new, sim_s=120)
+        assert len(f.shots) == 1 and f.shots[0] == pytest.approx([-8.0, 0.0, 6.0], abs=1.1)
+
+    asyncio.run(main())
+
+
+def test_rtl_entered_during_the_last_completion_is_flown_to_the_ground():
+    async def main():
+        f = Flight(home_enu=(2.0, 3.0, 0.0))
+        plain_send = f.send
+
+        async def send(name, fields):
+            await plain_send(name, fields)
+            if name == "MISSION_ITEM_REACHED" and fields["seq"] == 1:  # the ground station's RTL arrives now
+                f.modes.enter("RTL")
+
+        f.ex._send = send
+        f.ex.adopt([_wp(0, 0, 0, 6.0, command=22), _wp(1, 10, 0, 8.0)])
+        f.vehicle.arm()
+        f.modes.enter("MISSION")
+        assert await f.run(lambda: f.modes.mode == "RTL", sim_s=60)
+        phases = set()
+        assert await f.run(lambda: phases.add(f.rtl.phase) or not f.vehicle.armed, sim_s=120), f.events
+        st = f.vehicle.state
+        assert st.on_ground and np.hypot(st.position[0] - 2.0, st.position[1] - 3.0) < 1.0
+        assert {"return", "land"} <= phases and "mode HOLD" not in f.events[-3:]
 
     asyncio.run(main())
 
@@ -206,3 +253,32 @@ def test_camera_pose_and_meta():
     meta = frame_meta(st, pose, LOCAL, -90.0, 0.0, 7)
     assert meta["mission_seq"] == 7 and meta["yaw_deg"] == pytest.approx(0.0)  # facing north
     assert meta["alt_m"] == pytest.approx(HOME.alt_m + 10.0, abs=1e-3)
+
+
+def test_camera_trigger_never_waits_on_delivery():
+    import threading
+    import time
+
+    from conventions.camera import Intrinsics
+    from conventions.frames import Frame
+    from flightsim.autopilot.capture import Camera
+    from flightsim.frame_sink import CallbackSink
+
+    gate, got = threading.Event(), []
+
+    def slow(frame, meta):
+        gate.wait(10)
+        got.append(meta["mission_seq"])
+
+    def render(pose):
+        return Frame(rgb=np.zeros((4, 4, 3), np.uint8), depth=None, pose=pose, intrinsics=Intrinsics.from_hfov(4, 4))
+
+    cam = Camera(LOCAL, render, CallbackSink(slow), lambda t, lvl=logging.INFO: None, max_queue=2)
+    t0 = time.monotonic()
+    for seq in range(4):  # one in delivery, two queued, the fourth finds the queue full
+        cam.trigger(_state(), -15.0, 0.0, seq)
+        time.sleep(0.05)
+    assert time.monotonic() - t0 < 1.0 and cam.frames_taken == 4 and cam.frames_dropped == 1
+    gate.set()
+    cam.close(timeout_s=10)
+    assert got == [0, 1, 2] and cam.frames_sent == 3

@@ -72,3 +72,30 @@ def test_dataset_sink_and_callback_sink(tmp_path):
     cb = make_sink(lambda f, m: got.append(json.dumps(m)))
     cb.deliver(synthetic_render(np.eye(4)), {"a": 1})
     assert got == ['{"a": 1}'] and cb.delivered == 1
+
+
+def test_http_sink_outlasts_a_server_restart():
+    """The receiver is down for 4 s (a service restart): the frame is retried with backoff and arrives."""
+    import socket
+    import time
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    _Receiver.got = []
+    sink = HttpSink(f"http://127.0.0.1:{port}/v1/frames", api_key="k1", timeout_s=2.0)
+    t = threading.Thread(target=sink.deliver, args=(synthetic_render(np.eye(4)), {"mission_seq": 1}))
+    t0 = time.monotonic()
+    t.start()
+    time.sleep(4.0)
+    srv = HTTPServer(("127.0.0.1", port), _Receiver)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        t.join(timeout=30)
+        assert not t.is_alive()
+        assert sink.delivered == 1 and sink.failed == 0 and sink.attempts > 2, sink.last_error
+        assert len(_Receiver.got) == 1 and time.monotonic() - t0 >= 4.0
+    finally:
+        srv.shutdown()
+        sink.close()
