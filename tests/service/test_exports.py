@@ -254,3 +254,55 @@ def test_export_route(client, tmp_path):
     ET.parse(tmp_path / "demo" / "mission.kml")
     page = _exports({"exports": written})
     assert all(f'href="{v}"' in page for v in written.values())
+
+
+def _ground_views(root, n: int = 4):
+    """Views of a textured ground plane (z = 0), each image the exact projection of the texture: real
+    geometry for COLMAP's features without a renderer."""
+    import cv2
+
+    intr = Intrinsics.from_hfov(320, 240, 70)
+    rng = np.random.default_rng(0)
+    tex = cv2.resize(rng.integers(0, 256, (96, 96, 3), dtype=np.uint8), (1536, 1536),
+                     interpolation=cv2.INTER_CUBIC)
+    tex = cv2.add(tex, rng.integers(0, 40, tex.shape, dtype=np.uint8))
+    half = 12.0  # the texture covers [-12, 12]² m
+    w = DatasetWriter(root, intr)
+    u, v = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
+    for k in range(n):
+        pose = viewpoint_pose(np.zeros(3), Viewpoint(10.0, math.radians(30 * k), math.radians(70)))
+        d = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(u.shape)], -1) @ pose[:3, :3].T
+        t = -pose[2, 3] / d[..., 2]
+        x, y = pose[0, 3] + t * d[..., 0], pose[1, 3] + t * d[..., 1]
+        mx = ((x + half) / (2 * half) * tex.shape[1] - 0.5).astype(np.float32)
+        my = ((half - y) / (2 * half) * tex.shape[0] - 0.5).astype(np.float32)
+        rgb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        w.add(Frame(rgb=rgb, depth=None, pose=pose, intrinsics=intr))
+    return root
+
+
+def test_colmap_triangulates_its_own_features_on_the_exported_poses(tmp_path):
+    """COLMAP's own pipeline (pycolmap: SIFT extraction, exhaustive matching, point_triangulator) on the
+    export: with the poses right, the points it triangulates lie on the ground plane the images show."""
+    import sqlite3
+
+    import pycolmap
+
+    out = export(dataset_source(_ground_views(tmp_path / "ds"), ORIGIN), "colmap", tmp_path / "colmap")
+    model, images, db = out / "sparse" / "0", out / "images", tmp_path / "db.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = ",".join(repr(float(p)) for p in pycolmap.Reconstruction(str(model)).cameras[1].params)
+    pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    # feature_extractor numbers images in its own (threaded) order: the README's renumbering step
+    ids = dict(sqlite3.connect(db).execute("SELECT name, image_id FROM images").fetchall())
+    lines = [" ".join([str(ids[ln.split()[9]]), *ln.split()[1:]]) if ln and not ln.startswith("#") else ln
+             for ln in (model / "images.txt").read_text().splitlines()]
+    (model / "images.txt").write_text("\n".join(lines) + "\n")
+    (tmp_path / "tri").mkdir()
+    tri = pycolmap.triangulate_points(pycolmap.Reconstruction(str(model)), db, images, tmp_path / "tri")
+    z = np.array([p.xyz[2] for p in tri.points3D.values()])
+    assert len(z) > 200 and tri.compute_mean_reprojection_error() < 0.5
+    assert np.median(np.abs(z)) < 0.03  # metres off the true plane (10 m away)
