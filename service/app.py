@@ -11,7 +11,6 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -101,7 +100,7 @@ def json_safe(v, depth: int = 0):
         return [json_safe(x, depth + 1) for x in v]
     if isinstance(v, bytes):
         return v[:200].decode("utf-8", "replace")
-    return jsonable_encoder(str(v)[:200])
+    return str(v)[:200]  # exceptions in ctx, upload objects: their text, never their internals
 
 
 def _allowed_methods(app: FastAPI, scope: dict) -> list[str]:

@@ -124,3 +124,24 @@ def test_new_mission_has_an_empty_reconstruction(client):
     mid = client.post("/v1/missions", json=mission_body()).json()["id"]
     r = client.get(f"/v1/missions/{mid}/reconstruction")
     assert r.status_code == 200 and r.json()["state"] == "none" and r.json()["id"] is None
+
+
+def test_link_position_comes_with_its_enu(client, settings):
+    """The dashboard draws the vehicle from link.position_enu: the server converts with conventions.geo."""
+    import numpy as np
+
+    from conventions.geo import enu_to_geodetic
+    from service.db import Database, Mission
+
+    mid = client.post("/v1/missions", json=mission_body()).json()["id"]
+    origin = client.get(f"/v1/missions/{mid}").json()["target"]["origin"]
+    want = np.array([120.0, -340.0, 25.0])
+    lat, lon, alt = enu_to_geodetic(want, origin)
+    db = Database(settings.resolved_database_url())
+    with db.session() as s:  # what the vehicle task stores from telemetry
+        s.get(Mission, mid).link = {"url": "udpin://0.0.0.0:14540", "state": "flying", "detail": "",
+                                    "position": {"lat_deg": lat, "lon_deg": lon, "alt_m": alt}}
+    db.dispose()
+    link = client.get(f"/v1/missions/{mid}").json()["link"]
+    assert np.allclose(link["position_enu"], want, atol=1e-3)
+    assert np.allclose(client.get("/v1/missions").json()["missions"][0]["link"]["position_enu"], want, atol=1e-3)
