@@ -62,8 +62,9 @@ class Sensor:
         return out
 
 
-def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict) -> dict:
-    """Runs one planner to its end; decision time is ``observe`` + ``next_view`` per view (rendering excluded)."""
+def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, sense: bool = True) -> dict:
+    """Runs one planner to its end; decision time is ``observe`` + ``next_view`` per view (rendering excluded).
+    ``sense=False`` flies a fixed pattern without capturing frames (its coverage needs only the poses)."""
     p = make_planner(name, ctx, seed=seed, **options)
     need_rgb = name in RGB_PLANNERS
     views: list[Viewpoint] = []
@@ -74,6 +75,10 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict) -
 
     def take(vp: Viewpoint) -> float:
         pose = ctx.pose(vp)
+        if not sense:
+            views.append(vp)
+            frames.append((None, pose, None, pose))
+            return 0.0
         rgb, depth, fused_pose = sensor.capture(pose, need_rgb)
         t = time.perf_counter()
         p.observe(Observation(rgb if rgb is not None else _GREY(depth.shape), depth, pose, vp))

@@ -24,6 +24,7 @@ poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` 
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -40,11 +41,12 @@ THESIS_TAVERN = {"chamfer_m": 0.0080, "hausdorff_m": 0.0278, "coverage": 0.946}
 
 
 def scene_list(options: dict, quick: bool, mode: str, meshes: list[Path]) -> list[tuple[str, int]]:
-    from flightsim.scenes import ALL_SCENES, SCENE_NAMES
+    from flightsim.scenes import PLANNER_SCENES, SCENE_NAMES
 
     if meshes:
         return [(str(m), 0) for m in meshes]
-    default = SCENE_NAMES if mode == "thesis" else ALL_SCENES
+    # the orbit-breaking families first: a run cut short has measured what the inspection mode is for
+    default = SCENE_NAMES if mode == "thesis" else PLANNER_SCENES + SCENE_NAMES
     names = options.get("scenes", ("tavern" if mode == "thesis" else "cluster") if quick else ",".join(default))
     seeds = int(options.get("seeds", 1 if (quick or mode == "thesis") else 3))
     return [(n, 1000 + i + 100 * k) for k in range(seeds) for i, n in enumerate(names.split(",")) if n]
@@ -91,7 +93,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                   TimeElapsedColumn(), transient=False) as progress:
         task = progress.add_task("missions", total=len(scenes) * len(planners), what="")
         for scene_name, variant in scenes:
-            scene = load_scene(scene_name, variant)
+            # geometry from the scene's own seed; one texture atlas per seed replicate (1000, 1100, 1200: as
+            # unseen as the geometry) instead of one per scene, since the atlas is ~95 % of a scene's build
+            scene = load_scene(scene_name, variant, atlas_seed=None if meshes else 1000 + 100 * ((variant - 1000) // 100))
             label = Path(scene_name).stem if meshes else f"{scene_name}#{variant}"
             progress.update(task, what=f"{label} (ground truth)")
             ctx = scene_shell(scene, intr, budget, envelope=env)
@@ -126,11 +130,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                     opts = {"candidates": 16, "rays": (16, 12)}
                 elif name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
                     pname, opts = "sac", {"weights": name[4:]}
-                r = fly(pname, ctx, sensor, seed=variant, options=opts)
+                fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
+                r = fly(pname, ctx, sensor, seed=variant, options=opts, sense=fuse)
                 runs[name] = r
                 n = len(r["views"])
                 curve = coverage_curve(cov.covered([f[3] for f in r["frames"]]), cov.n_reference)
-                fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
                 m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, intr, voxel) if fuse else {}
                 row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
                 fused = m.get("coverage")
@@ -145,6 +149,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                     curves.setdefault(name, []).append(np.asarray(curve))
                 progress.advance(task)
             per_scene[label] = res
+            # a long run's finished scenes survive an interruption
+            (out_dir / "per_scene.partial.json").write_text(json.dumps(per_scene))
             family = label.split("#")[0]
             if family not in families_drawn:
                 families_drawn.add(family)

@@ -13,14 +13,17 @@ from planner.base import TWO_PI, PlanContext, Planner
 
 class OrbitPlanner(Planner):
     """Options: ``radius`` (m; default mid-shell, or in inspection mode the smallest circle clearing the
-    standoff all the way round), ``elevation`` (rad, default 30°), ``views`` (default the
+    standoff all the way round), ``elevation`` (rad, default 30°; 10° in inspection mode), ``views`` (default the
     budget), ``start_azimuth`` (rad; default facing the start position, else 0), ``direction`` (+1 CCW / −1)."""
 
     name = "orbit"
 
     def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
         super().__init__(ctx, seed, **options)
-        self.elevation = float(options.get("elevation", math.radians(30.0)))
+        # inspection faces the wall at the camera's height: circle just above mid-height (30° would look at the
+        # roof line from the standoff and see little of the walls)
+        default_el = max(ctx.el_min, math.radians(10.0)) if ctx.envelope.mode == "inspection" else math.radians(30.0)
+        self.elevation = float(options.get("elevation", default_el))
         if "radius" in options:
             self.radius = float(options["radius"])
         elif ctx.envelope.mode == "inspection":  # as close as the standoff allows all the way round
