@@ -39,6 +39,16 @@ class Runtime:
         self.ready = asyncio.Event()
         self.home_known = asyncio.Event()  # a vehicle mission plans from the vehicle's home
         self.view_changed = asyncio.Event()
+        self.frames_in = 0  # submitted; frames_out: answered (either way). Equal: no frame is in the pipeline
+        self.frames_out = 0
+        self.last_answer = 0.0  # loop time of the last answer
+
+    def quiet_for(self) -> float:
+        """Seconds since the last frame was answered, 0 while one is in the pipeline: the vehicle link re-flies
+        a view only when no frame of it can still be on its way."""
+        if self.frames_in != self.frames_out:
+            return 0.0
+        return asyncio.get_running_loop().time() - self.last_answer
 
 
 class MissionManager:
@@ -160,6 +170,7 @@ class MissionManager:
             raise MissionConflict("mission is not started: POST /v1/missions/{id}/start first")
         rt = self.runtimes.get(mission_id) or await self._spawn(mission_id)
         fut = asyncio.get_running_loop().create_future()
+        rt.frames_in += 1
         await rt.queue.put((frame, fut))
         return await fut
 
@@ -194,15 +205,18 @@ class MissionManager:
         while True:
             frame, fut = await rt.queue.get()
             if fut.cancelled():
+                rt.frames_out += 1
                 continue
             try:
                 res = await loop.run_in_executor(self.pool, self.pipeline.process, rt.core, frame)
             except Exception as e:  # answered to the poster; the mission goes on
                 if not fut.done():
                     fut.set_exception(e)
+                rt.frames_out, rt.last_answer = rt.frames_out + 1, loop.time()
                 continue
             if not fut.done():
                 fut.set_result(res)
+            rt.frames_out, rt.last_answer = rt.frames_out + 1, loop.time()
             if res["done"] and not res.get("duplicate"):
                 self.runtimes.pop(rt.id, None)
                 self._stop_runtime(rt, cancel_self=False)

@@ -25,7 +25,7 @@ CRUISE_M_S = 4.0
 ACCEPT_RADIUS_M = 0.7
 RTL_TIMEOUT_S = 600.0  # wall time the link follows a returning vehicle before it gives up on seeing it land
 RTL_RETRIES = 5
-VIEW_RETRY_S = 5.0  # a view flown with no frame arriving this long after: upload it again (a refused upload)
+VIEW_RETRY_S = 8.0  # a view flown, no frame in the pipeline and none answered this long: fly it again
 VIEW_RETRIES = 3
 
 
@@ -120,7 +120,7 @@ async def _fly(manager, rt, drone, link: Link) -> None:
                     await link.set(LinkState.FLYING, f"reconnected; {detail}", MissionState.RUNNING)
                 view = m.next_view_rec
                 again = (connected and view is not None and view.seq == uploaded
-                         and watch.lapsed(await mission.is_mission_finished()))
+                         and watch.lapsed(await mission.is_mission_finished(), rt.quiet_for()))
                 if connected and view is not None and (view.seq != uploaded or again):
                     await mission.upload_mission(MissionPlan(mission_items(view, m.target_rec.origin)))
                     await mission.start_mission()
@@ -153,13 +153,16 @@ class ViewWatch:
         self.at, self.finished_since = asyncio.get_running_loop().time(), None
         self.retries = self.retries + 1 if again else 0
 
-    def lapsed(self, finished: bool) -> bool:
+    def lapsed(self, finished: bool, quiet_s: float) -> bool:
+        """``finished``: the vehicle reports its mission done; ``quiet_s``: seconds without a frame in the
+        pipeline (a slow perception must not look like a lost frame: its view would be photographed twice)."""
         now = asyncio.get_running_loop().time()
         if not finished or now - self.at < 2.0:  # the previous mission's progress may still be reported
             self.finished_since = None
             return False
         self.finished_since = self.finished_since or now
-        return self.retries < VIEW_RETRIES and now - self.finished_since > VIEW_RETRY_S
+        return (self.retries < VIEW_RETRIES and now - self.finished_since > VIEW_RETRY_S
+                and quiet_s > VIEW_RETRY_S)
 
 
 async def _first(gen, accept=lambda v: True, timeout_s: float = 3.0):

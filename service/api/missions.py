@@ -17,7 +17,7 @@ from service.api.errors import unprocessable
 from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
 from service.api.references import check_reference
 from service.db import Mission
-from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut
+from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut, MissionState
 from service.runner import FrameRejected
 from service.store import add_event, default_intrinsics, mission_out
 from service.target import depth_support, detection_target, explicit_target, pick_box
@@ -67,14 +67,14 @@ def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",))
 
 def _insert(c: AppContext, who: str, spec: dict, target: dict) -> dict:
     now = time.time()
-    m = Mission(id=uuid.uuid4().hex[:16], owner=who, name=spec.get("name", ""), state="created",
+    m = Mission(id=uuid.uuid4().hex[:16], owner=who, name=spec.get("name", ""), state=MissionState.CREATED,
                 planner=spec["planner"], spec=spec, target=target, created_at=now, updated_at=now,
                 pending_views=[], link={"url": spec.get("vehicle_url"), "state": "none" if not spec.get(
                     "vehicle_url") else "idle"})
     with c.db.session() as s:
         s.add(m)
         s.flush()
-        add_event(s, m.id, "state", {"state": "created"})
+        add_event(s, m.id, "state", {"state": MissionState.CREATED})
     return mission_out(m)
 
 

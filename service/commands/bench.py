@@ -19,6 +19,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "refine": ("planner.benchmarks.refine:run", "Algorithm 1 dataset refinement vs full and random sets"),
     "planner": ("planner.benchmarks.planner:run", "next-best-view planners at a 15-view budget"),
     "service": ("service.benchmarks.service:run", "concurrent missions through the REST API"),
+    "mission": ("service.benchmarks.mission:run", "missions flown end to end: serve, MAVLink vehicle, perception"),
     "voxel": ("planner.benchmarks.voxel:run", "VAE voxel reconstruction from selective vs random views"),
 }
 

@@ -1,0 +1,136 @@
+"""`uavscan bench mission`: the product's own figure. Missions flown end to end: `uavscan serve` (a process),
+the MAVLink vehicle (flightsim's JSBSim F450 autopilot, wind on) that the service arms and flies view by
+view over MAVSDK, the camera posting each frame over HTTP, network perception in the service, and the
+vehicle flown home and landed. Every planner flies every scene; each mission is scored with the planner
+benchmark's metric functions (perception.metrics against the scene's reference points visible from the
+288-view hemisphere, TSDF fusion) three ways: the flown frames' dense depth at their true poses
+(``coverage``, ``chamfer_m``), their completed depth as the service stored it (``completed``), and the same
+proposed views re-rendered by teleport (``teleport_coverage``): the gap is what flying costs.
+
+Per planner: missions, coverage, chamfer_m, completed {coverage, chamfer_m}, path_m, flight_s (simulated,
+start to landing), frames (counted), capture_error_p95_m (p95 distance from each frame to the view it
+answers), stale_frames, rtl_landed (missions whose vehicle landed at home), teleport_coverage.
+``--set faults=1`` adds one mission with a server SIGKILL and restart, a 10 s link cut and one refused
+frame upload: faults {missions, missions_completed, frames_lost (acknowledged, then missing), landed}.
+
+Options: planners, scenes, views, speedup (20), wind (E,N m/s: 3,1), turbulence (0.3), full_views (288; 48
+quick), perception (auto), seed, faults."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from conventions.bench import finite, scene_list
+from service.benchmarks.mission_fly import Fault, World, fly_mission
+
+DEFAULT_PLANNERS = "sac,orbit,structure_scan,ig"
+DEFAULT_SCENES = "tavern,chalet"
+log = logging.getLogger(__name__)
+
+
+def _p95(xs: list[float]) -> float | None:
+    return round(float(np.percentile(xs, 95)), 3) if xs else None
+
+
+def _mean(xs: list) -> float | None:
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return round(float(np.mean(xs)), 4) if xs else None
+
+
+def summarise(runs: list[dict]) -> dict:
+    errs = [e for r in runs for e in r["capture_errors_m"]]
+    return {
+        "missions": len(runs), "completed_missions": sum(r["state"] == "completed" for r in runs),
+        "coverage": _mean([r["dense"].get("coverage") for r in runs]),
+        "chamfer_m": _mean([r["dense"].get("chamfer_m") for r in runs]),
+        "completed": {"coverage": _mean([r["completed"].get("coverage") for r in runs]),
+                      "chamfer_m": _mean([r["completed"].get("chamfer_m") for r in runs])},
+        "path_m": _mean([r["path_m"] for r in runs]), "flight_s": _mean([r["flight_s"] for r in runs]),
+        "frames": _mean([r["frames"] for r in runs]), "capture_error_p95_m": _p95(errs),
+        "stale_frames": sum(r["stale_frames"] for r in runs), "rtl_landed": sum(r["landed"] for r in runs),
+        "teleport_coverage": _mean([r["teleport"].get("coverage") for r in runs]),
+        "teleport_chamfer_m": _mean([r["teleport"].get("chamfer_m") for r in runs]),
+    }
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from service.benchmarks.mission_world import Service
+
+    logging.getLogger("httpx").setLevel(logging.WARNING)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    planners = [p for p in options.get("planners", "sac" if quick else DEFAULT_PLANNERS).split(",") if p]
+    scenes = scene_list(meshes, options, "tavern" if quick else DEFAULT_SCENES)
+    views = int(options.get("views", 6 if quick else 10))
+    faults = options.get("faults", "0") not in ("0", "", "false")
+    wind = tuple(float(x) for x in options.get("wind", "3,1").split(","))[:2]
+    cfg = {"speedup": float(options.get("speedup", 20.0)), "wind_enu": (*wind, 0.0),
+           "turbulence": float(options.get("turbulence", 0.3)), "seed": int(options.get("seed", 0)),
+           "full_views": int(options.get("full_views", 48 if quick else 288))}
+    import shutil
+
+    data_dir = out_dir / "service-data"
+    shutil.rmtree(data_dir, ignore_errors=True)
+    data_dir.mkdir(parents=True)
+    env = {"UAVSCAN_PERCEPTION": options.get("perception", "auto"), "OMP_NUM_THREADS": "1"}
+    svc = Service(data_dir, out_dir / "service.log", env)
+    t0 = time.perf_counter()
+    per: dict[str, list[dict]] = {p: [] for p in planners}
+    fault_runs: list[dict] = []
+    try:
+        health = svc.start()
+        with httpx.Client(base_url=svc.base, timeout=60) as c:
+            known = c.get("/v1/planners").json()["planners"]
+        bad = [p for p in planners if p not in known]
+        if bad:
+            raise ValueError(f"planners {bad} are not served; available: {known}")
+        for scene in scenes:
+            world = World(scene, cfg["seed"], cfg["full_views"])
+            for p in planners:
+                r = fly_mission(svc, world, p, views, cfg, out_dir, None)
+                log.info("mission %s on %s: %s", p, scene, {k: r[k] for k in ("state", "frames", "landed")})
+                per[p].append(r)
+            if faults and not fault_runs:
+                fault_runs.append(fly_mission(svc, world, planners[0], max(views, 8), cfg, out_dir, Fault()))
+    finally:
+        svc.stop()
+    result: dict = {
+        "planners": {p: summarise(rs) for p, rs in per.items()},
+        "scenes": scenes, "views": views, "perception": health.get("perception"),
+        "speedup": cfg["speedup"], "wind_enu": list(cfg["wind_enu"]), "full_views": cfg["full_views"],
+        "seconds": round(time.perf_counter() - t0, 1),
+        "missions": [{k: r[k] for k in ("planner", "scene", "state", "end_reason", "frames", "stale_frames",
+                                         "landed", "link")} for rs in per.values() for r in rs],
+    }
+    if faults:
+        result["faults"] = {
+            "missions": len(fault_runs), "missions_completed": sum(r["state"] == "completed" for r in fault_runs),
+            "frames_lost": sum(r["frames_lost"] for r in fault_runs), "landed": sum(r["landed"] for r in fault_runs),
+            "stale_frames": sum(r["stale_frames"] for r in fault_runs),
+            "events": [r["fault_log"] for r in fault_runs],
+        }
+    result["bars"] = {
+        "capture_error_p95_le_2m": all((s["capture_error_p95_m"] or 0.0) <= 2.0 for s in result["planners"].values()),
+        "no_stale_frames": all(s["stale_frames"] == 0 for s in result["planners"].values()),
+        "all_landed": all(s["rtl_landed"] == s["missions"] for s in result["planners"].values()),
+        "dense_within_0.05_of_teleport": all(
+            s["coverage"] is not None and s["teleport_coverage"] is not None
+            and abs(s["coverage"] - s["teleport_coverage"]) <= 0.05 for s in result["planners"].values()),
+    }
+    return _finite(result)
+
+
+def _finite(o):
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_finite(v) for v in o]
+    if isinstance(o, float):
+        return finite(o)
+    return o
