@@ -6,7 +6,17 @@ from flightsim.autopilot.capture import RenderFn
 from flightsim.autopilot.core import Autopilot
 from flightsim.autopilot.items import MissionRejected, MissionValidator, RawItem
 
-__all__ = ["Autopilot", "MissionRejected", "MissionValidator", "RawItem", "RenderFn", "scene_render_fn"]
+__all__ = ["Autopilot", "MissionRejected", "MissionValidator", "RawItem", "RenderFn", "scene_render_fn",
+           "standoff_home_enu"]
+
+STANDOFF_M = 30.0
+
+
+def standoff_home_enu(target_bbox, standoff_m: float = STANDOFF_M) -> tuple[float, float, float]:
+    """A take-off pad ``standoff_m`` south of the target's bounding box (its centre line): a vehicle whose home
+    is the target's centre would take off inside the building."""
+    lo, hi = target_bbox
+    return (float((lo[0] + hi[0]) / 2.0), float(lo[1] - standoff_m), 0.0)
 
 
 def scene_render_fn(scene: str, seed: int = 0, sparse_fraction: float = 0.007) -> RenderFn:
@@ -17,4 +27,9 @@ def scene_render_fn(scene: str, seed: int = 0, sparse_fraction: float = 0.007) -
 
     renderer = Renderer(load_scene(scene, seed=seed))
     sensor = SparseDepthSensor(fraction=sparse_fraction, seed=seed)
-    return lambda pose: renderer.frame(pose, sensor)
+
+    def render(pose):
+        return renderer.frame(pose, sensor)
+
+    render.scene = renderer.scene  # type: ignore[attr-defined]  # callers place the home pad from it
+    return render

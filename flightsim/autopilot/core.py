@@ -23,6 +23,7 @@ import numpy as np
 from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
 from flightsim.autopilot.capture import Camera, RenderFn
 from flightsim.autopilot.executor import ItemExecutor
+from flightsim.autopilot.failsafe import LinkLossFailsafe
 from flightsim.autopilot.items import (
     CMD_DO_SET_MODE,
     CMD_LAND,
@@ -67,6 +68,7 @@ class Autopilot:
         dt: float = 0.01,
         tick_s: float = 0.02,
         telemetry_hz: float = 10.0,
+        link_loss_s: float = 20.0,
         seed: int = 0,
     ):
         if not speedup > 0:
@@ -83,6 +85,7 @@ class Autopilot:
         self.tick_s, self.telemetry_hz = tick_s, telemetry_hz
         self.events: list[str] = []
         self.battery = Battery()
+        self.failsafe = LinkLossFailsafe(link_loss_s)
         self.camera = Camera(self.local, render_fn, make_sink(sink, api_key=api_key), self._event)
         self.rtl = ReturnToLaunch(self.vehicle, self.home_enu, takeoff_alt_m)
         self.executor = ItemExecutor(self.vehicle, self.local, self.validator, self.rtl, self._send, self._capture,
@@ -148,9 +151,10 @@ class Autopilot:
         # refuse to upload without it); its handlers go with it when destroyed, the capability bits stay.
         MissionRawServerAsync(sc).destroy()
         await self.params.provide_param_float("MIS_TAKEOFF_ALT", self.takeoff_alt_m)
+        await self.params.provide_param_float("COM_DL_LOSS_T", self.failsafe.timeout_s)
         await self._update_gates(force=True)
         loops = [self._sim_loop(), self._telemetry_loop(), self._arm_loop(), self._mode_loop(), self._takeoff_loop(),
-                 self._param_loop()]
+                 self._param_loop(), self._heartbeat_loop()]
         loops += [self._message_loop(name) for name in MESSAGES]
         loops += [self._command_loop(cmd) for cmd in (CMD_LAND, CMD_RTL, CMD_MISSION_START, CMD_DO_SET_MODE)]
         self._tasks = [asyncio.create_task(c) for c in loops]
@@ -323,6 +327,14 @@ class Autopilot:
             if p.name == "MIS_TAKEOFF_ALT" and math.isfinite(p.value) and 1.0 <= p.value <= 300.0:
                 self.modes.set_takeoff_alt(p.value)
                 self._event(f"takeoff altitude set to {p.value:.1f} m")
+            elif p.name == "COM_DL_LOSS_T" and math.isfinite(p.value) and 1.0 <= p.value <= 300.0:
+                self.failsafe.timeout_s = float(p.value)
+                self._event(f"link-loss failsafe after {p.value:.0f} s")
+
+    async def _heartbeat_loop(self) -> None:
+        async for msg in self.direct.subscribe_message("HEARTBEAT"):
+            with contextlib.suppress(Exception):
+                self.failsafe.heartbeat(int(json.loads(msg.fields_json).get("type", -1)))
 
     async def _command_loop(self, cmd: int) -> None:
         async for msg in self.direct.subscribe_command(cmd):
@@ -362,6 +374,12 @@ class Autopilot:
             self.vehicle.step(wall * self.speedup)
             self.battery.drain(self.vehicle.state, self.tick_s * self.speedup)
             await self.modes.control()
+            st = self.vehicle.state
+            if self.failsafe.check(st.armed, not st.on_ground, self.mode):
+                self._event(f"no ground station heartbeat for {self.failsafe.silent_s():.0f} s: "
+                            "failsafe return to launch", logging.WARNING)
+                self.modes.enter("RTL")
+                await self.statustext("Data link lost: returning to launch", MAV_SEVERITY_WARNING)
             await self._update_gates()
 
     async def _telemetry_loop(self) -> None:

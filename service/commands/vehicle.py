@@ -26,10 +26,14 @@ def vehicle(
     home_lat: float = typer.Option(47.397742, "--home-lat", min=-90.0, max=90.0),
     home_lon: float = typer.Option(8.545594, "--home-lon", min=-180.0, max=180.0),
     home_alt: float = typer.Option(488.0, "--home-alt", help="Home altitude, m AMSL (the ground)."),
-    home_enu: str = typer.Option("0,0,0", "--home-enu", help="Where home is in the scene frame (E,N,U m)."),
+    home_enu: str | None = typer.Option(None, "--home-enu", help="Where home (the take-off pad) is in the scene "
+                                        "frame, E,N,U m. Default: 30 m south of the target's bounding box, on its "
+                                        "centre line (home at the target's centre would take off inside it)."),
     wind: str = typer.Option("0,0,0", "--wind", help="Steady wind E,N,U in m/s."),
     turbulence: float = typer.Option(0.0, "--turbulence", min=0.0, help="MIL-spec turbulence, wind at 20 ft (m/s)."),
     takeoff_alt: float = typer.Option(10.0, "--takeoff-alt", min=1.0, max=300.0),
+    link_loss: float = typer.Option(20.0, "--link-loss-s", min=1.0, max=300.0, help="Return to launch after this "
+                                    "many seconds without a ground station heartbeat (COM_DL_LOSS_T)."),
     seed: int = typer.Option(0, "--seed"),
 ) -> None:
     """Run the simulated vehicle until Ctrl-C; logs arming, modes, missions (and rejections) and frames."""
@@ -39,17 +43,18 @@ def vehicle(
     import signal
 
     from conventions.geo import GeoPoint
-    from flightsim.autopilot import Autopilot, scene_render_fn
+    from flightsim.autopilot import Autopilot, scene_render_fn, standoff_home_enu
 
     log = logging.getLogger("uavscan.vehicle")
     try:
         render_fn = scene_render_fn(scene, seed=seed)
     except (ValueError, FileNotFoundError) as e:
         raise typer.BadParameter(str(e), param_hint="--scene") from e
+    pad = _triple(home_enu, "--home-enu") if home_enu is not None else standoff_home_enu(render_fn.scene.target_bbox)
     ap = Autopilot(connect, extra_connections=tuple(also), render_fn=render_fn, sink=frames_to, api_key=api_key,
                    speedup=speedup, home=GeoPoint(home_lat, home_lon, home_alt),
-                   home_enu=_triple(home_enu, "--home-enu"), wind_enu=_triple(wind, "--wind"),
-                   turbulence=turbulence, takeoff_alt_m=takeoff_alt, seed=seed)
+                   home_enu=pad, wind_enu=_triple(wind, "--wind"),
+                   turbulence=turbulence, takeoff_alt_m=takeoff_alt, link_loss_s=link_loss, seed=seed)
 
     async def main() -> None:
         stop = asyncio.Event()
@@ -58,8 +63,8 @@ def vehicle(
             with contextlib.suppress(NotImplementedError):
                 loop.add_signal_handler(sig, stop.set)
         async with ap:
-            log.info("scene %s, frames to %s; fly it from a ground station on %s (Ctrl-C stops)", scene,
-                     frames_to or "nowhere", connect)
+            log.info("scene %s, home at E %.1f N %.1f m in the scene frame, frames to %s; fly it from a ground "
+                     "station on %s (Ctrl-C stops)", scene, pad[0], pad[1], frames_to or "nowhere", connect)
             await stop.wait()
         log.info("stopped: %d frames sent, %d missions rejected", ap.frames_sent, len(ap.rejections))
 

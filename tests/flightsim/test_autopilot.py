@@ -290,3 +290,37 @@ def test_slow_frame_delivery_does_not_stall_the_flight_or_skip_the_next_view():
     asyncio.run(main())
     assert got[0] == pytest.approx([10.0, 0.0, 8.0], abs=1.2)
     assert got[1] == pytest.approx([-10.0, 0.0, 8.0], abs=1.2)
+
+
+def test_lost_ground_station_failsafe_rtl_then_a_new_ground_station_takes_over_airborne():
+    """The ground station dies mid-mission: after COM_DL_LOSS_T the vehicle returns on its own; a new ground
+    station (a restarted service) sees it in the air and armed, uploads a mission and starts it, no arming."""
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render, speedup=2,
+                             link_loss_s=2.5) as ap:
+            gcs, action, mission, _, _ = await _connect(port)
+            from mavsdk.plugins.mission import MissionPlan
+
+            await mission.upload_mission(MissionPlan([_view(60.0, 0.0)]))
+            await action.arm()
+            await mission.start_mission()
+            assert await _wait(lambda: _async(ap.vehicle.state.position[2] > 5.0), 30)
+            gcs.destroy()
+            assert await _wait(lambda: _async(ap.mode == "RTL"), 15), (ap.events[-5:], ap.failsafe.silent_s())
+            assert any("failsafe return to launch" in e for e in ap.events)
+            gcs, action, mission, _, tel = await _connect(port)
+            try:
+                assert ap.mode == "RTL" and not ap.vehicle.state.on_ground
+                assert await _wait(tel.armed, 5) and await _wait(tel.in_air, 5)
+                await mission.upload_mission(MissionPlan([_view(-10.0, 5.0)]))
+                await mission.start_mission()
+                assert await _wait(lambda: _async(ap.mode == "MISSION"), 10)
+                assert await _wait(lambda: _async(ap.camera.frames_taken == 1), 60), ap.events[-6:]
+                assert ap.vehicle.state.position[:2] == pytest.approx([-10.0, 5.0], abs=1.2)
+                assert ap.vehicle.armed and ap.mode in ("MISSION", "HOLD")
+                assert not any("arm" in e and "refused" in e for e in ap.events)
+            finally:
+                gcs.destroy()
+
+    asyncio.run(main())

@@ -282,3 +282,23 @@ def test_camera_trigger_never_waits_on_delivery():
     gate.set()
     cam.close(timeout_s=10)
     assert got == [0, 1, 2] and cam.frames_sent == 3
+
+
+def test_link_loss_failsafe():
+    from flightsim.autopilot.failsafe import MAV_TYPE_GCS, LinkLossFailsafe
+
+    t = [0.0]
+    fs = LinkLossFailsafe(5.0, clock=lambda: t[0])
+    t[0] = 100.0
+    assert not fs.check(True, True, "MISSION")  # no ground station seen yet: nothing to lose
+    fs.heartbeat(1)  # another vehicle's heartbeat is not the ground station
+    assert fs.last_heartbeat is None
+    fs.heartbeat(MAV_TYPE_GCS)
+    t[0] += 4.0
+    assert not fs.check(True, True, "MISSION")
+    t[0] += 2.0
+    assert not fs.check(True, False, "MISSION") and not fs.check(True, True, "RTL")  # landed / returning already
+    assert fs.check(True, True, "HOLD") and not fs.check(True, True, "HOLD")  # once
+    fs.heartbeat(MAV_TYPE_GCS)  # the ground station is back: the failsafe is armed again
+    t[0] += 6.0
+    assert fs.check(True, True, "MISSION")
