@@ -17,6 +17,8 @@ class Metrics:
         self.server_errors = Counter("uavscan_http_server_errors_total", "HTTP 5xx responses, by route template",
                                      ["route", "status"], registry=self.registry)
         self.running = Gauge("uavscan_missions_running", "Missions with a live runner", registry=self.registry)
+        self.mc_samples = Gauge("uavscan_perception_mc_samples", "MC-dropout decoder passes the perception network "
+                                "runs per frame (0: classical completion or no sampling)", registry=self.registry)
 
     def observe_frame(self, seconds: float, accepted: bool) -> None:
         self.frames.labels(accepted=str(accepted).lower()).inc()

@@ -27,6 +27,8 @@ def healthz(c: AppContext = Depends(ctx)) -> dict:
             summary="Prometheus metrics")
 def metrics(c: AppContext = Depends(ctx)) -> Response:
     c.metrics.running.set(c.manager.running_count())
+    pe = c.manager.perception  # what runs, not what was asked for: classical or T ≤ 1 samples nothing
+    c.metrics.mc_samples.set(pe.mc_samples if pe.method == "network" and pe.mc_samples > 1 else 0)
     return Response(c.metrics.render(), media_type="text/plain; version=0.0.4")
 
 

@@ -1,15 +1,20 @@
 """`uavscan bench service`: concurrent simulated missions through the real REST API of `uavscan serve`.
 
+Every client is a ground station: it renders the scene at the view the service proposed (looking at the
+target's centre) and posts that frame, so every frame is perceived, counted against its view and planned
+from, as in a mission (a fixed orbit would answer other views: stale frames, which the service stores without
+that work). Rendering is the client's, outside the timed upload.
 Paced phase: every mission posts a frame every 2 s (a drone between waypoints) → p95 of frame received → next
 view proposed, as the service measures it (queueing behind earlier frames, decoding, perception, BoV,
 planner, persistence); p95_roundtrip_ms adds the client's upload and the answer.
-Saturated phase: every mission posts as fast as it can → frames_per_s. lost_frames counts frames that were
-not acknowledged or that are missing from the mission afterwards (must be 0).
+Saturated phase: every mission posts as fast as it can → frames_per_s (the clients' rendering shares the
+cores). lost_frames counts frames that were not acknowledged or that are missing from the mission afterwards
+(must be 0); stale_frames counts frames the service did not take as their view (must be 0). mc_samples is
+what the served perception runs, read from its /metrics.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import threading
 import time
@@ -18,28 +23,40 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from conventions.camera import Viewpoint, viewpoint_pose
+from conventions.camera import look_at_pose
 from conventions.wire import encode_frame
 
 ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 
 
-def _frames(scene_name: str, n: int) -> tuple[list, np.ndarray]:
-    """Pre-rendered frames on an orbit (rendering is not what this benchmark measures)."""
-    from flightsim.render import Renderer
-    from flightsim.scenes import load_scene
-    from flightsim.sensors import SparseDepthSensor
+class _Camera:
+    """The scene rendered at a proposed view; one renderer shared by the client threads (under a lock). The
+    mission's ENU frame is the scene's: its target is given at ORIGIN with the scene's box about the origin."""
 
-    scene = load_scene(scene_name)
-    ren, sensor = Renderer(scene), SparseDepthSensor()
-    r = scene.default_radius()
-    out = []
-    for k in range(n):
-        vp = Viewpoint(r, 2 * math.pi * k / n, math.radians(20 + 10 * (k % 2)))
-        f = ren.frame(viewpoint_pose(scene.target_center, vp), sensor)
-        f.depth = None
-        out.append(f)
-    return out, scene.target_bbox
+    def __init__(self, scene_name: str):
+        from flightsim.render import Renderer
+        from flightsim.scenes import load_scene
+        from flightsim.sensors import SparseDepthSensor
+
+        self.scene = load_scene(scene_name)
+        self.renderer, self.sensor = Renderer(self.scene), SparseDepthSensor()
+        self.bbox = self.scene.target_bbox
+        self.lock = threading.Lock()
+
+    def frame(self, view: dict, center_enu: list[float], timestamp: float):
+        with self.lock:
+            f = self.renderer.frame(look_at_pose(np.asarray(view["enu"], float), np.asarray(center_enu, float)),
+                                    self.sensor, timestamp=timestamp)
+        f.depth = None  # a drone has no ground truth
+        return f
+
+
+def served_mc_samples(base: str) -> int | None:
+    """The MC-dropout passes the served perception runs per frame, from its Prometheus /metrics."""
+    for line in httpx.get(f"{base}/metrics", timeout=30).text.splitlines():
+        if line.startswith("uavscan_perception_mc_samples "):
+            return int(float(line.split()[1]))
+    return None
 
 
 def _mission(c: httpx.Client, bbox: np.ndarray, planner: str | None, views: int) -> str:
@@ -56,16 +73,19 @@ def _mission(c: httpx.Client, bbox: np.ndarray, planner: str | None, views: int)
     return mid
 
 
-def _client_loop(base: str, mid: str, frames: list, n: int, period_s: float, offset: int, lat: list,
+def _client_loop(base: str, mid: str, camera: _Camera, n: int, period_s: float, lat: list,
                  stats: dict, lock: threading.Lock) -> None:
     with httpx.Client(base_url=base, timeout=120) as c:
+        center = c.get(f"/v1/missions/{mid}").json()["target"]["center_enu"]
+        view = c.get(f"/v1/missions/{mid}/next-view").json()["view"]
         t_next = time.monotonic()
         for i in range(n):
+            if view is None:
+                break
             if period_s > 0:
                 time.sleep(max(0.0, t_next - time.monotonic()))
                 t_next += period_s
-            f = frames[(offset + i) % len(frames)]
-            f.timestamp = float(i)
+            f = camera.frame(view, center, float(i))
             files, data = encode_frame(f, {"origin": ORIGIN, "mission_seq": i})
             t0 = time.perf_counter()
             try:
@@ -76,22 +96,27 @@ def _client_loop(base: str, mid: str, frames: list, n: int, period_s: float, off
             dt = (time.perf_counter() - t0) * 1000.0
             with lock:
                 if ok:
+                    res = r.json()
                     lat.append(dt)
                     stats["acked"] += 1
-                    stats["server_ms"].append(r.json()["latency_ms"])
+                    stats["server_ms"].append(res["latency_ms"])
+                    stats["stale"] += bool(res.get("stale"))
+                    view = res.get("next_view")
                 else:
                     stats["failed"] += 1
+            if not ok:
+                view = c.get(f"/v1/missions/{mid}/next-view").json()["view"]
 
 
-def _phase(base: str, bbox, frames, missions: int, n: int, period_s: float, planner: str | None,
+def _phase(base: str, camera: _Camera, missions: int, n: int, period_s: float, planner: str | None,
            progress=None) -> dict:
     with httpx.Client(base_url=base, timeout=120) as c:
-        mids = [_mission(c, bbox, planner, n + 1) for _ in range(missions)]
+        mids = [_mission(c, camera.bbox, planner, n + 1) for _ in range(missions)]
     lat: list[float] = []
-    stats = {"acked": 0, "failed": 0, "server_ms": []}
+    stats = {"acked": 0, "failed": 0, "stale": 0, "server_ms": []}
     lock = threading.Lock()
-    threads = [threading.Thread(target=_client_loop, args=(base, mid, frames, n, period_s, 3 * k, lat, stats, lock))
-               for k, mid in enumerate(mids)]
+    threads = [threading.Thread(target=_client_loop, args=(base, mid, camera, n, period_s, lat, stats, lock))
+               for mid in mids]
     t0 = time.perf_counter()
     for t in threads:
         t.start()
@@ -106,6 +131,7 @@ def _phase(base: str, bbox, frames, missions: int, n: int, period_s: float, plan
         stored = sum(len(c.get(f"/v1/missions/{m}/frames").json()["frames"]) for m in mids)
         planner_used = c.get(f"/v1/missions/{mids[0]}").json()["planner"]
     return {"lat": lat, "wall": wall, "acked": stats["acked"], "failed": stats["failed"], "stored": stored,
+            "stale": stats["stale"],
             "server_ms": stats["server_ms"], "posted": missions * n, "planner": planner_used}
 
 
@@ -122,7 +148,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     period = float(options.get("period_s", 2.0))
     planner = options.get("planner")
     scene = str(meshes[0]) if meshes else options.get("scene", "tavern")
-    frames, bbox = _frames(scene, 12 if quick else 24)
+    camera = _Camera(scene)
     out_dir.mkdir(parents=True, exist_ok=True)
     data_dir = out_dir / "service-data"
     import shutil
@@ -132,18 +158,16 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     for opt in ("perception", "perception_mc_samples", "perception_threads", "workers"):
         if opt in options:
             os.environ[f"UAVSCAN_{opt.upper()}"] = str(options[opt])
-    # its clients post a fixed orbit, not the proposed views: without this every frame but the first would be
-    # stale (not perceived, not planned), and the figure would time less than a mission's frame costs
-    os.environ.setdefault("UAVSCAN_CAPTURE_TOLERANCE_M", "1e9")
     svc = ServiceProcess(data_dir, out_dir / "service.log")
     try:
         health = svc.wait_ready()
+        mc_samples = served_mc_samples(svc.base)
         with Progress() as bar:
             t1 = bar.add_task(f"paced: {missions} missions, a frame every {period:g} s", total=missions * n)
-            paced = _phase(svc.base, bbox, frames, missions, n, period, planner,
+            paced = _phase(svc.base, camera, missions, n, period, planner,
                            lambda d, t: bar.update(t1, completed=d, total=t))
             t2 = bar.add_task(f"saturated: {missions} missions, back to back", total=missions * n)
-            sat = _phase(svc.base, bbox, frames, missions, n, 0.0, planner,
+            sat = _phase(svc.base, camera, missions, n, 0.0, planner,
                          lambda d, t: bar.update(t2, completed=d, total=t))
     finally:
         svc.stop()
@@ -157,7 +181,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "p95_roundtrip_ms": round(float(np.percentile(paced["lat"], 95)), 1) if paced["lat"] else None,
         "p95_saturated_ms": round(float(np.percentile(sat["lat"], 95)), 1) if sat["lat"] else None,
         "lost_frames": int(lost), "failed_posts": paced["failed"] + sat["failed"],
+        "stale_frames": paced["stale"] + sat["stale"],
         "period_s": period, "frames_per_mission": n, "planner": paced["planner"],
-        "perception": health["perception"], "mc_samples": int(os.environ.get("UAVSCAN_PERCEPTION_MC_SAMPLES", 4)),
+        "perception": health["perception"], "mc_samples": mc_samples,
         "scene": scene,
     }

@@ -68,6 +68,7 @@ def test_classical_frames_have_no_uncertainty(client):
     f = client.get(f"/v1/missions/{mid}/frames").json()["frames"][0]
     assert "uncertainty" not in f["files"] and f["perception"] == "classical"
     assert client.get(f"/v1/missions/{mid}/frames/0/uncertainty.png").status_code == 404
+    assert "uavscan_perception_mc_samples 0.0" in client.get("/metrics").text  # classical samples nothing
 
 
 def test_events_accept_api_key_query(client, settings):
@@ -103,6 +104,7 @@ def test_default_perception_is_the_shipped_network(tmp_path):
     net, ipb = DepthAccumulator(), DepthAccumulator()
     with TestClient(create_app(s)) as c:
         assert c.get("/healthz").json()["perception"] == "network"
+        assert "uavscan_perception_mc_samples 4.0" in c.get("/metrics").text  # what bench service reports
         body = mission_body(target=dict(TARGET), budget={"max_views": 2, "max_path_m": 2000})
         m = c.post("/v1/missions", json=body).json()
         c.post(f"/v1/missions/{m['id']}/start")
