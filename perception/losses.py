@@ -4,10 +4,10 @@ RPN objectness BCE + box smooth-L1 and Fast R-CNN softmax CE + box smooth-L1, su
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor
+
+from perception.train_spec import LossWeights
 
 RPN_KEYS = ("loss_objectness", "loss_rpn_box_reg")
 ROI_KEYS = ("loss_classifier", "loss_box_reg")
@@ -36,13 +36,6 @@ def detection_loss(det_losses: dict[str, Tensor], lam: float = 1.0) -> Tensor:
     proposal = sum(det_losses[k] for k in RPN_KEYS)
     final = sum(det_losses[k] for k in ROI_KEYS)
     return proposal + lam * final
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    smooth: float = 0.01
-    detection: float = 1.0
-    lam: float = 1.0  # λ of eq. 3.3
 
 
 def total_loss(out: dict, gt_depth: Tensor, depth_scale_m: float,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from perception.train import TrainSpec
+from perception.train_spec import TrainSpec
 
 D = TrainSpec()  # the defaults live in one place
 
