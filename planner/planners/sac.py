@@ -5,8 +5,9 @@ viewpoint; it needs no 3D model and no BoV at decision time (the BoV shaped the 
 It flies the BoV initialisation views first (5 views 5° / 2° apart) and stops after one full pass around the
 target or at the budget.
 
-Options: ``weights`` ("tavern" (default: the better of the two shipped policies on held-out scene seeds
-2000+, by mean episode return — docs/planner.md), "mixed", or a directory holding policy.pt + policy.json),
+Options: ``weights`` ("auto" (default): the shipped policy trained in the mission's envelope — "inspection"
+for the inspection envelope, "tavern" (the better thesis-envelope policy on held-out seeds, docs/planner.md)
+otherwise; or "tavern", "mixed", "inspection", or a directory holding policy.pt + policy.json),
 ``deterministic`` (True: the actor's mean action; False samples from the policy, seeded),
 ``envelope_mismatch`` ("adapt" (default) or "refuse"): what to do when the mission's envelope
 (``ctx.envelope``) is not the one the policy was trained in (``policy.json``'s ``env.envelope``; policies
@@ -32,9 +33,19 @@ from planner.base import Observation, PlanContext, Planner, bov_initial_views, t
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED = ("tavern", "mixed")
+SHIPPED = ("tavern", "mixed", "inspection")
+AUTO_ORDER = ("inspection", "tavern")  # "auto": the first shipped policy trained in the mission's envelope
 MISMATCH = ("adapt", "refuse")
 log = logging.getLogger(__name__)
+
+
+def auto_weights(ctx: PlanContext) -> str:
+    """The shipped policy trained in the mission's envelope (the budget aside), else ``tavern`` (adapted)."""
+    for name in AUTO_ORDER:
+        meta = json.loads((WEIGHTS_DIR / name / "policy.json").read_text())
+        if not ctx.envelope.differences(Envelope.from_dict(meta["env"].get("envelope"))):
+            return name
+    return "tavern"
 
 
 def weights_path(weights: str | Path) -> Path:
@@ -71,7 +82,9 @@ class SACPlanner(Planner):
 
     def __init__(self, ctx: PlanContext, seed: int = 0, **options: Any) -> None:
         super().__init__(ctx, seed, **options)
-        self.weights = str(options.get("weights", "tavern"))
+        self.weights = str(options.get("weights", "auto"))
+        if self.weights == "auto":
+            self.weights = auto_weights(ctx)
         self.deterministic = bool(options.get("deterministic", True))
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]

@@ -122,3 +122,16 @@ def _obs(vp: Viewpoint):
 
     rgb = np.random.default_rng(int(vp.azimuth * 1000)).integers(0, 255, (72, 96, 3), dtype=np.uint8)
     return Observation(rgb=rgb, depth=None, pose=np.eye(4), viewpoint=vp)
+
+
+def test_sac_flies_the_shipped_policy_trained_in_the_missions_envelope() -> None:
+    from planner.base import make_planner
+
+    bbox = np.array([[-5, -4, 0], [5, 4, 8.0]])
+    insp = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION))
+    thesis = make_planner("sac", PlanContext.from_bbox(bbox))
+    assert (insp.weights, thesis.weights) == ("inspection", "tavern")
+    assert insp.envelope_note is None and thesis.envelope_note is None
+    for vp in insp.initial_views():
+        insp.observe(_obs(vp))
+    assert insp.ctx.contains(insp.next_view())
