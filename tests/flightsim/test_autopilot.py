@@ -324,3 +324,42 @@ def test_lost_ground_station_failsafe_rtl_then_a_new_ground_station_takes_over_a
                 gcs.destroy()
 
     asyncio.run(main())
+
+
+def test_rtl_state_as_the_ground_station_sees_it():
+    """After the mission, RTL: EXTENDED_SYS_STATE goes IN_AIR → LANDING → ON_GROUND and the vehicle disarms at
+    home; no mission-complete HOLD takes over on the way."""
+    async def main():
+        port, = free_udp_ports(1)
+        async with Autopilot(f"udpout://127.0.0.1:{port}", render_fn=fake_render, speedup=10,
+                             home_enu=(3.0, -4.0, 0.0)) as ap:
+            gcs, action, mission, _, tel = await _connect(port)
+            try:
+                from mavsdk.plugins.mission import MissionPlan
+                from mavsdk.plugins.telemetry import LandedState
+
+                await mission.upload_mission(MissionPlan([_view(15.0, 10.0, alt=12.0)]))
+                await action.arm()
+                await mission.start_mission()
+                assert await _wait(mission.is_mission_finished, 60)
+                seen_landed, modes = [], []
+                await action.return_to_launch()
+
+                async def landed():
+                    s = await tel.landed_state()  # the ground station's latest EXTENDED_SYS_STATE
+                    if not seen_landed or seen_landed[-1] != s:
+                        seen_landed.append(s)
+                    if not modes or modes[-1] != ap.mode:
+                        modes.append(ap.mode)
+                    return s == LandedState.ON_GROUND and not ap.vehicle.armed
+
+                assert await _wait(landed, 60), ap.events[-5:]
+                assert modes[0] == "RTL" and "HOLD" not in modes and modes[-1] == "READY", modes
+                assert seen_landed[-2:] == [LandedState.LANDING, LandedState.ON_GROUND], seen_landed
+                assert LandedState.IN_AIR in seen_landed
+                st = ap.vehicle.state
+                assert st.on_ground and np.hypot(st.position[0] - 3.0, st.position[1] + 4.0) < 1.0
+            finally:
+                gcs.destroy()
+
+    asyncio.run(main())
