@@ -90,7 +90,8 @@ def test_dashboard_live_mission(tmp_path):
     srv = Server(data, tmp_path / "server.log")
     driver = None
     try:
-        srv.wait()
+        # `uavscan serve` starts in ~5 s idle; on a loaded machine its imports (torch) took over 40 s
+        srv.wait(timeout=240)
         ha = {"X-API-Key": key_a}
         body = {"name": "tavern survey", "planner": "orbit", "budget": {"max_views": VIEWS, "max_path_m": 2000},
                 "target": TARGET}
