@@ -38,6 +38,7 @@ def test_schemathesis_all_checks_pass(tmp_path):
         p = subprocess.run(
             [str(exe), "--config-file", str(CONFIG), "run", str(PATH), "--url", srv.base, "-H", f"X-API-Key: {key}",
              "--checks", "all", "--exclude-path-regex", ".*/(start|events)$", "--workers", "1", "--seed", "1",
+             "--request-timeout", "60",  # the CLI's 10 s default timed out once on a machine at load 29
              "--max-examples", str(EXAMPLES), "--no-shrink", "--report", "json", "--report-dir", str(report)],
             cwd=tmp_path, capture_output=True, text=True, timeout=600)
     out = json.loads(next(report.glob("json-*.json")).read_text())
