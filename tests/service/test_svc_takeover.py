@@ -56,7 +56,10 @@ class Vehicle:
         async def start():
             self.ap = Autopilot(f"udpout://127.0.0.1:{self.udp}", render_fn=self._render, sink=self.sink,
                                 speedup=20.0, home=GeoPoint(*enu_to_geodetic(PAD, TARGET)),
-                                home_enu=tuple(float(x) for x in PAD))
+                                home_enu=tuple(float(x) for x in PAD),
+                                # its own link-loss failsafe later than a restart of the service takes on a
+                                # loaded machine: this test is about the takeover of an airborne vehicle
+                                link_loss_s=120.0)
             await self.ap.start()
 
         asyncio.run_coroutine_threadsafe(start(), self.loop).result(30)
