@@ -33,7 +33,7 @@ class CompletionGate:
     support_px: float | None = 12.0
     edge_rel: float | None = 0.05
     edge_px: int = 5
-    sigma_rel: float | None = 0.05
+    sigma_rel: float | None = 0.006  # σ/d on the tavern scan: median 0.0026, p90 0.0077 (T = 4)
     min_conf: float = 0.2
     weight_levels: int = 3  # confidence → TSDF weight 1 … levels; 1 = unweighted
 
