@@ -3,22 +3,16 @@ the mission finishes from where it was."""
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import httpx
+from helpers import free_tcp_port as _free_port
 from svc_helpers import frame_at, mission_body
 
 from conventions.wire import encode_frame
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _serve(data_dir: Path, port: int, log: Path | None = None) -> subprocess.Popen:
