@@ -165,8 +165,15 @@ def test_arm_and_takeoff_rules():
 
                 with pytest.raises(ActionError):
                     await action.arm()  # already armed and flying
-                with pytest.raises(ActionError):
+                n_refused = sum("takeoff refused" in e for e in ap.events)
+                try:
                     await action.takeoff()  # in the air already
+                except ActionError:
+                    pass
+                else:  # MAVSDK's ActionServer now and then acks it despite set_allow_takeoff(False) (seen on the
+                    # code before the autopilot split too); the vehicle's own rule must still refuse it
+                    assert await _wait(lambda: _async(sum("takeoff refused" in e for e in ap.events) > n_refused), 5)
+                assert ap.mode == "HOLD"
                 await action.land()
                 assert await _wait(lambda: _async(not ap.vehicle.armed), 30)
                 assert ap.vehicle.state.on_ground
