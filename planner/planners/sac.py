@@ -5,9 +5,9 @@ viewpoint; it needs no 3D model and no BoV at decision time (the BoV shaped the 
 It flies the BoV initialisation views first (5 views 5° / 2° apart) and stops after one full pass around the
 target or at the budget.
 
-Options: ``weights`` ("auto" (default): the shipped policy trained in the mission's envelope — "inspection"
-for the inspection envelope, "tavern" (the better thesis-envelope policy on held-out seeds, docs/planner.md)
-otherwise; or "tavern", "mixed", "inspection", or a directory holding policy.pt + policy.json),
+Options: ``weights`` ("auto" (default): the first shipped policy trained in the mission's envelope, else
+"tavern" (the better thesis-envelope policy on held-out seeds, docs/planner.md), adapted; or "tavern",
+"mixed", or a directory holding policy.pt + policy.json),
 ``deterministic`` (True: the actor's mean action; False samples from the policy, seeded),
 ``envelope_mismatch`` ("adapt" (default) or "refuse"): what to do when the mission's envelope
 (``ctx.envelope``) is not the one the policy was trained in (``policy.json``'s ``env.envelope``; policies
@@ -33,8 +33,8 @@ from planner.base import Observation, PlanContext, Planner, bov_initial_views, t
 from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED = ("tavern", "mixed", "inspection")
-AUTO_ORDER = ("inspection", "tavern")  # "auto": the first shipped policy trained in the mission's envelope
+SHIPPED = ("tavern", "mixed")
+AUTO_ORDER = ("tavern", "mixed")  # "auto": the first shipped policy trained in the mission's envelope
 MISMATCH = ("adapt", "refuse")
 log = logging.getLogger(__name__)
 

@@ -124,14 +124,16 @@ def _obs(vp: Viewpoint):
     return Observation(rgb=rgb, depth=None, pose=np.eye(4), viewpoint=vp)
 
 
-def test_sac_flies_the_shipped_policy_trained_in_the_missions_envelope() -> None:
+def test_sac_flies_the_shipped_policy_trained_in_the_missions_envelope(caplog: pytest.LogCaptureFixture) -> None:
     from planner.base import make_planner
 
     bbox = np.array([[-5, -4, 0], [5, 4, 8.0]])
-    insp = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION))
     thesis = make_planner("sac", PlanContext.from_bbox(bbox))
-    assert (insp.weights, thesis.weights) == ("inspection", "tavern")
-    assert insp.envelope_note is None and thesis.envelope_note is None
+    assert thesis.weights == "tavern" and thesis.envelope_note is None
+    # no shipped policy was trained in the inspection envelope (none beat the orbit there): tavern, adapted, said
+    with caplog.at_level(logging.WARNING, logger="planner.planners.sac"):
+        insp = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION))
+    assert insp.weights == "tavern" and "mode 'inspection' vs 'thesis'" in insp.envelope_note
     for vp in insp.initial_views():
         insp.observe(_obs(vp))
     assert insp.ctx.contains(insp.next_view())

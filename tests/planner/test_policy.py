@@ -77,7 +77,7 @@ def test_train_command_checkpoints_and_resumes(tmp_path) -> None:
     assert ctx.contains(p.next_view())
 
 
-@pytest.mark.parametrize("weights", ["mixed", "tavern", "inspection"])
+@pytest.mark.parametrize("weights", ["mixed", "tavern"])
 def test_shipped_policy_inference(weights: str) -> None:
     ctx = PlanContext.from_bbox(np.array([[-5, -4, 0], [5, 4, 8.0]]), budget_views=15)
     world = BoxWorld(intrinsics=ctx.intrinsics)
