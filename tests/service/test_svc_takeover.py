@@ -7,14 +7,14 @@ import asyncio
 import contextlib
 import os
 import signal
-import socket
 import threading
 import time
 
 import httpx
 import numpy as np
+from helpers import free_tcp_port, free_udp_port
 from svc_helpers import INTR, TARGET, mission_body, sparse_depth, textured
-from test_svc_restart import _free_port, _serve
+from test_svc_restart import _serve
 
 from conventions.frames import Frame
 from conventions.geo import GeoPoint, enu_to_geodetic
@@ -84,10 +84,7 @@ def _wait(pred, timeout: float, what: str):
 
 
 def test_restart_takes_over_the_airborne_vehicle_and_lands_it(tmp_path):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        udp = s.getsockname()[1]
-    port = _free_port()
+    udp, port = free_udp_port(), free_tcp_port()
     base = f"http://127.0.0.1:{port}"
     p = _serve(tmp_path, port, tmp_path / "serve.log")
     veh = None
