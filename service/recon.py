@@ -54,8 +54,16 @@ def azimuth_coverage(points: np.ndarray, center: np.ndarray, cameras: np.ndarray
     return float(np.mean(surface & seen))
 
 
+def _png_depth(files: MissionFiles, rel: str | None) -> np.ndarray | None:
+    """A stored 16-bit millimetre PNG (σ, sparse returns) in metres, or None where the frame has none."""
+    if not rel or not files.path(rel).is_file():
+        return None
+    return png16_to_depth(read_png(files.path(rel)))
+
+
 def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path,
                  references: ReferenceMeshes | None = None) -> dict:
+    from perception.gate import DEFAULT_GATE, gate_completed
     from perception.meshio import export_mesh, render_mesh
     from perception.tsdf import TSDFFusion
 
@@ -77,9 +85,16 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         depth = png16_to_depth(read_png(files.path(f.files[kind])))
         rgb = read_png(files.path(f.files["rgb"]), rgb=True)
         pose = np.asarray(f.pose, dtype=np.float64)
+        intr = Intrinsics.from_dict(f.intrinsics)
+        conf = None
         if kind == "completed":  # what completion filled beyond the target's far side (sky, far ground)
             depth = crop_to_range(depth, pose, center, radius)
-        fusion.integrate(depth, pose, Intrinsics.from_dict(f.intrinsics), rgb)
+            # and only what the network is sure of (perception.gate: support, depth edges, MC-dropout σ;
+            # docs/reconstruction.md measures each step): fused whole, completions pile up as floaters
+            sigma = _png_depth(files, f.files.get("uncertainty"))
+            sparse = _png_depth(files, f.files.get("sparse"))
+            depth, conf = gate_completed(depth, pose, intr, bbox, sigma, sparse, DEFAULT_GATE)
+        fusion.integrate(depth, pose, intr, rgb, confidence=conf, levels=DEFAULT_GATE.weight_levels)
         poses.append(pose)
     fuse_s = time.perf_counter() - t0
     mesh = fusion.mesh()
@@ -96,7 +111,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         "frames": len(frames), "frames_integrated": fusion.frames_integrated, "voxel_size_m": fusion.voxel_size,
         "vertices": int(len(verts)), "triangles": int(len(mesh.triangles)), "fuse_s": round(fuse_s, 3),
         "coverage_estimate": azimuth_coverage(verts, center, np.array([p[:3, 3] for p in poses]).reshape(-1, 3)),
-        "depth": kind,
+        "depth": kind, **({"gate": DEFAULT_GATE.to_dict()} if kind == "completed" else {}),
     }
     ref_name = params.get("reference_mesh") or spec.get("reference_mesh")
     if ref_name:
