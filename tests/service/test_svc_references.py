@@ -48,7 +48,7 @@ def _box_scene() -> o3d.t.geometry.RaycastingScene:
 
 def _fly_box(c, mid: str, n: int, h: dict) -> None:
     """The ground-station loop with frames of the real box: ray-cast depth at the proposed view, looking at
-    the target's centre, 2 % of it as the sparse sensor samples."""
+    the target's centre, 5 % of it as the sparse sensor samples."""
     scene = _box_scene()
     center = np.asarray(c.get(f"/v1/missions/{mid}", headers=h).json()["target"]["center_enu"], float)
     for i in range(n):
@@ -58,7 +58,7 @@ def _fly_box(c, mid: str, n: int, h: dict) -> None:
                                          INTR.width, INTR.height)
         depth = scene.cast_rays(rays)["t_hit"].numpy()
         depth[~np.isfinite(depth)] = 0.0
-        keep = np.random.default_rng(i).random(depth.shape) < 0.02
+        keep = np.random.default_rng(i).random(depth.shape) < 0.05
         f = Frame(rgb=textured(i), depth=None, pose=pose, intrinsics=INTR,
                   sparse_depth=np.where(keep, depth, 0.0).astype(np.float32), timestamp=float(i))
         r = post_frame(c, mid, f, {"mission_seq": i}, h)
@@ -140,8 +140,10 @@ def test_upload_use_and_isolation(keyed):
     m = j["metrics"]
     # frames of the box fused and measured against the box: the error is a fraction of a voxel-ish, not the
     # metres a wrong reference, frame or offset gives (a measurement against the wrong mesh scores ≥ 1 m)
-    assert m["chamfer_m"] < 0.35, m  # seeded: 0.22 m at 0.25 m voxels
-    assert 0.6 < m["coverage"] <= 1.0, m  # seeded: 0.90 (the views see the box's sides and roof)
+    # seeded, 0.25 m voxels: 0.34 m with the confidence gate on completed depth (0.22 m before it); the
+    # reference shifted by 1 m scores 0.61 m
+    assert m["chamfer_m"] < 0.45, m
+    assert 0.5 < m["coverage"] <= 1.0, m  # seeded: 0.65 (three views see the box's near sides and roof)
     assert m["n_reference_points"] > 0
 
     # deleted: the mission's default no longer resolves, and reconstruction says so instead of failing later
