@@ -28,9 +28,14 @@ def available_planners() -> list[str]:
     return [n for n in PLANNER_NAMES if importlib.util.find_spec(_REGISTRY[n].split(":")[0]) is not None]
 
 
+# The measured winner goes first (docs/planner.md, session 3): on the inspection benchmark structure_scan's
+# AUC is 0.225 vs sac's 0.024 (paired interval excludes 0), and flown through the service it covers the most.
+DEFAULT_ORDER = ("structure_scan", "sac", "orbit")
+
+
 def default_planner() -> str:
     names = available_planners()
-    for best in ("sac", "ig", "orbit"):
+    for best in DEFAULT_ORDER:
         if best in names:
             return best
     return names[0]
