@@ -4,10 +4,9 @@ run in parallel), our Autopilot on the other."""
 import asyncio
 import math
 
+import mavsdk  # noqa: F401 - required: a missing install must fail, not skip
 import numpy as np
 import pytest
-
-pytest.importorskip("mavsdk")
 
 from conventions.camera import Intrinsics  # noqa: E402
 from conventions.frames import Frame  # noqa: E402

@@ -6,9 +6,7 @@ import threading
 from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import numpy as np
-import pytest
-
-pytest.importorskip("pymavlink")
+import pymavlink  # noqa: F401 - required: a missing install must fail, not skip
 
 from conventions.frames import Dataset  # noqa: E402
 from flightsim.benchmarks.link import run, synthetic_render  # noqa: E402
