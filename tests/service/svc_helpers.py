@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 
@@ -96,3 +97,14 @@ class LiveServer:
     def __exit__(self, *exc):
         self.server.should_exit = True
         self.thread.join(timeout=30)
+
+
+def wait_reconstruction(client, mid: str, polls: int = 600, headers: dict | None = None) -> dict:
+    """Polls the mission's reconstruction job until it is done or failed (0.1 s apart)."""
+    for _ in range(polls):
+        j = client.get(f"/v1/missions/{mid}/reconstruction", headers=headers).json()
+        if j["state"] in ("done", "failed"):
+            return j
+        time.sleep(0.1)
+    raise AssertionError("reconstruction did not finish")
+

@@ -7,13 +7,12 @@ from __future__ import annotations
 import io
 import json
 import math
-import time
 import xml.etree.ElementTree as ET
 import zipfile
 
 import numpy as np
 import pytest
-from svc_helpers import fly, mission_body, textured
+from svc_helpers import fly, mission_body, textured, wait_reconstruction
 
 from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 from conventions.frames import DatasetWriter, Frame, read_png
@@ -195,15 +194,6 @@ def test_cli_exports_a_dataset_fusing_its_depth(tmp_path):
     assert "Number of points: 0" in (tmp_path / "z" / "sparse" / "0" / "points3D.txt").read_text()
 
 
-def _wait_recon(client, mid):
-    for _ in range(300):
-        j = client.get(f"/v1/missions/{mid}/reconstruction").json()
-        if j["state"] in ("done", "failed"):
-            return j
-        time.sleep(0.1)
-    raise AssertionError("reconstruction did not finish")
-
-
 def test_export_route(client, tmp_path):
     import laspy
     import pycolmap
@@ -233,7 +223,7 @@ def test_export_route(client, tmp_path):
     kinds = [f["properties"]["kind"] for f in geo.json()["features"]]
     assert kinds.count("photo") == 3 and "planned_path" in kinds and "flown_path" in kinds
     assert client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25}).status_code == 202
-    assert _wait_recon(client, mid)["state"] == "done"
+    assert wait_reconstruction(client, mid)["state"] == "done"
     r = client.get(f"/v1/missions/{mid}/export", params={"format": "las"})
     assert r.status_code == 200, r.text
     z = zipfile.ZipFile(io.BytesIO(r.content))

@@ -4,10 +4,9 @@ coverage estimate counts only the sides that were photographed."""
 
 import json
 import math
-import time
 
 import numpy as np
-from svc_helpers import fly, frame_at, mission_body, post_frame
+from svc_helpers import fly, frame_at, mission_body, post_frame, wait_reconstruction
 
 from service.recon import azimuth_coverage
 
@@ -57,12 +56,7 @@ def test_flown_plan_lists_where_photos_were_taken(client):
 
 def _reconstruct(client, mid: str) -> dict:
     assert client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25}).status_code == 202
-    for _ in range(600):
-        j = client.get(f"/v1/missions/{mid}/reconstruction").json()
-        if j["state"] in ("done", "failed"):
-            return j
-        time.sleep(0.1)
-    raise AssertionError("reconstruction did not finish")
+    return wait_reconstruction(client, mid)
 
 
 def test_coverage_estimate_of_three_positions_is_not_full(client):

@@ -1,22 +1,12 @@
 import json
 import math
-import time
 
 import numpy as np
 from helpers import free_udp_port
-from svc_helpers import INTR, fly, frame_at, mission_body, textured
+from svc_helpers import INTR, fly, frame_at, mission_body, textured, wait_reconstruction
 
 from conventions.camera import Viewpoint, viewpoint_pose
 from conventions.wire import encode_frame
-
-
-def _finished(client, mid):
-    for _ in range(300):
-        j = client.get(f"/v1/missions/{mid}/reconstruction").json()
-        if j["state"] in ("done", "failed"):
-            return j
-        time.sleep(0.1)
-    raise AssertionError("reconstruction did not finish")
 
 
 def test_reconstruction_and_downloads(client, tmp_path):
@@ -26,7 +16,7 @@ def test_reconstruction_and_downloads(client, tmp_path):
     fly(client, mid, 4)
     r = client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25})
     assert r.status_code == 202, r.text
-    j = _finished(client, mid)
+    j = wait_reconstruction(client, mid)
     assert j["state"] == "done", j
     m = j["metrics"]
     assert m["frames"] == m["frames_integrated"] == 4
