@@ -22,7 +22,7 @@ class Gains:
     hover_collective: float = 0.41
     kp_pos_xy: float = 1.0  # 1/s
     kp_pos_z: float = 1.2  # 1/s
-    kv_xy: float = 2.2  # 1/s
+    kv_xy: float = 3.0  # 1/s (2.2 overshot a 10 m leg by 0.8 m, a climb-and-leg by 1.2 m: photos off their view)
     ki_v_xy: float = 0.4  # 1/s²
     kv_z: float = 3.0  # 1/s
     ki_v_z: float = 1.5  # 1/s²
@@ -30,7 +30,7 @@ class Gains:
     kp_yaw: float = 1.5  # 1/s
     max_tilt: float = math.radians(25.0)
     max_acc_xy: float = 4.0  # m/s²
-    brake_acc: float = 2.0  # m/s²: deceleration the approach profile plans with
+    brake_acc: float = 1.5  # m/s²: deceleration the approach profile plans with (what the tilt loop can track)
     max_climb: float = 3.0  # m/s
     max_descent: float = 1.5  # m/s
     max_yaw_rate: float = 0.7  # rad/s (the FCS saturates at 0.75)

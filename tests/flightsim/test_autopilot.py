@@ -261,7 +261,6 @@ def _view(e, n, alt=8.0):
                        math.nan, math.nan, 1.0, 0.0, math.nan, MissionItem.VehicleAction.NONE)
 
 
-@pytest.mark.xfail(strict=False, reason="known intermittent vehicle bug (1 of 3 fresh-clone runs): the first frame was taken during the climb at (1.1, 0, 1.1), not at the view (10, 0, 8); the service flags such frames stale. Open in issue 13.")
 def test_slow_frame_delivery_does_not_stall_the_flight_or_skip_the_next_view():
     """The receiver holds the first frame while the ground station uploads and starts the next view (what the
     service does): the vehicle flies on, and the next frame is taken at the next view, not the previous one."""

@@ -60,3 +60,21 @@ def test_holds_position_against_steady_wind():
     v = F450(start_position=(0.0, 0.0, 10.0), wind_enu=(3.0, -2.0, 0.0))
     st = v.step(20.0)  # the velocity integrators absorb the drag
     assert np.linalg.norm(st.position - [0.0, 0.0, 10.0]) < 0.5
+
+
+@pytest.mark.parametrize("start, target, max_over_m", [(None, (10.0, 0.0, 8.0), 0.7), ((0.0, 0.0, 8.0), (10.0, 0.0, 8.0), 0.35)])
+def test_a_stop_waypoint_is_not_overshot_by_more_than_the_photo_tolerance(start, target, max_over_m):
+    """A photo is taken once the vehicle is within the 1 m acceptance radius and has held there: an approach that
+    sails 0.8–1.4 m past the view (the old gains) puts the frame off its view by more than the radius."""
+    v = F450()
+    v.arm()
+    if start is not None:
+        v.set_target(start, 0.0, 5.0)
+        for _ in range(600):
+            v.step(0.02)
+    p0, tg = v.state.position.copy(), np.array(target)
+    along = (tg - p0) / np.linalg.norm(tg - p0)
+    v.set_target(target, 0.0, 5.0)
+    over = max(float((v.step(0.02).position - tg) @ along) for _ in range(500))
+    assert over <= max_over_m
+    assert np.linalg.norm(v.state.position - tg) < 0.3
