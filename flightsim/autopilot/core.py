@@ -2,10 +2,12 @@
 
 This module is the assembly: it owns the MAVSDK plugins and loops and wires them to the units that do the work
 (each testable without a socket): the mission protocol (protocol.py), the item executor (executor.py), the mode
-machine (modes.py) with return to launch (rtl.py), telemetry (telemetry.py) and the camera (capture.py).
-TelemetryServer publishes position/home/attitude/battery/landed state; ActionServer handles arm, takeoff and
-flight modes (mission, RTL, land; HOLD via our own DO_SET_MODE handler) with gates the vehicle keeps in step with
-its own state (MAVSDK does no consistency checks itself); ParamServer serves MIS_TAKEOFF_ALT.
+machine (modes.py) with return to launch (rtl.py), telemetry (telemetry.py), the camera (capture.py), the
+failsafes (failsafe.py, battery.py) and what ground stations talk to besides missions (gcs.py: identity, modes by
+name, parameters). MAVSDK runs on a raw connection behind our own UDP transport (link.py), which re-encodes its
+heartbeat as a PX4 quadrotor's. TelemetryServer publishes position/home/attitude/landed state; ActionServer
+handles arm and takeoff with gates the vehicle keeps in step with its own state (MAVSDK does no consistency
+checks itself).
 """
 
 from __future__ import annotations
@@ -14,18 +16,18 @@ import asyncio
 import contextlib
 import json
 import logging
-import math
 import time
 from collections.abc import Callable
 
 import numpy as np
 
 from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
+from flightsim.autopilot.battery import Battery, motor_current_a
 from flightsim.autopilot.capture import Camera, RenderFn
 from flightsim.autopilot.executor import ItemExecutor
-from flightsim.autopilot.failsafe import LinkLossFailsafe
+from flightsim.autopilot.failsafe import BatteryFailsafe, Geofence, LinkLossFailsafe
+from flightsim.autopilot.gcs import GroundStation
 from flightsim.autopilot.items import (
-    CMD_DO_SET_MODE,
     CMD_LAND,
     CMD_MISSION_START,
     CMD_RTL,
@@ -37,10 +39,11 @@ from flightsim.autopilot.items import (
     MissionValidator,
     RawItem,
 )
+from flightsim.autopilot.link import RawLink
 from flightsim.autopilot.modes import ModeMachine
 from flightsim.autopilot.protocol import MESSAGES, MissionProtocol
 from flightsim.autopilot.rtl import ReturnToLaunch
-from flightsim.autopilot.telemetry import Battery, TelemetryPublisher, snapshot
+from flightsim.autopilot.telemetry import TelemetryPublisher, snapshot
 from flightsim.frame_sink import FrameSink, make_sink
 from flightsim.vehicle import F450
 
@@ -85,6 +88,7 @@ class Autopilot:
         self.tick_s, self.telemetry_hz = tick_s, telemetry_hz
         self.events: list[str] = []
         self.battery = Battery()
+        self.battery_failsafe, self.geofence = BatteryFailsafe(), Geofence()
         self.failsafe = LinkLossFailsafe(link_loss_s)
         self.camera = Camera(self.local, render_fn, make_sink(sink, api_key=api_key), self._event)
         self.rtl = ReturnToLaunch(self.vehicle, self.home_enu, takeoff_alt_m)
@@ -95,11 +99,15 @@ class Autopilot:
         self.protocol = MissionProtocol(self.validator, self._send, lambda: self.executor.mission, self._adopt,
                                         self.executor.set_current, self._mission_current, self._update_gates,
                                         self._event)
+        self.gcs = GroundStation(self, takeoff_alt_m, cruise_speed, link_loss_s)
+        self.link = RawLink(self.connections, rewrite={"HEARTBEAT": self.gcs.heartbeat,
+                                                       "AUTOPILOT_VERSION": self.gcs.autopilot_version},
+                            intercept=self.gcs.intercepts())
         self._gates: tuple | None = None
         self._tasks: list[asyncio.Task] = []
         self._closed = asyncio.Event()
         self._m = None
-        self.action = self.telemetry = self.params = self.direct = None
+        self.action = self.telemetry = self.direct = None
 
     # --- what tests, benchmarks and the CLI read ------------------------------------------------------------------
     @property
@@ -130,33 +138,35 @@ class Autopilot:
     def takeoff_alt_m(self) -> float:
         return self.modes.takeoff_alt_m
 
+    @property
+    def params(self):
+        """The served parameters (gcs.py / params.py): ``ap.params["MIS_TAKEOFF_ALT"]``, ``ap.params.set(...)``."""
+        return self.gcs.params
+
     # --- lifecycle --------------------------------------------------------------------------------------------
     async def start(self) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action_server import ActionServerAsync
         from mavsdk.asyncio.plugins.mavlink_direct_server import MavlinkDirectServerAsync
         from mavsdk.asyncio.plugins.mission_raw_server import MissionRawServerAsync
-        from mavsdk.asyncio.plugins.param_server import ParamServerAsync
         from mavsdk.asyncio.plugins.telemetry_server import TelemetryServerAsync
 
         self._m = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
-        for url in self.connections:
-            await self._m.add_any_connection(url)
+        await self._m.add_any_connection("raw://")
+        self.gcs.loop = asyncio.get_running_loop()
+        self.link.start(self._m._mavsdk)  # the asyncio wrapper does not expose the raw-bytes API itself
         sc = await self._m.server_component(0)
         self.action = ActionServerAsync(sc)
         self.telemetry = TelemetryServerAsync(sc)
-        self.params = ParamServerAsync(sc)
         self.direct = MavlinkDirectServerAsync(sc)
         # MissionRawServer is the only thing that advertises MAV_PROTOCOL_CAPABILITY_MISSION_INT (ground stations
         # refuse to upload without it); its handlers go with it when destroyed, the capability bits stay.
         MissionRawServerAsync(sc).destroy()
-        await self.params.provide_param_float("MIS_TAKEOFF_ALT", self.takeoff_alt_m)
-        await self.params.provide_param_float("COM_DL_LOSS_T", self.failsafe.timeout_s)
         await self._update_gates(force=True)
-        loops = [self._sim_loop(), self._telemetry_loop(), self._arm_loop(), self._mode_loop(), self._takeoff_loop(),
-                 self._param_loop(), self._heartbeat_loop()]
+        loops = [self._sim_loop(), self._telemetry_loop(), self._arm_loop(), self._takeoff_loop(),
+                 self._heartbeat_loop()]
         loops += [self._message_loop(name) for name in MESSAGES]
-        loops += [self._command_loop(cmd) for cmd in (CMD_LAND, CMD_RTL, CMD_MISSION_START, CMD_DO_SET_MODE)]
+        loops += [self._command_loop(cmd) for cmd in (CMD_LAND, CMD_RTL, CMD_MISSION_START)]
         self._tasks = [asyncio.create_task(c) for c in loops]
         self._event(f"vehicle up on {', '.join(self.connections)}; home {self.home.lat_deg:.6f}, "
                     f"{self.home.lon_deg:.6f}, {self.home.alt_m:.1f} m AMSL; speedup {self.speedup:g}")
@@ -169,7 +179,8 @@ class Autopilot:
                 await t
         self._tasks = []
         await asyncio.to_thread(self.camera.close)
-        for p in ("direct", "action", "telemetry", "params"):
+        await asyncio.to_thread(self.link.stop)
+        for p in ("direct", "action", "telemetry"):
             plugin = getattr(self, p, None)
             if plugin is not None:
                 with contextlib.suppress(Exception):
@@ -282,27 +293,6 @@ class Autopilot:
                 self.modes.disarmed()
                 self._event("disarmed" + (" in flight (forced)" if not self.vehicle.state.on_ground else ""))
 
-    async def _mode_loop(self) -> None:
-        from mavsdk.plugins.action_server import ActionServerResult, FlightMode
-
-        async for result, mode in self.action.subscribe_flight_mode_change():
-            if mode == FlightMode.HOLD and result != ActionServerResult.SUCCESS:
-                continue  # denied by MAVSDK itself; _set_mode_command holds the vehicle
-            if result != ActionServerResult.SUCCESS:
-                self._event(f"flight mode {mode.name} refused ({result.name})", logging.WARNING)
-                await self.statustext(f"{mode.name} refused", MAV_SEVERITY_WARNING)
-                continue
-            name = {FlightMode.MISSION: "MISSION", FlightMode.HOLD: "HOLD", FlightMode.RETURN_TO_LAUNCH: "RTL",
-                    FlightMode.LAND: "LAND", FlightMode.TAKEOFF: "TAKEOFF"}.get(mode)
-            if name is None:
-                continue
-            if name != "HOLD" and not await self._armed_soon():
-                self._event(f"flight mode {name} refused: disarmed", logging.WARNING)
-                await self.statustext(f"{name} refused: disarmed", MAV_SEVERITY_ERROR)
-                await self._publish_mode(self.mode)
-                continue
-            self.modes.enter(name)
-
     async def _takeoff_loop(self) -> None:
         from mavsdk.plugins.action_server import ActionServerResult
 
@@ -322,15 +312,6 @@ class Autopilot:
             await asyncio.sleep(0.02)
         return self.vehicle.armed
 
-    async def _param_loop(self) -> None:
-        async for p in self.params.subscribe_changed_param_float():
-            if p.name == "MIS_TAKEOFF_ALT" and math.isfinite(p.value) and 1.0 <= p.value <= 300.0:
-                self.modes.set_takeoff_alt(p.value)
-                self._event(f"takeoff altitude set to {p.value:.1f} m")
-            elif p.name == "COM_DL_LOSS_T" and math.isfinite(p.value) and 1.0 <= p.value <= 300.0:
-                self.failsafe.timeout_s = float(p.value)
-                self._event(f"link-loss failsafe after {p.value:.0f} s")
-
     async def _heartbeat_loop(self) -> None:
         async for msg in self.direct.subscribe_message("HEARTBEAT"):
             with contextlib.suppress(Exception):
@@ -338,9 +319,6 @@ class Autopilot:
 
     async def _command_loop(self, cmd: int) -> None:
         async for msg in self.direct.subscribe_command(cmd):
-            if cmd == CMD_DO_SET_MODE:
-                await self._set_mode_command(msg)
-                continue
             st = self.vehicle.state
             ok = st.armed and (cmd != CMD_LAND or not st.on_ground) and (cmd != CMD_MISSION_START or self.mission)
             await self._send("COMMAND_ACK", {"command": cmd, "result": MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED,
@@ -351,18 +329,6 @@ class Autopilot:
             else:
                 self._event(f"command {cmd} denied in state armed={st.armed} landed={st.on_ground}", logging.WARNING)
 
-    async def _set_mode_command(self, msg) -> None:
-        """DO_SET_MODE to HOLD (pause, hold): MAVSDK's ActionServer, which handles every other mode, denies HOLD
-        unconditionally and acks first; this vehicle still holds, and acks ACCEPTED after it (GCSs that wait for
-        the last ack, or watch the heartbeat's mode, see the truth)."""
-        f = json.loads(msg.fields_json)
-        if int(f.get("param2") or 0) != 4 or int(f.get("param3") or 0) != 3:
-            return  # not AUTO.LOITER: the ActionServer's callback handles it
-        await self._send("COMMAND_ACK", {"command": CMD_DO_SET_MODE, "result": MAV_RESULT_ACCEPTED, "progress": 0,
-                                         "result_param2": 0, "target_system": msg.system_id,
-                                         "target_component": msg.component_id})
-        self.modes.enter("HOLD")
-
     # --- simulation & telemetry loops ----------------------------------------------------------------------------
     async def _sim_loop(self) -> None:
         last = time.perf_counter()
@@ -372,15 +338,29 @@ class Autopilot:
             wall = min(now - last, 0.25)  # a stalled loop (debugger, slow render) must not make the sim jump
             last = now
             self.vehicle.step(wall * self.speedup)
-            self.battery.drain(self.vehicle.state, self.tick_s * self.speedup)
+            self.battery.drain(motor_current_a(self.vehicle), wall * self.speedup)
             await self.modes.control()
-            st = self.vehicle.state
-            if self.failsafe.check(st.armed, not st.on_ground, self.mode):
-                self._event(f"no ground station heartbeat for {self.failsafe.silent_s():.0f} s: "
-                            "failsafe return to launch", logging.WARNING)
-                self.modes.enter("RTL")
-                await self.statustext("Data link lost: returning to launch", MAV_SEVERITY_WARNING)
+            await self._failsafes()
             await self._update_gates()
+
+    async def _failsafes(self) -> None:
+        st = self.vehicle.state
+        air, rel = not st.on_ground, st.position - self.home_enu
+        if self.failsafe.check(st.armed, air, self.mode):
+            self._event(f"no ground station heartbeat for {self.failsafe.silent_s():.0f} s: "
+                        "failsafe return to launch", logging.WARNING)
+            self.modes.enter("RTL")
+            await self.statustext("Data link lost: returning to launch", MAV_SEVERITY_WARNING)
+        b = self.battery
+        for act in (self.battery_failsafe.check(b.charge_state, b.percent, st.armed, air, self.mode),
+                    self.geofence.check(float(np.hypot(rel[0], rel[1])), float(rel[2]), st.armed, air, self.mode)):
+            if act is None:
+                continue
+            mode, text = act
+            self._event(f"failsafe: {text}", logging.WARNING)
+            if mode is not None:
+                self.modes.enter(mode)
+            await self.statustext(text, MAV_SEVERITY_WARNING)
 
     async def _telemetry_loop(self) -> None:
         pub = TelemetryPublisher(self.telemetry, self.home)
@@ -389,7 +369,8 @@ class Autopilot:
             await asyncio.sleep(1.0 / self.telemetry_hz)
             try:
                 s = snapshot(self.vehicle.state, self.local, self.home, self.mode, self.rtl.phase)
-                await pub.publish(s, self.battery)
+                await pub.publish(s)
+                await self.gcs.publish(n, self.telemetry_hz)
                 if n % max(1, int(self.telemetry_hz)) == 0:
                     # MAVSDK servers send MISSION_CURRENT only on change; late ground stations need it repeated
                     await self._send("MISSION_CURRENT", self._mission_current())

@@ -1,4 +1,4 @@
-"""Telemetry: what the vehicle reports (position, attitude, landed state, battery, GPS) computed from its state,
+"""Telemetry: what the vehicle reports (position, attitude, landed state, GPS) computed from its state,
 and the publisher that sends it through MAVSDK's TelemetryServer."""
 
 from __future__ import annotations
@@ -23,22 +23,6 @@ def landed_state(mode: str, rtl_phase: str, st: VehicleState) -> str:
     if mode == "LAND" or (mode == "RTL" and rtl_phase == "land"):
         return LANDING
     return IN_AIR
-
-
-class Battery:
-    """A 4S pack drained by flight time: ~33 min of hover from full."""
-
-    def __init__(self, percent: float = 100.0, drain_pct_per_s: float = 0.05):
-        self.percent = float(percent)
-        self.drain_pct_per_s = float(drain_pct_per_s)
-
-    def drain(self, st: VehicleState, sim_dt: float) -> None:
-        if st.armed and not st.on_ground:
-            self.percent = max(0.0, self.percent - self.drain_pct_per_s * sim_dt)
-
-    @property
-    def voltage_v(self) -> float:
-        return 14.0 + 2.8 * self.percent / 100.0
 
 
 @dataclass
@@ -68,13 +52,14 @@ def snapshot(st: VehicleState, local: LocalFrame, home: GeoPoint, mode: str, rtl
 
 class TelemetryPublisher:
     """Publishes a Snapshot through a MAVSDK TelemetryServerAsync; position/attitude/landed state every call,
-    home, battery, sys status and GPS every ``slow_every``-th call."""
+    home and GPS every ``slow_every``-th call. SYS_STATUS and BATTERY_STATUS are gcs.py's: MAVSDK's would put
+    the remaining charge in as a fraction (100 % arrives as 16 %)."""
 
     def __init__(self, server, home: GeoPoint, slow_every: int = 5):
         self.server, self.home, self.slow_every = server, home, slow_every
         self.n = 0
 
-    async def publish(self, s: Snapshot, battery: Battery) -> None:
+    async def publish(self, s: Snapshot) -> None:
         from mavsdk.plugins.telemetry_server import (
             AngularVelocityBody,
             EulerAngle,
@@ -87,7 +72,6 @@ class TelemetryPublisher:
             VelocityNed,
             VtolState,
         )
-        from mavsdk.plugins.telemetry_server import Battery as MavBattery
 
         tel = self.server
         await tel.publish_position(Position(s.lat_deg, s.lon_deg, s.alt_amsl_m, s.rel_alt_m), VelocityNed(*s.vel_ned),
@@ -97,9 +81,6 @@ class TelemetryPublisher:
         await tel.publish_extended_sys_state(VtolState.MC, getattr(LandedState, s.landed))
         if self.n % self.slow_every == 0:
             await tel.publish_home(Position(self.home.lat_deg, self.home.lon_deg, self.home.alt_m, 0.0))
-            bat = MavBattery(battery.voltage_v, battery.percent)
-            await tel.publish_battery(bat)
-            await tel.publish_sys_status(bat, True, True, True, True, True)
             await tel.publish_raw_gps(
                 RawGps(s.time_us, s.lat_deg, s.lon_deg, s.alt_amsl_m, 0.5, 0.8, s.ground_speed, s.heading_deg,
                        s.alt_amsl_m, 0.5, 0.8, 0.3, 1.0, 0.0),

@@ -15,7 +15,8 @@ from flightsim.autopilot.items import MISSION_STATE_COMPLETE, MissionValidator, 
 from flightsim.autopilot.modes import ModeMachine
 from flightsim.autopilot.protocol import MissionProtocol
 from flightsim.autopilot.rtl import ReturnToLaunch
-from flightsim.autopilot.telemetry import Battery, landed_state, snapshot
+from flightsim.autopilot.battery import Battery
+from flightsim.autopilot.telemetry import landed_state, snapshot
 from flightsim.vehicle import F450, VehicleState
 
 HOME = GeoPoint(*DEFAULT_HOME)
@@ -238,11 +239,11 @@ def test_telemetry_landed_state_snapshot_and_battery():
     s = snapshot(_state(), LOCAL, HOME, "HOLD", "")
     assert s.vel_ned == (2.0, 1.0, 0.5) and s.rel_alt_m == pytest.approx(5.0, abs=1e-3)
     assert s.heading_deg == pytest.approx(90.0)  # ENU yaw 0 = facing east
-    b = Battery()
-    b.drain(_state(on_ground=True), 100.0)
-    assert b.percent == 100.0
-    b.drain(_state(), 100.0)
-    assert b.percent == pytest.approx(95.0) and 14.0 < b.voltage_v < 16.8
+    b = Battery(capacity_mah=1000.0)  # drained by current now (battery.py): 1 Ah at 36 A lasts 100 s
+    b.drain(0.0, 100.0)  # motors stopped: the avionics' 0.3 A only
+    assert b.percent == pytest.approx(100.0 - 100.0 * 0.3 * 100.0 / 3600.0)
+    b.drain(35.7, 50.0)
+    assert b.percent == pytest.approx(49.2, abs=0.1) and 14.0 < b.voltage_v < 16.8
 
 
 def test_camera_pose_and_meta():
