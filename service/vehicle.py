@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from conventions.geo import enu_to_geodetic
+from conventions.geo import enu_to_geodetic, geodetic_to_enu
 from service.models import FINISHED_STATES, MissionState
 from service.records import LinkState, View
 
@@ -98,11 +98,15 @@ async def _fly(manager, rt, drone, link: Link) -> None:
     m = await manager.mission(rt.id)
     if m is None or m.state in FINISHED_STATES:
         return
-    await link.set(LinkState.FLYING, await _launch_or_take_over(action, mission, tel, m))
-    tele_task = asyncio.create_task(_telemetry(link, tel))
+    detail = await _launch_or_take_over(action, mission, tel, m)
     uploaded: int | None = None
-    connected = True
     watch = ViewWatch()
+    if (flown := await _flown_before(manager, mission, tel, m)) is not None:
+        uploaded, detail = flown, f"{detail}; it has flown view {flown}: waiting for that frame"
+        watch.uploaded(False)
+    await link.set(LinkState.FLYING, detail)
+    tele_task = asyncio.create_task(_telemetry(link, tel))
+    connected = True
     try:
         while True:
             m = await manager.mission(rt.id)
@@ -116,6 +120,9 @@ async def _fly(manager, rt, drone, link: Link) -> None:
                 elif ok and not connected:
                     uploaded = None  # the vehicle may have lost its mission: upload again
                     detail = await _launch_or_take_over(action, mission, tel, m)  # it may have landed meanwhile
+                    if (flown := await _flown_before(manager, mission, tel, m)) is not None:
+                        uploaded, detail = flown, f"{detail}; it has flown view {flown}: waiting for that frame"
+                        watch.uploaded(False)
                     connected = True
                     await link.set(LinkState.FLYING, f"reconnected; {detail}", MissionState.RUNNING)
                 view = m.next_view_rec
@@ -194,6 +201,26 @@ async def vehicle_airborne(tel) -> tuple[bool, bool]:
     in_air = (landed in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING) if landed is not None
               else await tel.in_air())
     return bool(armed), bool(in_air)
+
+
+async def _flown_before(manager, mission, tel, m) -> int | None:
+    """After a takeover or a reconnect: the seq of the mission's next view when the vehicle has already flown
+    it (its mission finished within the capture tolerance of the view). Its photo is then on its way (the
+    vehicle's frame sink retries), and flying the view again would photograph it twice."""
+    view = m.next_view_rec
+    if view is None:
+        return None
+    try:
+        if not await asyncio.wait_for(mission.is_mission_finished(), timeout=3.0):
+            return None
+        p = await _first(tel.subscribe_position())
+    except Exception:  # no mission on the vehicle, or no answer: fly the view
+        return None
+    if p is None:
+        return None
+    enu = geodetic_to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, m.target_rec.origin)
+    tol = manager.pipeline.tolerance
+    return view.seq if float(np.linalg.norm(enu - np.asarray(view.enu, dtype=np.float64))) <= tol else None
 
 
 async def _launch_or_take_over(action, mission, tel, m) -> str:

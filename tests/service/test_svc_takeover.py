@@ -112,6 +112,8 @@ def test_restart_takes_over_the_airborne_vehicle_and_lands_it(tmp_path):
         frames = httpx.get(f"{base}/v1/missions/{mid}/frames", timeout=30).json()["frames"]
         stored = {f["timestamp"]: f for f in frames}
         assert taken_while_down in stored, "the frame taken while the server was down was lost"
+        # the view photographed while the server was down is not flown and photographed again after the takeover
+        assert len(veh.sink.captured) == len(stored) == 4, (veh.sink.captured, sorted(stored))
         events = httpx.get(f"{base}/v1/missions/{mid}/events?follow=false", timeout=30).text
         assert "took over the airborne vehicle" in events and "COMMAND_DENIED" not in events
         # home: the link follows the vehicle down instead of saying "returning" forever
