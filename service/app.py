@@ -157,12 +157,14 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
     async def lifespan(app: FastAPI):
         # per-run state lives in the yielded dict, not app.state (schemathesis runs its own lifespan)
         settings.data_dir.mkdir(parents=True, exist_ok=True)
-        lock_fd = lock_data_dir(settings.data_dir)
+        # SQLite: one service per data directory; a database server: replicas share it under leases
+        lock_fd = None if settings.replicated() else lock_data_dir(settings.data_dir)
         try:
             async with _running(app) as state:
                 yield state
         finally:
-            unlock_data_dir(lock_fd)
+            if lock_fd is not None:
+                unlock_data_dir(lock_fd)
 
     @asynccontextmanager
     async def _running(app: FastAPI):
@@ -175,18 +177,26 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         factory = link_factory
         if factory is None:
             from service.vehicle import run_link as factory
+        replica = None
+        if settings.replicated():
+            from service.replica import ReplicaCoordinator
+
+            replica = ReplicaCoordinator(settings, db)
         manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics,
-                                 settings.capture_tolerance_m)
+                                 settings.capture_tolerance_m, replica)
         from service.recon import ReconService
         from service.references import ReferenceMeshes
 
         recon = ReconService(db, settings.data_dir, manager, ReferenceMeshes(settings.reference_dir))
         await manager.resume_all()
-        await recon.resume()
+        if replica is None:  # replicas: a job interrupted by a death is not rerun (another may be running it)
+            await recon.resume()
         try:
             yield {"ctx": AppContext(settings, db, manager, metrics, recon)}
         finally:
             await manager.shutdown()
+            if replica is not None:
+                await replica.stop()
             recon.shutdown()
             perception.close()
             db.dispose()
@@ -235,5 +245,8 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         _record(request, resp.status_code)
         return resp
 
+    from service import replica_http
+
+    replica_http.install(app)  # inert unless the lifespan made this service a replica
     app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)
     return app

@@ -39,12 +39,22 @@ class Settings(BaseSettings):
                                             "must hold: completion extrapolates into the sky.")
     link_connect_timeout_s: float = Field(20.0, gt=0)
     link_reconnect_s: float = Field(2.0, gt=0)
+    takeover_s: float = Field(10.0, ge=1.0, le=3600, description="Replica mode (a database other than SQLite): "
+                              "a dead replica's missions are taken over within this many seconds.")
+    advertise_url: str | None = Field(None, max_length=300, description="Replica mode: the URL other replicas "
+                                      "forward this one's missions' requests to (default http://HOST:PORT).")
 
     @model_validator(mode="after")
     def _default_reference_dir(self) -> Settings:
         if self.reference_dir is None:
             self.reference_dir = self.data_dir / "references"
         return self
+
+    def replicated(self) -> bool:
+        """Replica mode: on a shared database server (not SQLite) several services may share the database and
+        the data directory, each mission driven by one of them under a lease (service.replica); on SQLite one
+        service holds the data directory's lock."""
+        return not self.resolved_database_url().startswith("sqlite")
 
     def resolved_database_url(self) -> str:
         if self.database_url:

@@ -146,6 +146,31 @@ class ReconJob(Base):
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
+class MissionLease(Base):
+    """Which replica drives a running mission (service.lease): valid while that replica's heartbeat is fresh,
+    taken over once it is older than the lease period (the database's clock). ``epoch`` counts owner changes."""
+
+    __tablename__ = "mission_leases"
+    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), primary_key=True)
+    replica_id: Mapped[str] = mapped_column(String(32), index=True)
+    acquired_at: Mapped[float] = mapped_column(Float)
+    epoch: Mapped[int] = mapped_column(Integer, default=1)
+
+
+class ReplicaRecord(Base):
+    """A `uavscan serve` process in replica mode: where the others forward its missions' requests."""
+
+    __tablename__ = "replicas"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    url: Mapped[str] = mapped_column(String(300))
+    host: Mapped[str] = mapped_column(String(200), default="")
+    pid: Mapped[int] = mapped_column(Integer, default=0)
+    store_id: Mapped[str] = mapped_column(String(64), default="")  # the shared data store it writes to
+    started_at: Mapped[float] = mapped_column(Float)
+    heartbeat_at: Mapped[float] = mapped_column(Float, index=True)
+    stopped: Mapped[bool] = mapped_column(Boolean, default=False)
+
+
 class Database:
     def __init__(self, url: str):
         self.url = url

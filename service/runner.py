@@ -16,6 +16,7 @@ from sqlalchemy import select
 
 from service import engines
 from service.db import Database, Mission
+from service.lease import LeaseMoved
 from service.models import FINISHED_STATES, LIVE_STATES, MissionState
 from service.pipeline import CAPTURE_TOLERANCE_M, FramePipeline, MissionCore
 from service.records import FrameIn, FrameRejected, LinkState, MissionConflict
@@ -53,7 +54,8 @@ class Runtime:
 
 class MissionManager:
     def __init__(self, db: Database, data_dir: Path, perception: engines.PerceptionEngine, threads: int = 2,
-                 link_factory=None, metrics=None, capture_tolerance_m: float = CAPTURE_TOLERANCE_M):
+                 link_factory=None, metrics=None, capture_tolerance_m: float = CAPTURE_TOLERANCE_M,
+                 replica=None):
         self.db = db
         self.data_dir = Path(data_dir)
         self.perception = perception
@@ -65,6 +67,10 @@ class MissionManager:
         self.notify: dict[str, asyncio.Event] = {}
         self.pipeline = FramePipeline(db, self.data_dir, perception, metrics, capture_tolerance_m, self.wake)
         self.returning: set[asyncio.Task] = set()  # link tasks still following a vehicle home
+        # replica mode (service.replica): missions run here only under this replica's lease
+        self.replica = replica
+        if replica is not None:
+            replica.attach(self)
 
     async def _db(self, fn: Callable[[], T]) -> T:
         """A synchronous database call, off the event loop."""
@@ -85,6 +91,9 @@ class MissionManager:
     # ---- lifecycle --------------------------------------------------------------------------------------
     async def resume_all(self) -> None:
         self.loop = asyncio.get_running_loop()
+        if self.replica is not None:  # only the missions no live replica holds; the heartbeat adopts later ones
+            await self.replica.start()
+            return
 
         def live() -> list[str]:
             with self.db.session() as s:
@@ -95,6 +104,9 @@ class MissionManager:
             await self._spawn(mid)
 
     async def shutdown(self) -> None:
+        if self.replica is not None:  # hand the missions over: another replica flies them, not home
+            for mid in list(self.runtimes):
+                await self.drop(mid, LeaseMoved(mid, why="this replica is shutting down; retry"))
         tasks = [t for rt in self.runtimes.values() for t in (rt.task, rt.link_task) if t is not None]
         tasks += list(self.returning)
         for t in tasks:
@@ -179,6 +191,10 @@ class MissionManager:
         rt = self.runtimes.get(mission_id)
         if rt is not None:
             return rt
+        if self.replica is not None:
+            await self.replica.acquire(mission_id)  # LeaseMoved while another live replica drives it
+            if (rt := self.runtimes.get(mission_id)) is not None:  # spawned meanwhile
+                return rt
         rt = Runtime(mission_id)
         self.runtimes[mission_id] = rt
         rt.task = asyncio.create_task(self._run(rt), name=f"mission-{mission_id}")
@@ -222,6 +238,29 @@ class MissionManager:
                 self._stop_runtime(rt, cancel_self=False)
                 self._drain(rt, MissionConflict(f"mission is {res['mission_state']}; it takes no more frames"))
                 return
+
+    async def adopt(self, mission_id: str) -> None:
+        """Replica mode: drive a running mission this replica now holds (taken over, or resumed)."""
+        m = await self.mission(mission_id)
+        if m is not None and m.state in LIVE_STATES:
+            await self._spawn(mission_id)
+
+    async def drop(self, mission_id: str, exc: Exception) -> None:
+        """Replica mode: stop driving a mission without ending it (its lease moved, or this replica stops):
+        its tasks are cancelled until they are gone, so the vehicle link cannot command the return to launch
+        a normal cancellation runs; queued frames are answered with ``exc``, the one in the pipeline is let
+        finish (its poster gets its answer; the fence refuses its commit if the lease has moved)."""
+        rt = self.runtimes.pop(mission_id, None)
+        if rt is None:
+            return
+        loop = asyncio.get_running_loop()
+        await _cancel_hard(rt.link_task)
+        queued = rt.queue.qsize()
+        self._drain(rt, exc)
+        until = loop.time() + 60.0
+        while rt.frames_in - rt.frames_out > queued and not rt.task.done() and loop.time() < until:
+            await asyncio.sleep(0.05)
+        await _cancel_hard(rt.task)
 
     @staticmethod
     def _drain(rt: Runtime, exc: Exception) -> None:
@@ -291,3 +330,10 @@ class MissionManager:
         rt = self.runtimes.get(mission_id)
         if rt is not None:
             rt.home_known.set()
+
+
+async def _cancel_hard(t: asyncio.Task | None) -> None:
+    """Cancels ``t`` again whenever it catches one (a link's ``finally`` flies the vehicle home) until it is done."""
+    while t is not None and not t.done() and t is not asyncio.current_task():
+        t.cancel()
+        await asyncio.wait({t}, timeout=0.05)

@@ -15,8 +15,8 @@ def serve(
     perception: str | None = typer.Option(None, "--perception", help="auto, network or classical."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
-    """Run the REST API. Refuses a non-loopback address while no API key exists, and a data directory another
-    service is using."""
+    """Run the REST API. Refuses a non-loopback address while no API key exists, and (on SQLite) a data directory
+    another service is using; on PostgreSQL several may share one database and data directory (replicas)."""
     import uvicorn
 
     from service import apikeys
@@ -29,7 +29,8 @@ def serve(
     settings = Settings(**over)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     try:  # a readable refusal before uvicorn starts; the app's lifespan takes the lock for the process's life
-        unlock_data_dir(lock_data_dir(settings.data_dir))
+        if not settings.replicated():  # on a database server, replicas share the data directory
+            unlock_data_dir(lock_data_dir(settings.data_dir))
     except DataDirInUse as e:
         typer.echo(f"refusing to start: {e}", err=True)
         raise typer.Exit(2) from None
