@@ -32,10 +32,13 @@ from conventions.envelope import Envelope
 from conventions.envelope import envelope as get_envelope
 from conventions.frames import DatasetWriter
 from flightsim.render import Renderer
-from flightsim.scenes import SCENE_NAMES, load_scene
+from flightsim.scenes import ALL_SCENES, load_scene
 from flightsim.sensors import SparseDepthSensor
 
 TRAIN_SEED_BASE = 0
+# Perception learns every family a mission may fly, the planner benchmark's five included: a detector trained
+# on six families met the inspection scenes unseen.
+PERCEPTION_SCENES: tuple[str, ...] = ALL_SCENES
 TEST_SEED_BASE = 100_000  # far from any train seed: the splits cannot share a variant
 log = logging.getLogger(__name__)
 # What a rendered frame depends on besides the generator's own settings (paths from the repository root);
@@ -184,7 +187,7 @@ def build_split(root: Path, split: str, variants_per_scene: int, frames_per_vari
                 progress: Callable[[str], None] | None = None) -> list[Path]:
     """Generates (or reuses) every variant of one split; returns the variant dataset directories."""
     if scenes is None:
-        scenes = SCENE_NAMES
+        scenes = PERCEPTION_SCENES
     dirs = []
     for seed in variant_seeds(split, variants_per_scene):
         for name in scenes:
@@ -200,7 +203,7 @@ def training_splits(root: Path, frames: int, test_frames: int, frames_per_varian
                     say: Callable[[str], None] = print) -> tuple[list[Path], list[Path]]:
     """The train and test variant directories holding at least ``frames`` / ``test_frames`` frames over all
     scenes (rounded up to whole variants)."""
-    per = len(SCENE_NAMES) * frames_per_variant
+    per = len(PERCEPTION_SCENES) * frames_per_variant
     n_train = max(1, math.ceil(frames / per))
     n_test = max(1, math.ceil(test_frames / per))
     say(f"data: {n_train} train / {n_test} test variants per scene under {root}")

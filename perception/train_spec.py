@@ -20,7 +20,7 @@ class TrainSpec:
     seed: int = 0
     out: Path = Path("out/perception")
     epochs: int = 6
-    frames: int = 1200  # training frames (rounded up to whole variants: 6 scenes × frames_per_variant)
+    frames: int = 1200  # training frames (rounded up to whole variants: 11 scene families × frames_per_variant)
     test_frames: int = 240
     frames_per_variant: int = 20
     single_task: bool = False

@@ -26,7 +26,7 @@ def train_perception(
     out: Path = typer.Option(D.out, "--out", help="Checkpoint, metrics.jsonl, final.json, "
                              "model.pt (copy model.pt into perception/weights/ to ship it)."),
     epochs: int = typer.Option(D.epochs, "--epochs", help="Epochs (thesis: 20)."),
-    frames: int = typer.Option(D.frames, "--frames", help="Training frames (whole variants of 6 scenes)."),
+    frames: int = typer.Option(D.frames, "--frames", help="Training frames (whole variants of the 11 scene families)."),
     test_frames: int = typer.Option(D.test_frames, "--test-frames", help="Frames of unseen variants for the final evaluation."),
     single_task: bool = typer.Option(False, "--single-task", help="Train the twin without the detection head."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
