@@ -4,6 +4,7 @@ to A (and forwarded to B). A is killed with SIGKILL mid-mission: within the take
 mission's lease, takes the airborne vehicle over without arming it, and completes both missions; every
 acknowledged frame is stored exactly once."""
 
+import json
 import os
 import re
 import signal
@@ -17,7 +18,7 @@ import httpx
 import pytest
 from helpers import free_tcp_port, free_udp_port
 from pg_server import pg_bin, postgres_server
-from svc_helpers import frame_at, mission_body
+from svc_helpers import fly, frame_at, mission_body, post_frame
 from test_svc_takeover import Vehicle, _wait
 
 from conventions.wire import encode_frame
@@ -106,8 +107,6 @@ def _frames(base: str, mid: str) -> list[dict]:
 
 
 def test_kill_one_replica_the_other_completes_both_missions(tmp_path, pg_url):
-    import json
-
     data = tmp_path / "store"  # the shared data directory
     pa, pb, udp = free_tcp_port(), free_tcp_port(), free_udp_port()
     a, b = f"http://127.0.0.1:{pa}", f"http://127.0.0.1:{pb}"
@@ -277,3 +276,38 @@ def test_lease_one_holder_takeover_after_silence_fence_and_release(pg_url):
             conn.close()
         pool.shutdown()
         db.dispose()
+
+
+def test_graceful_stop_hands_the_mission_over_at_once(tmp_path, pg_url):
+    """A replica that stops (SIGTERM: the app's shutdown) releases its leases: the next replica takes the
+    mission on its first beat, without waiting out the deadline, and finishes it with every frame once."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.config import Settings
+
+    s = Settings(data_dir=tmp_path / "store", database_url=pg_url, perception="classical", perception_threads=1,
+                 takeover_s=60.0, port=free_tcp_port())
+    with TestClient(create_app(s)) as c:
+        mid = c.post("/v1/missions", json=mission_body(budget={"max_views": 5, "max_path_m": 2000})).json()["id"]
+        assert c.post(f"/v1/missions/{mid}/start").status_code == 200
+        assert len(fly(c, mid, 2)) == 2
+        first = c.get("/healthz").headers["x-uavscan-replica"]
+    t0 = time.monotonic()
+    with TestClient(create_app(s.model_copy(update={"port": free_tcp_port()}))) as c:
+        assert time.monotonic() - t0 < 30  # far below the 60 s deadline: released, not expired
+        second = c.get("/healthz").headers["x-uavscan-replica"]
+        assert c.get("/healthz").json()["missions_running"] == 1  # taken at start-up
+        rest = []
+        for i in range(2, 6):
+            nv = c.get(f"/v1/missions/{mid}/next-view").json()["view"]
+            r = post_frame(c, mid, frame_at(nv, seed=i), {"mission_seq": i})
+            assert r.status_code == 200, r.text
+            rest.append(r.json())
+            if r.json()["done"]:
+                break
+        assert rest[-1]["done"] and [f["seq"] for f in c.get(f"/v1/missions/{mid}/frames").json()["frames"]] \
+            == list(range(5))
+        text = c.get(f"/v1/missions/{mid}/events?follow=false").text
+        leases = [json.loads(d) for t, d in re.findall(r"event: (\w+)\r?\ndata: (.*)", text) if t == "lease"]
+    assert [(x["replica"], x["reason"]) for x in leases] == [(first, "start"), (second, "released")]
