@@ -253,6 +253,8 @@ class Autopilot:
               "LAND": FlightMode.LAND, "TAKEOFF": FlightMode.TAKEOFF, "READY": FlightMode.READY}[mode]
         with contextlib.suppress(Exception):
             await self.action.set_flight_mode_internal(fm)
+        # heard at once, not at the next 1 Hz heartbeat: at speedup 20 a whole takeoff can fit between two
+        await self._send("HEARTBEAT", self.gcs.heartbeat_fields())
 
     async def _on_touchdown_disarm(self) -> None:
         await self.action.set_armed_state(False)

@@ -53,10 +53,13 @@ class GroundStation:
         self.modes_set: list[str] = []
 
     # --- the wire (link.py calls these on its threads) --------------------------------------------------------
-    def heartbeat(self, _m) -> object:
+    def heartbeat_fields(self) -> dict:
         ap = self.ap
         critical = ap.battery.charge_state >= 3 and ap.vehicle.armed
-        return mavlink2.MAVLink_heartbeat_message(**px4_modes.heartbeat(ap.mode, ap.vehicle.armed, critical))
+        return px4_modes.heartbeat(ap.mode, ap.vehicle.armed, critical)
+
+    def heartbeat(self, _m) -> object:
+        return mavlink2.MAVLink_heartbeat_message(**self.heartbeat_fields())
 
     def autopilot_version(self, m) -> object:
         d = m.to_dict()
