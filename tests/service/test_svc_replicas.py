@@ -25,14 +25,27 @@ from conventions.wire import encode_frame
 from flightsim.frame_sink import HttpSink
 
 pytestmark = pytest.mark.skipif(pg_bin() is None, reason="no PostgreSQL binaries here (scripts/setup.sh installs them)")
-TAKEOVER_S = 4.0
+TAKEOVER_S = 8.0  # a lease period of 6 s: a loaded 2-core machine stalls a heartbeat by seconds
 
 
 @pytest.fixture(scope="module")
-def pg_url():
+def pg_server_url():
     pytest.importorskip("psycopg2")
     with postgres_server() as url:
         yield url
+
+
+@pytest.fixture
+def pg_url(pg_server_url):
+    """A fresh database per test on the module's server: replicas of one test never see another's."""
+    import sqlalchemy as sa
+
+    name = "t" + os.urandom(6).hex()
+    eng = sa.create_engine(pg_server_url, isolation_level="AUTOCOMMIT")
+    with eng.connect() as c:
+        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    eng.dispose()
+    return pg_server_url.replace("/uavscan?", f"/{name}?")
 
 
 def _replica(data_dir: Path, port: int, url: str, log: Path) -> subprocess.Popen:
