@@ -72,6 +72,7 @@ class SceneCoverage:
         mesh.triangle.indices = o3d.core.Tensor(full["triangles"].astype(np.int32))
         self.rs.add_triangles(mesh)
         self.reference = np.ones(len(self.points), bool)  # restricted by restrict_to()
+        self._pixel_rays: dict[tuple, np.ndarray] = {}
 
     def _candidates(self, pose: np.ndarray, criterion: CoverageCriterion) -> tuple[np.ndarray, np.ndarray]:
         """Indices of samples passing frustum / range / incidence for one pose, and their camera distances."""
@@ -134,11 +135,15 @@ class SceneCoverage:
         the renderer's shading."""
         import open3d as o3d
 
-        vv, uu = np.mgrid[0:intr.height, 0:intr.width].astype(np.float32)
-        d = np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu)], -1).reshape(-1, 3)
+        key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        d = self._pixel_rays.get(key)
+        if d is None:  # the camera-frame rays of an image are the same for every pose: built once
+            vv, uu = np.mgrid[0:intr.height, 0:intr.width].astype(np.float32)
+            d = np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu)], -1).reshape(-1, 3)
+            self._pixel_rays[key] = d
         rays = np.empty((len(d), 6), np.float32)
         rays[:, :3] = pose[:3, 3]
-        rays[:, 3:] = d @ np.asarray(pose[:3, :3], np.float32).T
+        np.matmul(d, np.asarray(pose[:3, :3], np.float32).T, out=rays[:, 3:])
         t = self.rs.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
         t[~np.isfinite(t)] = 0.0
         return t.reshape(intr.height, intr.width).astype(np.float32)

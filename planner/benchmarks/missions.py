@@ -1,8 +1,9 @@
 """One benchmark mission: a planner flies a scene (teleported camera), and its frames are fused and measured.
 
 The sensor renders only what a planner needs: the SAC policy observes RGB (and ``depth=completed`` needs RGB
-for perception's completion); every other planner, and the fusion, gets ground-truth depth from a plain ray
-cast (no shading), which is several times cheaper than a render.
+for perception's completion); only ``ig`` reads depth; the fusion gets ground-truth depth from a plain ray cast
+(no shading), which is several times cheaper than a render, at the sensor's fusion resolution (the inspection
+benchmark fuses 160×120: a quarter of the rays and of the TSDF integration, docs/planner.md).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from conventions.camera import Intrinsics, Viewpoint
 from planner.base import Observation, PlanContext, make_planner, travel_m
 
 RGB_PLANNERS = ("sac",)
+DEPTH_PLANNERS = ("ig",)  # the only planner that reads a frame's depth (its occupancy map)
 
 
 class Sensor:
@@ -23,13 +25,15 @@ class Sensor:
     optional pose noise on the pose handed to fusion (the planner always gets the commanded viewpoint)."""
 
     def __init__(self, scene: Any, intr: Intrinsics, depth_mode: str, seed: int, coverage: Any,
-                 pose_noise_m: float = 0.0) -> None:
+                 pose_noise_m: float = 0.0, fuse_intr: Intrinsics | None = None) -> None:
         from flightsim.render import Renderer
 
         if depth_mode not in ("dense", "completed"):
             raise ValueError(f"depth must be dense or completed, got {depth_mode!r}")
         self.renderer = Renderer(scene, intr)
         self.intr, self.depth_mode, self.coverage = intr, depth_mode, coverage
+        # completed depth is the network's output at the camera's resolution: fused as it comes
+        self.fuse_intr = intr if fuse_intr is None or depth_mode == "completed" else fuse_intr
         if depth_mode == "completed":
             from flightsim.sensors import SparseDepthSensor
             from perception.infer import Perceptor
@@ -43,20 +47,25 @@ class Sensor:
             self.noise = PoseNoise(pos_sigma_m=pose_noise_m, rot_sigma_deg=pose_noise_m, seed=seed)
         self.cache: dict[tuple, tuple] = {}
 
-    def capture(self, pose: np.ndarray, need_rgb: bool) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-        key = (need_rgb, *np.round(pose[:3, :].ravel(), 6))
+    def capture(self, pose: np.ndarray, need_rgb: bool, need_depth: bool = True
+                ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
+        """(rgb or None, the planner's depth or None, the depth to fuse at ``fuse_intr``, the pose to fuse)."""
+        key = (need_rgb, need_depth, *np.round(pose[:3, :].ravel(), 6))
         if key in self.cache:
             return self.cache[key]
-        rgb = None
+        rgb = depth = fused = None
         if need_rgb or self.depth_mode == "completed":
             f = self.renderer.render(pose)
-            rgb, depth = f.rgb, f.depth
+            rgb = f.rgb
             if self.depth_mode == "completed":
-                depth = self.perceptor.predict(f.rgb, self.sparse.sample(f.depth), self.intr).depth
-        else:
+                depth = fused = self.perceptor.predict(f.rgb, self.sparse.sample(f.depth), self.intr).depth
+        if need_depth and depth is None:
             depth = self.coverage.depth(pose, self.intr)
+        if fused is None:
+            fused = depth if depth is not None and self.fuse_intr == self.intr else self.coverage.depth(
+                pose, self.fuse_intr)
         fused_pose = self.noise.apply(pose) if self.noise is not None else pose
-        out = (rgb, depth.astype(np.float32), fused_pose)
+        out = (rgb, None if depth is None else depth.astype(np.float32), fused.astype(np.float32), fused_pose)
         if len(self.cache) < 400:
             self.cache[key] = out
         return out
@@ -66,7 +75,7 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, s
     """Runs one planner to its end; decision time is ``observe`` + ``next_view`` per view (rendering excluded).
     ``sense=False`` flies a fixed pattern without capturing frames (its coverage needs only the poses)."""
     p = make_planner(name, ctx, seed=seed, **options)
-    need_rgb = name in RGB_PLANNERS
+    need_rgb, need_depth = name in RGB_PLANNERS, name in DEPTH_PLANNERS
     views: list[Viewpoint] = []
     frames, dec = [], []
     t0 = time.perf_counter()
@@ -79,11 +88,12 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, s
             views.append(vp)
             frames.append((None, pose, None, pose))
             return 0.0
-        rgb, depth, fused_pose = sensor.capture(pose, need_rgb)
+        rgb, depth, fused, fused_pose = sensor.capture(pose, need_rgb, need_depth)
         t = time.perf_counter()
-        p.observe(Observation(rgb if rgb is not None else _GREY(depth.shape), depth, pose, vp))
+        p.observe(Observation(rgb if rgb is not None else _GREY((ctx.intrinsics.height, ctx.intrinsics.width)),
+                              depth, pose, vp))
         views.append(vp)
-        frames.append((depth, fused_pose, rgb, pose))
+        frames.append((fused, fused_pose, rgb, pose))
         return time.perf_counter() - t
 
     for vp in init:
@@ -112,6 +122,13 @@ def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, int
 
     fusion = TSDFFusion(bbox, voxel_size=voxel)
     for depth, pose, rgb, _ in frames:
-        fusion.integrate(depth, pose, intr, rgb)
+        # colour only where it matches the fused depth's size (it does not enter the metrics)
+        try:
+            fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None)
+        except RuntimeError as e:
+            # Open3D finds the blocks a frame touches from every 4th pixel: a frame whose few target pixels all
+            # fall between them touches none and is refused; it holds next to nothing to fuse
+            if "No block is touched" not in str(e):
+                raise
     return reconstruction_metrics(fusion.point_cloud(), None, voxel, n_points=len(reference_pts),
                                   target_bbox=bbox, reference_pts=reference_pts)

@@ -19,24 +19,28 @@ inspection mode (the 288-view hemisphere in thesis mode).
 
 Options (``--set K=V``): ``mode``; ``depth`` = dense | completed; ``pose_noise`` (m and deg σ on the fused
 poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` (surface samples, 3000);
-``points`` (fusion metric points). Decision time is the wall time per view in ``observe`` + ``next_view``.
+``points`` (fusion metric points); ``workers`` (scene processes, 2 at most: this is a 2-core machine; 1 runs in
+process); ``up`` (z | y, the up axis of ``--mesh`` files). Decision time is the wall time per view in
+``observe`` + ``next_view``.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from conventions.camera import Intrinsics
-from planner.benchmarks.report import bars, dissimilarity_views, summarise
+from planner.benchmarks.report import bars, summarise
 
 KEYS = ("coverage", "chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel", "path_m", "views", "decision_ms")
 DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "oracle", "full")
 THESIS_PLANNERS = DEFAULT_PLANNERS + ("sac_mixed",)
+# a 3D trajectory figure costs ~8 s of CPU; the inspection default draws the families an orbit cannot inspect and
+# the thesis's tavern (``--set figures=all``: one per family)
+DRAWN_FAMILIES = ("courtyard", "cluster", "arcade", "annex_tower", "grove", "tavern")
 THESIS_TAVERN = {"chamfer_m": 0.0080, "hausdorff_m": 0.0278, "coverage": 0.946}
 
 
@@ -53,119 +57,86 @@ def scene_list(options: dict, quick: bool, mode: str, meshes: list[Path]) -> lis
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
-    import torch
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from conventions.envelope import envelope
-    from flightsim.scenes import load_scene
-    from flightsim.survey import hemisphere_viewpoints
-    from perception.metrics import reference_points
-    from perception.tsdf import default_voxel
-    from planner.benchmarks.coverage import CoverageCriterion, SceneCoverage, candidate_views, coverage_curve
-    from planner.benchmarks.missions import Sensor, fly, fused_metrics
-    from planner.benchmarks.stats import curve_figures
-    from planner.env import scene_shell
-    from planner.plots import dissimilarity_png, trajectories_png
+    from planner.benchmarks.planner_scene import IG_BENCH, IG_QUICK, SceneSpec, measure_scene, pin_worker
 
-    # the policy is tiny: on one torch thread it decides in ~5 ms; on two, its OpenMP team fights Open3D's
-    # ray-casting threads between views and a decision took ~43 ms (measured, tavern, idle)
-    torch.set_num_threads(1)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mode = options.get("mode", "inspection")
-    env = envelope(mode)
-    depth_mode = options.get("depth", "dense")
-    pose_noise = float(options.get("pose_noise", 0.0))
+    if mode not in ("inspection", "thesis"):
+        raise ValueError(f"mode must be inspection or thesis, got {mode!r}")
+    up = options.get("up", "z")
+    if up not in ("z", "y"):
+        raise ValueError(f"up must be z or y, got {up!r}")
     budget = int(options.get("budget", (12 if quick else 30) if mode == "inspection" else (8 if quick else 15)))
     planners = [p for p in options.get("planners", ",".join(
         THESIS_PLANNERS if mode == "thesis" else DEFAULT_PLANNERS)).split(",") if p]
-    full_views = int(options.get("full_views", 48 if quick else 288))
-    n_points = int(options.get("points", 4000 if quick else 12000))
-    n_samples = int(options.get("samples", 1500 if quick else 3000))
-    intr = Intrinsics.from_hfov(160, 120, 70) if quick else Intrinsics.from_hfov()
     scenes = scene_list(options, quick, mode, meshes)
-    per_scene: dict[str, dict] = {}
-    curves: dict[str, list[np.ndarray]] = {}
-    traj_pngs, diss_png = [], None
-    families_drawn: set[str] = set()
+    # scenes are independent: two worker processes on this 2-core machine (``--set workers=1``: in-process)
+    workers = max(1, min(int(options.get("workers", 2)), 2, len(scenes)))
+    # inspection mode fuses 160×120 depth: its headline is the ground-truth curve, and at the inspection
+    # ranges a 160×120 pixel (≤ 9 cm at 11 m) is still finer than the TSDF voxel (bbox diagonal / 200)
+    fuse_res = None if quick or mode == "thesis" or options.get("fuse_res") == "full" else (160, 120, 70.0)
+    first_of_family: set[str] = set()
+    specs = []
+    for i, (scene_name, variant) in enumerate(scenes):
+        label = Path(scene_name).stem if meshes else f"{scene_name}#{variant}"
+        family = label.split("#")[0]
+        specs.append(SceneSpec(
+            name=scene_name, variant=variant, label=label, mesh=bool(meshes), up=up, mode=mode,
+            depth_mode=options.get("depth", "dense"), pose_noise=float(options.get("pose_noise", 0.0)),
+            budget=budget, planners=planners, full_views=int(options.get("full_views", 48 if quick else 288)),
+            n_points=int(options.get("points", 4000 if quick else 12000)),
+            n_samples=int(options.get("samples", 1500 if quick else 3000)),
+            intr=(160, 120, 70.0) if quick else (320, 240, 70.0), fuse_intr=fuse_res, quick=quick,
+            out_dir=str(out_dir),
+            ig_options=IG_QUICK if quick else IG_BENCH, draw_trajectories=family not in first_of_family and (
+                meshes or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
+            draw_dissimilarity=i == 0))
+        first_of_family.add(family)
+    if specs and specs[0].depth_mode not in ("dense", "completed"):
+        raise ValueError(f"depth must be dense or completed, got {specs[0].depth_mode!r}")
+    done: dict[str, dict] = {}
     t_start = time.perf_counter()
     with Progress(TextColumn("[bold]bench planner {task.fields[what]}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=False) as progress:
-        task = progress.add_task("missions", total=len(scenes) * len(planners), what="")
-        for scene_name, variant in scenes:
-            # geometry from the scene's own seed; one texture atlas per seed replicate (1000, 1100, 1200: as
-            # unseen as the geometry) instead of one per scene, since the atlas is ~95 % of a scene's build
-            scene = load_scene(scene_name, variant, atlas_seed=None if meshes else 1000 + 100 * ((variant - 1000) // 100))
-            label = Path(scene_name).stem if meshes else f"{scene_name}#{variant}"
-            progress.update(task, what=f"{label} (ground truth)")
-            ctx = scene_shell(scene, intr, budget, envelope=env)
-            cov = SceneCoverage(scene, n_samples, CoverageCriterion(mode), seed=variant)
-            sensor = Sensor(scene, intr, depth_mode, variant, cov, pose_noise)
-            cands = candidate_views(ctx)
-            cand_poses = [ctx.pose(v) for v in cands]
-            if mode == "thesis":
-                full_vps = hemisphere_viewpoints(scene, full_views, intrinsics=intr)
-            else:
-                full_vps = cands
-            full_poses = [ctx.pose(v) for v in full_vps]
-            # the reference: samples some view of the full scan has in line of sight (docs/design.md)
-            cov.restrict_to(cov.covered(full_poses, CoverageCriterion("thesis")).any(axis=0))
-            covers = cov.covered(cand_poses)
-            full_cov = float(cov.covered(full_poses).any(axis=0).sum() / max(cov.n_reference, 1))
-            voxel = default_voxel(scene.target_bbox)
-            ref_pts = reference_points(scene.reference_mesh(), voxel, n_points, full_poses[:: max(1, len(full_poses)
-                                                                                                // 96)],
-                                       seed=0, intrinsics=intr, target_bbox=scene.target_bbox)
-            runs: dict[str, dict] = {}
-            res: dict[str, dict] = {}
-            for name in planners:
-                progress.update(task, what=f"{label} {name}")
-                opts: dict[str, Any] = {}
-                pname = name
-                if name == "full":
-                    opts["viewpoints"] = full_vps
-                elif name == "oracle":
-                    opts = {"candidates": cands, "covers": covers}
-                elif name == "ig" and quick:  # its candidate scoring dominates a quick run
-                    opts = {"candidates": 16, "rays": (16, 12)}
-                elif name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
-                    pname, opts = "sac", {"weights": name[4:]}
-                fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
-                r = fly(pname, ctx, sensor, seed=variant, options=opts, sense=fuse)
-                runs[name] = r
-                n = len(r["views"])
-                curve = coverage_curve(cov.covered([f[3] for f in r["frames"]]), cov.n_reference)
-                m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, intr, voxel) if fuse else {}
-                row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
-                fused = m.get("coverage")
-                row["coverage"] = float(curve[-1]) if mode == "inspection" and n else fused
-                row[("fused_coverage" if mode == "inspection" else "visible_coverage")] = (
-                    fused if mode == "inspection" else (float(curve[-1]) if n else 0.0))
-                row.update(path_m=r["path_m"], views=n, decision_ms=r["decision_ms"], full_coverage=full_cov,
-                           curve=[round(float(x), 4) for x in curve[:max(budget, 1)]])
-                row.update(curve_figures(curve, r["legs_m"], budget, full_cov))
-                res[name] = row
-                if name != "full":
-                    curves.setdefault(name, []).append(np.asarray(curve))
-                progress.advance(task)
-            per_scene[label] = res
+        task = progress.add_task("scenes", total=len(specs), what="")
+
+        def finished(out: dict) -> None:
+            done[out["label"]] = out
             # a long run's finished scenes survive an interruption
-            (out_dir / "per_scene.partial.json").write_text(json.dumps(per_scene))
-            family = label.split("#")[0]
-            if family not in families_drawn:
-                families_drawn.add(family)
-                surf = cov.points
-                traj_pngs.append(str(trajectories_png(
-                    out_dir / f"trajectories_{label.replace('#', '_')}.png", surf, ctx.center,
-                    {k: np.array([ctx.position(v) for v in r["views"]]) for k, r in runs.items() if k != "full"},
-                    title=f"{label}: planned views ({mode} envelope)")))
-            if diss_png is None and "sac" in runs and any(f[2] is not None for f in runs["sac"]["frames"]):
-                diss_png = str(dissimilarity_png(out_dir / f"bov_dissimilarity_{label.replace('#', '_')}.png",
-                                                 dissimilarity_views(runs["sac"]),
-                                                 title=f"sac on {label}: per-view BoV dissimilarity"))
-    result = summarise(per_scene, planners, curves, budget, mode, depth_mode, out_dir, KEYS)
+            (out_dir / "per_scene.partial.json").write_text(json.dumps({k: v["res"] for k, v in done.items()}))
+            progress.update(task, what=f"{out['label']} done")
+            progress.advance(task)
+
+        if workers == 1:
+            for spec in specs:
+                finished(measure_scene(spec, lambda s: progress.update(task, what=s)))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            # spawn: a forked copy of a process that already holds torch/Open3D thread pools can deadlock
+            cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+            pin = len(cores) >= workers and options.get("pin", "1") != "0"
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                     initializer=pin_worker if pin else None,
+                                     initargs=(cores,) if pin else ()) as pool:
+                progress.update(task, what=f"{len(specs)} scenes on {workers} workers")
+                for fut in as_completed([pool.submit(measure_scene, spec) for spec in specs]):
+                    finished(fut.result())
+    per_scene = {s.label: done[s.label]["res"] for s in specs}
+    curves: dict[str, list[np.ndarray]] = {}
+    for s in specs:
+        for name, c in done[s.label]["curves"].items():
+            curves.setdefault(name, []).append(np.asarray(c))
+    pngs = [done[s.label]["pngs"] for s in specs]
+    result = summarise(per_scene, planners, curves, budget, mode, specs[0].depth_mode, out_dir, KEYS)
     result["bars"] = bars(result, per_scene, mode)
-    result["pngs"].update(trajectories=traj_pngs, bov_dissimilarity=diss_png)
-    result.update(pose_noise=pose_noise, thesis_tavern=THESIS_TAVERN,
+    result["pngs"].update(trajectories=[p["trajectories"] for p in pngs if "trajectories" in p],
+                          bov_dissimilarity=next((p["bov_dissimilarity"] for p in pngs
+                                                  if "bov_dissimilarity" in p), None))
+    result.update(pose_noise=specs[0].pose_noise, thesis_tavern=THESIS_TAVERN, workers=workers,
                   seconds=round(time.perf_counter() - t_start, 1))
     return result

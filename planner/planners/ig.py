@@ -36,25 +36,42 @@ class OccupancyGrid:
         self.logodds = np.zeros(self.shape, dtype=np.float32)
 
     def _segments(self, origins: np.ndarray, dirs: np.ndarray, t_max: np.ndarray, step: float
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sample points every ``step`` along each ray inside the box up to ``t_max``: (ray idx, t, flat voxel)."""
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Sample points every ``step`` along each ray inside the box up to ``t_max``: (ray idx, flat voxel),
+        ordered by ray, then by distance. Only the samples that exist are generated (a dense rays × longest-ray
+        matrix was ~75 % padding and dominated the planner's time)."""
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / dirs
             t0 = (self.lo - origins) * inv
             t1 = (self.hi - origins) * inv
         t_near = np.nanmax(np.minimum(t0, t1), axis=1).clip(min=0.0)
         t_far = np.minimum(np.nanmin(np.maximum(t0, t1), axis=1), t_max)
-        ok = t_far > t_near
-        n_steps = int(math.ceil(float(np.max(t_far[ok] - t_near[ok], initial=0.0)) / step)) + 1
-        ts = t_near[:, None] + step * np.arange(n_steps)[None, :]
-        valid = ok[:, None] & (ts < t_far[:, None])
-        ray_idx, k = np.nonzero(valid)
-        t = ts[ray_idx, k]
-        pts = origins[ray_idx] + dirs[ray_idx] * t[:, None]
-        ijk = np.floor((pts - self.lo) / self.voxel).astype(np.int64)
-        ijk = np.clip(ijk, 0, np.array(self.shape) - 1)
-        flat = np.ravel_multi_index(ijk.T, self.shape)
-        return ray_idx, t, flat
+        length = np.where(t_far > t_near, t_far - t_near, 0.0)
+        n = np.ceil(length / step).astype(np.int64)
+        total = int(n.sum())
+        if total == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.int64)
+        # float32 / int32 samples: the grid's few hundred voxels per axis lose nothing at that precision
+        ray_idx = np.repeat(np.arange(len(n), dtype=np.int32), n)
+        starts = np.cumsum(n) - n
+        k = np.arange(total, dtype=np.int32) - np.repeat(starts.astype(np.int32), n)
+        t = t_near.astype(np.float32)[ray_idx] + np.float32(step) * k.astype(np.float32)
+        keep = t < t_far.astype(np.float32)[ray_idx]  # ceil may add one sample at the exit
+        if not keep.all():
+            ray_idx, t = ray_idx[keep], t[keep]
+        # voxel coordinates directly from per-ray terms: (o − lo)/voxel + t·d/voxel
+        g0 = ((origins - self.lo) / self.voxel).astype(np.float32)
+        gd = (dirs / self.voxel).astype(np.float32)
+        flat = np.zeros(len(t), np.int32 if np.prod(self.shape) < 2**31 else np.int64)
+        for axis, size in enumerate(self.shape):
+            c = np.ascontiguousarray(gd[:, axis])[ray_idx]
+            c *= t
+            c += np.ascontiguousarray(g0[:, axis])[ray_idx]
+            ci = c.astype(flat.dtype)  # truncation = floor here, negatives are clipped to 0 next
+            np.clip(ci, 0, size - 1, out=ci)
+            flat *= size
+            flat += ci
+        return ray_idx, flat
 
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, stride: int = 4) -> None:
         h, w = depth.shape
@@ -68,7 +85,7 @@ class OccupancyGrid:
         hit = np.isfinite(d) & (d > 0)
         rng_m = np.where(hit, d * norm, np.inf)  # z-depth → range along the unit ray
         origins = np.broadcast_to(pose[:3, 3], dirs.shape)
-        _, _, free = self._segments(origins, dirs, rng_m - 0.5 * self.voxel, 0.5 * self.voxel)
+        _, free = self._segments(origins, dirs, rng_m - 0.5 * self.voxel, 0.5 * self.voxel)
         end = origins[hit] + dirs[hit] * rng_m[hit, None]
         inside = np.all((end >= self.lo) & (end < self.hi), axis=1)
         occ = np.ravel_multi_index(np.floor((end[inside] - self.lo) / self.voxel).astype(np.int64).T, self.shape)
@@ -85,13 +102,16 @@ class OccupancyGrid:
     def visible_information(self, origins: np.ndarray, dirs: np.ndarray, group: np.ndarray, n_groups: int
                             ) -> np.ndarray:
         """Isler et al.'s occlusion-aware volumetric information, summed per group of rays (one per view)."""
-        ray_idx, _, flat = self._segments(origins, dirs, np.full(len(dirs), np.inf), self.voxel)
-        p = self.occupancy().reshape(-1)[flat].astype(np.float64)
-        p = np.clip(p, 1e-6, 1 - 1e-6)
-        ent = -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
+        ray_idx, flat = self._segments(origins, dirs, np.full(len(dirs), np.inf), self.voxel)
+        if not len(flat):
+            return np.zeros(n_groups)
+        # entropy and log(1 − p) once per voxel, then gathered per sample (there are ~30× more samples)
+        p = np.clip(self.occupancy().reshape(-1).astype(np.float64), 1e-6, 1 - 1e-6)
+        ent_v = -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
+        lf_v = np.log1p(-p)
+        ent, lf = ent_v[flat], lf_v[flat]
         # visibility of a sample = Π (1 − p) over the samples before it on the same ray: an exclusive
         # cumulative sum of log(1 − p) restarted at each ray (samples are ordered by ray, then by t)
-        lf = np.log1p(-p)
         cs = np.cumsum(lf)
         starts = np.r_[0, np.flatnonzero(np.diff(ray_idx)) + 1]
         base = np.repeat(cs[starts] - lf[starts], np.diff(np.r_[starts, len(ray_idx)]))

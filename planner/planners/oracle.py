@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from conventions.camera import Viewpoint
-from planner.base import PlanContext, Planner, travel_m
+from planner.base import PlanContext, Planner
 
 
 class OraclePlanner(Planner):
@@ -33,14 +33,25 @@ class OraclePlanner(Planner):
             raise ValueError(f"covers must be (len(candidates), n_samples), got {self.covers.shape} for "
                              f"{len(self.candidates)} candidates")
         self.seen = np.zeros(self.covers.shape[1], bool)
+        # unit directions and radii of the candidates, for every leg at once (planner.base.travel_m's formula)
+        az = np.array([v.azimuth for v in self.candidates])
+        el = np.array([v.elevation for v in self.candidates])
+        self._dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+        self._radii = np.array([v.r for v in self.candidates])
         self.options = {}  # the ground truth is large and not part of a mission's state
 
     def _propose(self) -> Viewpoint | None:
         gain = (self.covers & ~self.seen).sum(axis=1).astype(np.float64)
         if self.issued:
-            last = self.issued[-1]
-            legs = np.array([travel_m(self.ctx.center, last, v) for v in self.candidates])
+            legs = self._legs(self.issued[-1])
             gain -= 1e-6 * legs  # only breaks ties: never trades a sample for distance
         k = int(np.argmax(gain))
         self.seen |= self.covers[k]
         return self.candidates[k]
+
+    def _legs(self, last: Viewpoint) -> np.ndarray:
+        """``travel_m(center, last, c)`` for every candidate c, vectorised."""
+        d = np.array([np.cos(last.elevation) * np.cos(last.azimuth), np.cos(last.elevation) * np.sin(last.azimuth),
+                      np.sin(last.elevation)])
+        ang = np.arccos(np.clip(self._dirs @ d, -1.0, 1.0))
+        return np.hypot(0.5 * (last.r + self._radii) * ang, last.r - self._radii)
