@@ -49,11 +49,26 @@ def _loop_points(half_x: float, half_y: float, offset: float, n: int, phase: flo
     return np.array(out)
 
 
+GSD_RANGE_M = 0.05 * 228.5  # where a pixel of the mission camera (320×240, 70°) reaches 5 cm
+
+
+def gsd_distance(tan_h: float, tan_v: float, gsd_range_m: float = GSD_RANGE_M) -> float:
+    """The farthest wall distance at which the whole frame is at the GSD: the image corners' rays are the
+    longest, ``d·√(1 + tan²(hfov/2) + tan²(vfov/2))``, so they set it (8.6 m for the mission camera), not the
+    image centre (11.4 m, where only the centre pixel reaches 5 cm/px)."""
+    return gsd_range_m / math.sqrt(1.0 + tan_h ** 2 + tan_v ** 2)
+
+
 def inspection_distance(ctx: PlanContext, half_x: float, half_y: float, height: float, tan_h: float, tan_v: float,
-                        budget: int, max_m: float = 0.05 * 228.5) -> float:
+                        budget: int, max_m: float | None = None) -> float:
     """What a QGC user inspecting at a GSD would set: the closest scan distance, from the envelope's standoff
-    out to the range where a pixel reaches 5 cm (``max_m``), at which a gap-free pattern (no overlap) fits the
-    view budget; beyond that the overlaps go negative (gaps) at ``max_m``."""
+    out to the distance where the whole frame is at 5 cm/px (``max_m``, ``gsd_distance``), at which a gap-free
+    pattern (no overlap) fits the view budget; beyond that the overlaps go negative (gaps) at ``max_m``.
+
+    ``max_m`` was the centre pixel's 5 cm range (11.4 m) until issue 14's annex_tower#1003 scored 0.00: where
+    no gap-free pattern fit (a tall target), every view sat at that range, where no surface but the point
+    straight ahead is within it, so the scan inspected nothing."""
+    max_m = gsd_distance(tan_h, tan_v) if max_m is None else max_m
     d = ctx.envelope.standoff_m
     while d < max_m:
         layers = max(1, math.ceil(height / (2 * d * tan_v)))
