@@ -18,6 +18,10 @@ PARAM_ERROR_DOES_NOT_EXIST, PARAM_ERROR_VALUE_OUT_OF_RANGE = 1, 2
 MAV_SEVERITY_ERROR = 3
 
 
+def _f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", float(v)))[0]
+
+
 @dataclass
 class Param:
     name: str
@@ -29,7 +33,8 @@ class Param:
     choices: tuple[int, ...] = ()
 
     def accepts(self, v: float) -> bool:
-        if not math.isfinite(v) or not self.lo <= v <= self.hi:
+        # bounds as float32, as the value travelled: 0.03 arrives as 0.0299999993
+        if not math.isfinite(v) or not _f32(self.lo) <= v <= _f32(self.hi):
             return False
         return not self.choices or int(v) in self.choices
 
