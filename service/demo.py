@@ -14,10 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import socket
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +23,7 @@ import httpx
 import numpy as np
 
 from conventions.camera import Viewpoint, look_at_pose, viewpoint_pose
+from service.serve_process import ServeProcess, free_port
 
 
 @dataclass
@@ -39,49 +37,6 @@ class DemoOptions:
     speedup: float = 8.0
     seed: int = 0
     full_views: int = 48
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class ServiceProcess:
-    """`uavscan serve` on a free loopback port, stopped (and awaited) on exit."""
-
-    def __init__(self, data_dir: Path, log_path: Path):
-        self.port = free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        exe = Path(sys.executable).parent / "uavscan"
-        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "service.cli"]),
-               "serve", "--port", str(self.port), "--data-dir", str(data_dir), "--log-level", "warning"]
-        self._log = open(log_path, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ})
-
-    def wait_ready(self, timeout: float = 120.0) -> dict:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"uavscan serve exited with {self.proc.returncode}; see {self._log.name}")
-            try:
-                r = httpx.get(f"{self.base}/healthz", timeout=2)
-                if r.status_code == 200:
-                    return r.json()
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise TimeoutError("uavscan serve did not become ready")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
-        self._log.close()
 
 
 def _scene_world(opts: DemoOptions):
@@ -116,9 +71,9 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
 
     r_start = ENVELOPE.radii(scene.target_bbox, None, center)[1] * 1.1
     home_enu = np.array([center[0] - r_start, center[1], 0.0])  # the pad: west of the target, outside its shell
-    svc = ServiceProcess(out / "service", out / "service.log")
+    svc = ServeProcess(out / "service", out / "service.log")
     try:
-        health = svc.wait_ready()
+        health = svc.start(timeout_s=120.0)
         echo(f"service up at {svc.base} (perception: {health['perception']})")
         c = httpx.Client(base_url=svc.base, timeout=120)
         ref_name = f"demo-{opts.scene}.ply"  # a name: the service reads no client paths, so upload it first

@@ -60,7 +60,7 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
-    from service.benchmarks.mission_world import Service
+    from service.serve_process import ServeProcess
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
     out_dir = Path(out_dir)
@@ -79,7 +79,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     shutil.rmtree(data_dir, ignore_errors=True)
     data_dir.mkdir(parents=True)
     env = {"UAVSCAN_PERCEPTION": options.get("perception", "auto"), "OMP_NUM_THREADS": "1"}
-    svc = Service(data_dir, out_dir / "service.log", env)
+    svc = ServeProcess(data_dir, out_dir / "service.log", env)
     t0 = time.perf_counter()
     per: dict[str, list[dict]] = {p: [] for p in planners}
     fault_runs: list[dict] = []

@@ -15,7 +15,8 @@ import numpy as np
 
 from conventions.camera import Intrinsics, look_at_pose, viewpoint_pose
 from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, geodetic_to_enu
-from service.benchmarks.mission_world import RecordingSink, UdpRelay, VehicleThread, free_port
+from service.benchmarks.mission_world import RecordingSink, UdpRelay, VehicleThread
+from service.serve_process import free_port
 
 FINAL = ("completed", "aborted", "failed")
 

@@ -6,73 +6,17 @@ UDP relay between them whose link can be cut, and the vehicle's camera sink, whi
 from __future__ import annotations
 
 import asyncio
-import os
 import select
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import httpx
 import numpy as np
 
 from conventions.frames import Frame
 from flightsim.frame_sink import FrameSink
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Service:
-    """`uavscan serve` on a fixed loopback port and data dir, so a restart is the same service to its clients."""
-
-    def __init__(self, data_dir: Path, log_path: Path, env: dict[str, str]):
-        self.port, self.data_dir, self.log_path, self.env = free_port(), Path(data_dir), Path(log_path), env
-        self.base = f"http://127.0.0.1:{self.port}"
-        self.proc: subprocess.Popen | None = None
-        self.health: dict = {}
-
-    def start(self, timeout_s: float = 180.0) -> dict:
-        exe = Path(sys.executable).parent / "uavscan"
-        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "service.cli"]),
-               "serve", "--port", str(self.port), "--data-dir", str(self.data_dir), "--log-level", "warning"]
-        log = open(self.log_path, "ab")  # noqa: SIM115 - the child holds it
-        self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **self.env})
-        log.close()
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout_s:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"uavscan serve exited with {self.proc.returncode}; see {self.log_path}")
-            try:
-                r = httpx.get(f"{self.base}/healthz", timeout=2)
-                if r.status_code == 200:
-                    self.health = r.json()
-                    return self.health
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise TimeoutError("uavscan serve did not become ready")
-
-    def kill(self) -> None:
-        """SIGKILL: no shutdown code runs, as in a crash."""
-        if self.proc is not None and self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(timeout=20)
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.kill()
 
 
 class UdpRelay:

@@ -140,7 +140,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     from rich.progress import Progress
 
-    from service.demo import ServiceProcess
+    from service.serve_process import ServeProcess
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
     missions = int(options.get("missions", 4 if quick else 8))
@@ -158,9 +158,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     for opt in ("perception", "perception_mc_samples", "perception_threads", "workers"):
         if opt in options:
             os.environ[f"UAVSCAN_{opt.upper()}"] = str(options[opt])
-    svc = ServiceProcess(data_dir, out_dir / "service.log")
+    svc = ServeProcess(data_dir, out_dir / "service.log")
     try:
-        health = svc.wait_ready()
+        health = svc.start(timeout_s=120.0)
         mc_samples = served_mc_samples(svc.base)
         with Progress() as bar:
             t1 = bar.add_task(f"paced: {missions} missions, a frame every {period:g} s", total=missions * n)
