@@ -23,6 +23,26 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402 - MAVLINK20 must be set first
 
 log = logging.getLogger(__name__)
+_IDS = {name: cls.id for cls in mavlink2.mavlink_map.values() for name in [cls.msgname]}
+
+
+def frames(data: bytes) -> list[tuple[int, bytes]]:
+    """Splits a datagram into MAVLink frames by their headers alone: (msgid, frame bytes); a tail that is not a
+    whole frame comes back as (-1, rest). Cheaper than decoding: most traffic is only passed on."""
+    out, i, n = [], 0, len(data)
+    while i < n:
+        stx = data[i]
+        if stx == 0xFD and i + 10 <= n:
+            length = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif stx == 0xFE and i + 6 <= n:
+            length, msgid = 8 + data[i + 1], data[i + 5]
+        else:
+            out.append((-1, data[i:]))
+            break
+        out.append((msgid, data[i:i + length]))
+        i += length
+    return out
 
 Rewrite = Callable[[object], object | None]  # a decoded message → the message to send instead (None: unchanged)
 Intercept = Callable[[object], bool]  # on the receive thread: True when the vehicle takes the message itself
@@ -60,6 +80,8 @@ class RawLink:
     def __init__(self, urls: tuple[str, ...], rewrite: dict[str, Rewrite], intercept: dict[str, Intercept]):
         self.urls = urls
         self.rewrite, self.intercept = rewrite, intercept
+        self._rewrite_ids = {_IDS[k] for k in rewrite}
+        self._intercept_ids = {_IDS[k] for k in intercept}
         for u in urls:
             parse_url(u)  # fail before anything is bound
         self._eps: list[_Endpoint] = []
@@ -103,6 +125,8 @@ class RawLink:
         self.sent += 1
 
     def _rewritten(self, data: bytes) -> bytes:
+        if not any(mid in self._rewrite_ids for mid, _ in frames(data)):
+            return data
         with self._lock:
             msgs = self._out_parser.parse_buffer(data) or []
             out = []
@@ -131,6 +155,9 @@ class RawLink:
             if ep.kind == "in":
                 ep.peers.add(addr)
             self.received += 1
+            if not any(mid in self._intercept_ids for mid, _ in frames(data)):
+                self._pass(data)
+                continue
             try:
                 msgs = ep.parser.parse_buffer(data) or []
             except Exception:

@@ -28,6 +28,7 @@ def mavproxy_mission(work: Path | None = None, speedup: float = 10.0, timeout_s:
     """MAVProxy loads a 3-waypoint mission file, arms, switches to Mission, then to RTL after the second leg;
     ok when the vehicle disarms on the ground within 1 m of home."""
     work = work or Path(tempfile.mkdtemp(prefix="mavproxy-"))
+    work.mkdir(parents=True, exist_ok=True)
     port, = free_udp_ports(1)
     res: dict = {"mavproxy_mission_ok": False}
     t0 = time.monotonic()

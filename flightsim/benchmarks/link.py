@@ -1,5 +1,7 @@
 """`uavscan bench link`: a MAVSDK ground station flies a 10-item camera mission on the simulated vehicle over
-UDP loopback; pymavlink, as an independent MAVLink peer on a second link, downloads the same mission."""
+UDP loopback; pymavlink, as an independent MAVLink peer on a second link, downloads the same mission. Then
+pymavlink and MAVProxy, as they come, each fly a fresh vehicle (gcs_identity_ok, modes_decoded,
+mavproxy_mission_ok)."""
 
 from __future__ import annotations
 
@@ -185,4 +187,24 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     res["frames"] = len(Dataset(frames_dir)) if (frames_dir / "meta.json").is_file() else 0
     res["renderer"] = scene or "synthetic"
     res["speedup"] = speedup
+    res.update(ground_stations(out_dir, min(speedup, 10.0)))
     return res
+
+
+def ground_stations(out_dir: Path, speedup: float) -> dict:
+    """pymavlink and MAVProxy as they come, each against a fresh vehicle (flightsim/benchmarks/gcs_flights.py):
+    the heartbeat identity, every mode flown decoded by pymavlink's PX4 map, MAVProxy's mission flown home."""
+    from flightsim.benchmarks.gcs_flights import mavproxy_mission, pymavlink_modes_flight
+
+    t0 = time.perf_counter()
+    pm = pymavlink_modes_flight(speedup=speedup)
+    out = {"gcs_identity_ok": pm["gcs_identity_ok"], "modes_decoded": pm["modes_decoded"],
+           "modes_seen": pm.get("modes_seen", [])}
+    try:
+        mp = mavproxy_mission(out_dir / "mavproxy", speedup=speedup)
+        out.update(mavproxy_mission_ok=mp["mavproxy_mission_ok"], mavproxy_home_error_m=mp.get("home_error_m"),
+                   mavproxy_modes_set_by=[mp["steps"].get("mission_by"), mp["steps"].get("rtl_by")])
+    except FileNotFoundError as e:  # MAVProxy comes with the dev extra only
+        out.update(mavproxy_mission_ok=False, mavproxy_error=str(e))
+    out["ground_station_seconds"] = round(time.perf_counter() - t0, 1)
+    return out
