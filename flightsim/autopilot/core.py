@@ -152,9 +152,11 @@ class Autopilot:
         from mavsdk.asyncio.plugins.telemetry_server import TelemetryServerAsync
 
         self._m = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
-        await self._m.add_any_connection("raw://")
         self.gcs.loop = asyncio.get_running_loop()
-        self.link.start(self._m._mavsdk)  # the asyncio wrapper does not expose the raw-bytes API itself
+        # subscribed before the connection exists, so MAVSDK's first message is not lost (it warns, harmlessly);
+        # the asyncio wrapper does not expose the raw-bytes API itself
+        self.link.start(self._m._mavsdk)
+        await self._m.add_any_connection("raw://")
         sc = await self._m.server_component(0)
         self.action = ActionServerAsync(sc)
         self.telemetry = TelemetryServerAsync(sc)
