@@ -21,7 +21,7 @@ class Battery:
     """A LiPo pack of ``capacity_mah`` and ``cells`` in series. ``drain(current_a, sim_dt)`` integrates the draw;
     the voltage follows the remaining charge (4.2 → 3.5 V per cell) minus the sag of the draw."""
 
-    def __init__(self, capacity_mah: float = 16000.0, cells: int = 4):
+    def __init__(self, capacity_mah: float = 30000.0, cells: int = 4):
         self.capacity_mah = float(capacity_mah)
         self.cells = int(cells)
         self.consumed_mah = 0.0

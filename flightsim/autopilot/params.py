@@ -55,7 +55,7 @@ def defs(takeoff_alt_m: float, cruise_speed: float, link_loss_s: float) -> list[
         Param("BAT_LOW_THR", REAL32, 0.15, 0.12, 0.5, "low battery warning, fraction of capacity"),
         Param("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.25, "critical battery: return (COM_LOW_BAT_ACT 3) or land"),
         Param("BAT_EMERGEN_THR", REAL32, 0.05, 0.03, 0.1, "emergency battery: land where it is"),
-        Param("BAT1_CAPACITY", REAL32, 16000.0, 100.0, 100000.0, "pack capacity, mAh"),
+        Param("BAT1_CAPACITY", REAL32, 30000.0, 100.0, 100000.0, "pack capacity, mAh"),
         Param("BAT1_N_CELLS", INT32, 4, 2, 12, "cells in series"),
     ]
 

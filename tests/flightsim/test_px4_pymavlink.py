@@ -79,3 +79,21 @@ def test_params_ftp_and_status_messages():
             assert math.isclose(hp.latitude * 1e-7, v.ap.home.lat_deg, abs_tol=1e-6)
         finally:
             g.close()
+
+
+def test_vehicle_listening_on_udpin_answers_the_ground_station_that_calls():
+    """`--connect udpin://…`: the vehicle learns its peer from the first datagram and talks back to it."""
+    from pymavlink import mavutil
+
+    port, = free_udp_ports(1)
+    with VehicleThread(connect=f"udpin://127.0.0.1:{port}", speedup=5.0):
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=246, source_component=190)
+        try:
+            hb = None
+            t_end = time.monotonic() + 10
+            while hb is None and time.monotonic() < t_end:
+                conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+                hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            assert hb is not None and (hb.type, hb.autopilot) == (2, 12)
+        finally:
+            conn.close()
