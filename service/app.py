@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from service.api.deps import AppContext
 from service.config import Settings
 from service.db import Database
-from service.engines import PerceptionEngine, limit_blas_threads
+from service.engines import limit_blas_threads
 from service.metrics import Metrics
 from service.runner import FrameRejected, MissionConflict, MissionManager
 
@@ -171,9 +171,9 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
         limit_blas_threads()
         db = Database(settings.resolved_database_url())
         metrics = Metrics()
-        perception = PerceptionEngine(settings.perception, settings.perception_threads,
-                                      settings.perception_mc_samples, settings.perception_weights,
-                                      settings.perception_config)
+        from service.perception_ray import make_perception
+
+        perception = make_perception(settings)  # in-process, or Ray actors for perception=ray:…
         factory = link_factory
         if factory is None:
             from service.vehicle import run_link as factory

@@ -27,7 +27,12 @@ class Settings(BaseSettings):
     workers: int = Field(4, ge=1, le=64, description="Frame-pipeline threads shared by all missions (their heavy "
                          "work — SIFT, completion, PNG, SQLite — releases the GIL).")
     perception: str = Field("auto", description="auto (network if weights exist, else classical), network, "
-                            "classical")
+                            "classical; or ray://HOST:PORT (Ray Client) / ray:ADDRESS: perception_replicas Ray "
+                            "actors (service.perception_ray)")
+    perception_replicas: int = Field(2, ge=1, le=256, description="Ray perception: actors shared by every "
+                                     "service replica on the cluster.")
+    perception_ray_mode: str = Field("auto", description="Ray perception: what each actor runs (auto, network, "
+                                     "classical).")
     perception_weights: Path | None = Field(None, description="Network weights file (default: the shipped "
                                             "perception/weights/ for perception_config).")
     perception_config: str = Field("default", max_length=64, description="Network configuration name of the weights.")
