@@ -106,7 +106,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         "speedup": cfg["speedup"], "wind_enu": list(cfg["wind_enu"]), "full_views": cfg["full_views"],
         "seconds": round(time.perf_counter() - t0, 1),
         "missions": [{k: r[k] for k in ("planner", "scene", "state", "end_reason", "frames", "stale_frames",
-                                         "landed", "link")} for rs in per.values() for r in rs],
+                                         "landed", "link", "from_pad_m", "vehicle_events") if k in r}
+                      for rs in per.values() for r in rs],
     }
     if faults:
         result["faults"] = {

@@ -104,6 +104,9 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
         m = _follow(c, svc, mid, relay, fault)
         landed = _landed(c, mid, veh, world.pad_enu)
         flight_s = veh.state.time_s - t_sim0
+        # where the vehicle came down and what it last said: a mission that did not land at home says why
+        down_at = veh.state.position.copy()
+        vehicle_events = list(veh.ap.events[-12:])
         m = c.get(f"/v1/missions/{mid}").json()
         frames = c.get(f"/v1/missions/{mid}/frames").json()["frames"]
         plan = json.loads(c.get(f"/v1/missions/{mid}/plan?include=flown").text)
@@ -136,6 +139,8 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
         "planner": planner, "scene": world.name, "state": m["state"], "end_reason": m["end_reason"],
         "frames": m["frames"], "stale_frames": sum(f["stale"] for f in frames), "path_m": m["path_m"],
         "flight_s": float(flight_s), "landed": bool(landed), "link": m["link"].get("state"),
+        "from_pad_m": round(float(np.hypot(*(down_at[:2] - world.pad_enu[:2]))), 2),
+        **({} if landed else {"vehicle_events": vehicle_events}),
         "capture_errors_m": [f["capture_error_m"] for f in frames if f["capture_error_m"] is not None],
         "dense": world.metrics(dense), "completed": world.metrics(comp), "teleport": world.metrics(tele),
         "frames_lost": len(acked - stored), "fault_log": fault.log if fault else [],
