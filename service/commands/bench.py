@@ -57,11 +57,21 @@ def bench(
             raise typer.BadParameter(f"expected KEY=VALUE, got {kv!r}", param_hint="--set")
         k, v = kv.split("=", 1)
         options[k.strip()] = v.strip()
+    if name == "service" and "replicas" in options:  # one process beside N replicas on PostgreSQL (and Ray)
+        mod_name, fn_name = "service.benchmarks.service_scale", "run"
     fn = getattr(importlib.import_module(mod_name), fn_name)
     out_dir = artifacts / name
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result = fn(quick=quick, meshes=list(mesh), out_dir=out_dir, options=options)
+    ray_address = options.pop("ray", None) if name != "service" else None  # bench service: its perception
+    if ray_address:  # the benchmark's process pool runs as Ray tasks (service/benchmarks/ray_map.py)
+        from service.benchmarks.ray_map import on_ray
+
+        with on_ray(ray_address) as info:
+            result = fn(quick=quick, meshes=list(mesh), out_dir=out_dir, options=options)
+        result.update(ray=ray_address, **info)
+    else:
+        result = fn(quick=quick, meshes=list(mesh), out_dir=out_dir, options=options)
     result.setdefault("bench", name)
     result.setdefault("quick", quick)
     result.setdefault("wall_s", round(time.perf_counter() - t0, 2))
