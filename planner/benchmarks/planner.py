@@ -20,7 +20,8 @@ inspection mode (the 288-view hemisphere in thesis mode).
 Options (``--set K=V``): ``mode``; ``depth`` = dense | completed; ``pose_noise`` (m and deg σ on the fused
 poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` (surface samples, 3000);
 ``points`` (fusion metric points); ``workers`` (scene processes, 2 at most: this is a 2-core machine; 1 runs in
-process); ``up`` (z | y, the up axis of ``--mesh`` files). Decision time is the wall time per view in
+process); ``up`` (z | y, the up axis of ``--mesh`` files); ``cache`` = 0 and ``cache_dir`` (the scenes' ground truth,
+out/cache/bench_planner by default, planner/benchmarks/scene_cache.py). Decision time is the wall time per view in
 ``observe`` + ``next_view``.
 """
 
@@ -47,12 +48,13 @@ THESIS_TAVERN = {"chamfer_m": 0.0080, "hausdorff_m": 0.0278, "coverage": 0.946}
 def scene_list(options: dict, quick: bool, mode: str, meshes: list[Path]) -> list[tuple[str, int]]:
     from flightsim.scenes import PLANNER_SCENES, SCENE_NAMES
 
+    seeds = int(options.get("seeds", 1 if (quick or mode == "thesis") else 3))
     if meshes:
-        return [(str(m), 0) for m in meshes]
+        # a mesh's seeds vary its clutter, ground and texture and the planners' own seeds; the geometry is the file's
+        return [(str(m), k) for k in range(seeds) for m in meshes]
     # the orbit-breaking families first: a run cut short has measured what the inspection mode is for
     default = SCENE_NAMES if mode == "thesis" else PLANNER_SCENES + SCENE_NAMES
     names = options.get("scenes", ("tavern" if mode == "thesis" else "cluster") if quick else ",".join(default))
-    seeds = int(options.get("seeds", 1 if (quick or mode == "thesis") else 3))
     return [(n, 1000 + i + 100 * k) for k in range(seeds) for i, n in enumerate(names.split(",")) if n]
 
 
@@ -78,10 +80,17 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     # inspection mode fuses 160×120 depth: its headline is the ground-truth curve, and at the inspection
     # ranges a 160×120 pixel (≤ 9 cm at 11 m) is still finer than the TSDF voxel (bbox diagonal / 200)
     fuse_res = None if quick or mode == "thesis" or options.get("fuse_res") == "full" else (160, 120, 70.0)
+    # the scenes' ground truth is cached under out/ (keyed by what made it); quick runs (unless given a
+    # ``cache_dir``) and ``--set cache=0`` skip it
+    cache_dir = options.get("cache_dir", None if quick else "out/cache/bench_planner")
+    if options.get("cache", "1") == "0":
+        cache_dir = None
     first_of_family: set[str] = set()
     specs = []
     for i, (scene_name, variant) in enumerate(scenes):
-        label = Path(scene_name).stem if meshes else f"{scene_name}#{variant}"
+        label = f"{scene_name}#{variant}"
+        if meshes:  # the file's name; with several seeds, #seed as the families have
+            label = Path(scene_name).stem + (f"#{variant}" if len(scenes) > len(meshes) else "")
         family = label.split("#")[0]
         specs.append(SceneSpec(
             name=scene_name, variant=variant, label=label, mesh=bool(meshes), up=up, mode=mode,
@@ -93,7 +102,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             out_dir=str(out_dir),
             ig_options=IG_QUICK if quick else IG_BENCH, draw_trajectories=family not in first_of_family and (
                 meshes or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
-            draw_dissimilarity=i == 0))
+            draw_dissimilarity=i == 0, cache_dir=cache_dir))
         first_of_family.add(family)
     if specs and specs[0].depth_mode not in ("dense", "completed"):
         raise ValueError(f"depth must be dense or completed, got {specs[0].depth_mode!r}")
@@ -137,6 +146,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     result["pngs"].update(trajectories=[p["trajectories"] for p in pngs if "trajectories" in p],
                           bov_dissimilarity=next((p["bov_dissimilarity"] for p in pngs
                                                   if "bov_dissimilarity" in p), None))
+    result["ground_truth_cached"] = f"{sum(bool(done[s.label].get('cached')) for s in specs)}/{len(specs)}"
+    if meshes:
+        result["meshes"] = {s.label: done[s.label]["target"] for s in specs}
     result.update(pose_noise=specs[0].pose_noise, thesis_tavern=THESIS_TAVERN, workers=workers,
                   seconds=round(time.perf_counter() - t_start, 1))
     return result

@@ -47,6 +47,7 @@ class SceneSpec:
     ig_options: dict = field(default_factory=dict)
     draw_trajectories: bool = False
     draw_dissimilarity: bool = False
+    cache_dir: str | None = None  # the ground-truth cache (planner/benchmarks/scene_cache.py); None: off
 
 
 def _pose_key(pose: np.ndarray) -> bytes:
@@ -85,6 +86,7 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
     from planner.benchmarks.coverage import CoverageCriterion, SceneCoverage, candidate_views, coverage_curve
     from planner.benchmarks.missions import Sensor, fly, fused_metrics
     from planner.benchmarks.report import dissimilarity_views
+    from planner.benchmarks.scene_cache import SceneCache, cache_key
     from planner.benchmarks.stats import curve_figures
     from planner.env import scene_shell
     from planner.plots import dissimilarity_png, trajectories_png
@@ -113,11 +115,29 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
     cand_poses = [ctx.pose(v) for v in cands]
     full_vps = hemisphere_viewpoints(scene, spec.full_views, intrinsics=intr) if mode == "thesis" else cands
     full_poses = [ctx.pose(v) for v in full_vps] if full_vps is not cands else cand_poses
-    # the reference: samples some view of the full scan has in line of sight (docs/design.md)
-    cov.restrict_to(cov.covered(full_poses, CoverageCriterion("thesis")).any(axis=0))
-    covers = cov.covered(cand_poses)
+    voxel = default_voxel(scene.target_bbox)
+    ref_poses = full_poses[:: max(1, len(full_poses) // 96)]
+    cache = SceneCache(spec.cache_dir) if spec.cache_dir else None
+    key = cache_key(scene, cov, [cand_poses, full_poses], {
+        "criterion": [mode, cov.criterion.gsd_max_m, cov.criterion.incidence_max_deg], "voxel": voxel,
+        "n_points": spec.n_points, "fuse_intr": [fuse_intr.width, fuse_intr.height, fuse_intr.fx, fuse_intr.cx],
+        "bbox": np.asarray(scene.target_bbox).tolist()}) if cache else ""
+    truth = cache.load(key) if cache else None
+    cached = truth is not None
+    if truth is None:
+        # the reference: samples some view of the full scan has in line of sight (docs/design.md)
+        cov.restrict_to(cov.covered(full_poses, CoverageCriterion("thesis")).any(axis=0))
+        truth = {"reference": cov.reference, "covers": cov.covered(cand_poses)}
+        if full_vps is not cands:
+            truth["full_covers"] = cov.covered(full_poses)
+        truth["ref_pts"] = reference_points(scene.reference_mesh(), voxel, spec.n_points, ref_poses, seed=0,
+                                            intrinsics=fuse_intr, target_bbox=scene.target_bbox)
+        if cache:
+            cache.save(key, **truth)
+    cov.restrict_to(truth["reference"])
+    covers, ref_pts = truth["covers"], truth["ref_pts"]
+    full_covers = truth.get("full_covers", covers)
     row_of = {_pose_key(p): i for i, p in enumerate(cand_poses)}
-    full_covers = covers if full_vps is cands else cov.covered(full_poses)
     full_cov = float(full_covers.any(axis=0).sum() / max(cov.n_reference, 1))
 
     def covered(poses: list[np.ndarray]) -> np.ndarray:
@@ -132,10 +152,6 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
             out[miss] = cov.covered([poses[i] for i in miss])
         return out
 
-    voxel = default_voxel(scene.target_bbox)
-    ref_pts = reference_points(scene.reference_mesh(), voxel, spec.n_points,
-                               full_poses[:: max(1, len(full_poses) // 96)], seed=0, intrinsics=fuse_intr,
-                               target_bbox=scene.target_bbox)
     runs: dict[str, dict] = {}
     res: dict[str, dict] = {}
     curves: dict[str, list[float]] = {}
@@ -183,4 +199,11 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
         pngs["bov_dissimilarity"] = str(dissimilarity_png(out_dir / f"bov_dissimilarity_{slug}.png",
                                                           dissimilarity_views(runs["sac"]),
                                                           title=f"sac on {label}: per-view BoV dissimilarity"))
-    return {"label": label, "res": json.loads(json.dumps(res, default=float)), "curves": curves, "pngs": pngs}
+    target = None
+    if spec.mesh:  # what the loader made of a user's file: its up axis and unit guess decide the target's shape
+        m = (getattr(scene, "extra", None) or {}).get("mesh", {})
+        lo, hi = np.asarray(scene.target_bbox, np.float64)
+        target = {"path": m.get("path", spec.name), "up": m.get("up", spec.up), "unit_scale": m.get("unit_scale"),
+                  "target_size_m": [round(float(x), 3) for x in hi - lo]}
+    return {"label": label, "res": json.loads(json.dumps(res, default=float)), "curves": curves, "pngs": pngs,
+            "target": target, "cached": cached}
