@@ -105,6 +105,7 @@ class Autopilot:
                             intercept=self.gcs.intercepts())
         self._gates: tuple | None = None
         self._tasks: list[asyncio.Task] = []
+        self._bg: set[asyncio.Future] = set()
         self._closed = asyncio.Event()
         self._m = None
         self.action = self.telemetry = self.direct = None
@@ -246,7 +247,9 @@ class Autopilot:
     # --- actions & modes ---------------------------------------------------------------------------------------
     def _publish_mode_soon(self, mode: str) -> None:
         if self.action is not None:
-            asyncio.ensure_future(self._publish_mode(mode))
+            t = asyncio.ensure_future(self._publish_mode(mode))  # held: the loop keeps tasks only weakly
+            self._bg.add(t)
+            t.add_done_callback(self._bg.discard)
 
     async def _publish_mode(self, mode: str) -> None:
         from mavsdk.plugins.action_server import FlightMode

@@ -51,6 +51,7 @@ class GroundStation:
         self.params = ParamTable(defs(takeoff_alt_m, cruise_speed, link_loss_s), ap._send, self._apply, ap._event)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.modes_set: list[str] = []
+        self._tasks: set[asyncio.Future] = set()
 
     # --- the wire (link.py calls these on its threads) --------------------------------------------------------
     def heartbeat_fields(self) -> dict:
@@ -81,8 +82,14 @@ class GroundStation:
     def _later(self, fn, m) -> bool:
         if self.loop is None:
             return False
-        self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(fn(m)))
+        self.loop.call_soon_threadsafe(self._spawn, fn, m)
         return True
+
+    def _spawn(self, fn, m) -> None:
+        # the loop holds tasks weakly: one not referenced here can be collected while it awaits a send
+        t = asyncio.ensure_future(fn(m))
+        self._tasks.add(t)
+        t.add_done_callback(self._tasks.discard)
 
     async def _dispatch(self, m) -> None:
         t, peer = m.get_type(), (m.get_srcSystem(), m.get_srcComponent())

@@ -60,6 +60,7 @@ class MissionProtocol:
         self.item_timeout_s, self.max_retries = item_timeout_s, max_retries
         self.rejections: list[str] = []
         self.upload: _Upload | None = None
+        self._pending: set[asyncio.Future] = set()
 
     async def handle(self, name: str, f: dict, peer: Peer) -> None:
         mtype = int(f.get("mission_type", 0) or 0)
@@ -169,4 +170,6 @@ class MissionProtocol:
             return
         up.retries += 1
         up.last_activity = self._clock()
-        asyncio.ensure_future(self._request_item(len(up.items)))
+        t = asyncio.ensure_future(self._request_item(len(up.items)))  # held: the loop keeps tasks only weakly
+        self._pending.add(t)
+        t.add_done_callback(self._pending.discard)

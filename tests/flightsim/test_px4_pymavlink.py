@@ -47,6 +47,7 @@ def test_params_ftp_and_status_messages():
             ok = g.param_set("MIS_TAKEOFF_ALT", 7.5)
             assert ok.get_type() == "PARAM_VALUE" and ok.param_value == 7.5 and v.ap.takeoff_alt_m == 7.5
             unknown = g.param_set("NO_SUCH_PARAM", 1.0)
+            assert unknown is not None, (v.ap.events[-6:], g.texts, v.ap.link.received, v.ap.link.sent)
             assert unknown.get_type() == "PARAM_ERROR" and unknown.error == PARAM_ERROR_DOES_NOT_EXIST
             bad = g.param_set("MPC_XY_CRUISE", 500.0)
             assert bad.get_type() == "PARAM_ERROR" and bad.error == PARAM_ERROR_OUT_OF_RANGE
