@@ -115,6 +115,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             "frames_lost": sum(r["frames_lost"] for r in fault_runs), "landed": sum(r["landed"] for r in fault_runs),
             "stale_frames": sum(r["stale_frames"] for r in fault_runs),
             "events": [r["fault_log"] for r in fault_runs],
+            "runs": [{k: r[k] for k in ("state", "frames", "landed", "link", "from_pad_m", "vehicle_events") if k in r}
+                     for r in fault_runs],
         }
     result["bars"] = {
         "capture_error_p95_le_2m": all((s["capture_error_p95_m"] or 0.0) <= 2.0 for s in result["planners"].values()),
