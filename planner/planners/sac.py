@@ -55,6 +55,14 @@ def weights_path(weights: str | Path) -> Path:
     return p
 
 
+class _NoOptimizer:
+    """What SB3 builds for the actor and critic of a policy that only acts. A torch optimizer's first
+    construction imports torch._dynamo (~6 s of CPU on this machine, per process) for nothing here."""
+
+    def __init__(self, params: Any, lr: float = 0.0, **_kw: Any) -> None:
+        self.param_groups: list = []
+
+
 @lru_cache(maxsize=4)
 def load_policy(path: str) -> tuple[Any, dict]:
     """The SB3 policy (actor weights loaded, eval mode) and its training metadata; cached. It leaves torch's
@@ -67,7 +75,8 @@ def load_policy(path: str) -> tuple[Any, dict]:
     meta = json.loads((Path(path) / "policy.json").read_text())
     env_cfg = meta["env"]
     policy = ThesisSACPolicy(observation_space(int(env_cfg["frame_size"]), bool(env_cfg.get("memory", False))),
-                             spaces.Box(-1.0, 1.0, (3,), np.float32), lr_schedule=lambda _: 0.0)
+                             spaces.Box(-1.0, 1.0, (3,), np.float32), lr_schedule=lambda _: 0.0,
+                             optimizer_class=_NoOptimizer)
     state = torch.load(Path(path) / "policy.pt", map_location="cpu", weights_only=True)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     if unexpected or any(k.startswith("actor.") for k in missing):
