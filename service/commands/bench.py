@@ -36,6 +36,8 @@ def bench(
     out: Path | None = typer.Option(None, "--out", help="Also write the JSON result to this file."),
     mesh: list[Path] = typer.Option([], "--mesh", help="Run on this mesh file instead of the built-in scenes "
                                     "(repeatable; planner/fusion/render benchmarks)."),
+    up: str | None = typer.Option(None, "--up", help="Up axis of the --mesh files: z (default) or y (glTF and "
+                                  "most OBJ exporters)."),
     artifacts: Path = typer.Option(Path("out/bench"), "--artifacts", help="Directory for plots and meshes."),
     option: list[str] = typer.Option([], "--set", help="Benchmark-specific option KEY=VALUE (repeatable), "
                                      "e.g. --set depth=completed for the planner benchmark."),
@@ -57,6 +59,12 @@ def bench(
             raise typer.BadParameter(f"expected KEY=VALUE, got {kv!r}", param_hint="--set")
         k, v = kv.split("=", 1)
         options[k.strip()] = v.strip()
+    if up is not None:
+        if up not in ("z", "y"):
+            raise typer.BadParameter(f"must be z or y, got {up!r}", param_hint="--up")
+        if not mesh:
+            raise typer.BadParameter("--up is the up axis of the --mesh files: give --mesh too", param_hint="--up")
+        options["up"] = up
     if name == "service" and "replicas" in options:  # one process beside N replicas on PostgreSQL (and Ray)
         mod_name, fn_name = "service.benchmarks.service_scale", "run"
     fn = getattr(importlib.import_module(mod_name), fn_name)
