@@ -31,4 +31,10 @@ if ! .venv/bin/python -c "import torch, torchvision; assert torch.__version__.st
 fi
 echo "[setup] installing uavscan"
 .venv/bin/python -m pip install -q -e ".[dev]"
+# MAVProxy (dev extra) pulls the GUI build of OpenCV, which overwrites the headless build's cv2 and needs
+# libGL at import; reinstalling the headless wheel last puts its cv2 back (both share the cv2/ folder).
+if .venv/bin/python -m pip show -q opencv-python >/dev/null 2>&1; then
+  v=$(.venv/bin/python -m pip show opencv-python-headless | sed -n 's/^Version: //p')
+  .venv/bin/python -m pip install -q --force-reinstall --no-deps "opencv-python-headless==$v"
+fi
 echo "[setup] done: .venv/bin/uavscan --help"
