@@ -101,7 +101,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             intr=(160, 120, 70.0) if quick else (320, 240, 70.0), fuse_intr=fuse_res, quick=quick,
             out_dir=str(out_dir),
             ig_options=IG_QUICK if quick else IG_BENCH, draw_trajectories=family not in first_of_family and (
-                meshes or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
+                bool(meshes) or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
             draw_dissimilarity=i == 0, cache_dir=cache_dir))
         first_of_family.add(family)
     if specs and specs[0].depth_mode not in ("dense", "completed"):
