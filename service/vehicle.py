@@ -204,23 +204,25 @@ async def vehicle_airborne(tel) -> tuple[bool, bool]:
 
 
 async def _flown_before(manager, mission, tel, m) -> int | None:
-    """After a takeover or a reconnect: the seq of the mission's next view when the vehicle has already flown
-    it (its mission finished within the capture tolerance of the view). Its photo is then on its way (the
-    vehicle's frame sink retries), and flying the view again would photograph it twice."""
+    """After a takeover or a reconnect: the seq of the mission's next view when the vehicle is holding at it
+    (within the capture tolerance, at rest): it has flown that view's mission, or is about to finish it, and
+    either way it still holds the mission and takes the photo itself (its frame sink retries a refused
+    upload); flying the view again would photograph it twice. MISSION_CURRENT cannot say this: a new MAVSDK
+    ground station reports a finished mission as unfinished for up to 8 s."""
     view = m.next_view_rec
     if view is None:
         return None
     try:
-        if not await asyncio.wait_for(mission.is_mission_finished(), timeout=3.0):
-            return None
         p = await _first(tel.subscribe_position())
-    except Exception:  # no mission on the vehicle, or no answer: fly the view
+        v = await _first(tel.subscribe_velocity_ned())
+    except Exception:  # no answer: fly the view
         return None
-    if p is None:
+    if p is None or v is None:
         return None
     enu = geodetic_to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, m.target_rec.origin)
-    tol = manager.pipeline.tolerance
-    return view.seq if float(np.linalg.norm(enu - np.asarray(view.enu, dtype=np.float64))) <= tol else None
+    at_view = float(np.linalg.norm(enu - np.asarray(view.enu, dtype=np.float64))) <= manager.pipeline.tolerance
+    at_rest = math.hypot(v.north_m_s, v.east_m_s, v.down_m_s) < 0.5
+    return view.seq if at_view and at_rest else None
 
 
 async def _launch_or_take_over(action, mission, tel, m) -> str:

@@ -95,9 +95,12 @@ def test_restart_takes_over_the_airborne_vehicle_and_lands_it(tmp_path):
         veh.up()
         assert httpx.post(f"{base}/v1/missions/{mid}/start", timeout=60).status_code == 200
         get = lambda: httpx.get(f"{base}/v1/missions/{mid}", timeout=10).json()  # noqa: E731
-        # killed once the view after the second frame is on the vehicle (its mission item uploaded)
-        _wait(lambda: (lambda m: m["frames"] >= 2 and m["next_view"] is not None and m["link"]["detail"]
-                       == f"flying to view {m['next_view']['seq']}")(get()), 120, "two frames, next view uploaded")
+        # killed the moment the third view is on the vehicle (watched on the vehicle, not over HTTP: at speedup
+        # 20 the vehicle could fly and photograph it between two polls of the API)
+        t0 = time.monotonic()
+        while sum("mission accepted" in e for e in veh.ap.events) < 3:
+            assert time.monotonic() - t0 < 120, "the third view never reached the vehicle"
+            time.sleep(0.005)
         t_kill = time.monotonic()
         os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=10)
