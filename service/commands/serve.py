@@ -12,7 +12,8 @@ def serve(
     port: int | None = typer.Option(None, "--port", help="Port (UAVSCAN_PORT; default 8000; 0 = any free)."),
     data_dir: Path | None = typer.Option(None, "--data-dir", help="Data directory (UAVSCAN_DATA_DIR)."),
     database_url: str | None = typer.Option(None, "--database-url", help="SQLAlchemy URL (UAVSCAN_DATABASE_URL)."),
-    perception: str | None = typer.Option(None, "--perception", help="auto, network or classical."),
+    perception: str | None = typer.Option(None, "--perception", help="auto, network, classical, or ray://HOST:PORT "
+                                           "/ ray:ADDRESS (perception actors on a Ray cluster)."),
     log_level: str = typer.Option("info", "--log-level"),
 ) -> None:
     """Run the REST API. Refuses a non-loopback address while no API key exists, and (on SQLite) a data directory
