@@ -76,8 +76,6 @@ def mp_identity() -> int:
 def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
     """Flies every planner of ``spec`` on its scene; returns {"label", "res", "curves", "pngs"}. ``progress``
     (optional) is called with a short status string before each step."""
-    import torch
-
     from conventions.envelope import envelope
     from flightsim.scenes import load_scene
     from flightsim.survey import hemisphere_viewpoints
@@ -93,7 +91,10 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
 
     # the policy is tiny: on one torch thread it decides in ~5 ms; on two, its OpenMP team fights Open3D's
     # ray-casting threads between views and a decision took ~43 ms (measured, tavern, idle)
-    torch.set_num_threads(1)
+    if any(n.startswith("sac") for n in spec.planners) or spec.depth_mode == "completed":
+        import torch
+
+        torch.set_num_threads(1)
     say = progress or (lambda _s: None)
     mode, budget, label = spec.mode, spec.budget, spec.label
     env = envelope(mode)
