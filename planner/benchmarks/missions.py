@@ -39,7 +39,9 @@ class Sensor:
             from perception.infer import Perceptor
 
             self.sparse = SparseDepthSensor(seed=seed)
-            self.perceptor = Perceptor(threads=1)
+            # MC dropout (T = 4, as missions run it) for the σ the completion gate reads
+            self.perceptor = Perceptor(threads=1, mc_samples=4)
+            self.bbox = np.asarray(scene.target_bbox, np.float64)
         self.noise = None
         if pose_noise_m > 0:
             from flightsim.sensors import PoseNoise
@@ -53,19 +55,26 @@ class Sensor:
         key = (need_rgb, need_depth, *np.round(pose[:3, :].ravel(), 6))
         if key in self.cache:
             return self.cache[key]
-        rgb = depth = fused = None
+        rgb = depth = fused = conf = None
         if need_rgb or self.depth_mode == "completed":
             f = self.renderer.render(pose)
             rgb = f.rgb
             if self.depth_mode == "completed":
-                depth = fused = self.perceptor.predict(f.rgb, self.sparse.sample(f.depth), self.intr).depth
+                from perception.gate import DEFAULT_GATE, gate_completed
+
+                sparse = self.sparse.sample(f.depth)
+                pred = self.perceptor.predict(f.rgb, sparse, self.intr)
+                depth = pred.depth
+                # fused as the service fuses it: only what the network is sure of, weighted (perception.gate)
+                sigma = None if pred.variance is None else np.sqrt(np.maximum(pred.variance, 0.0))
+                fused, conf = gate_completed(depth, pose, self.intr, self.bbox, sigma, sparse, DEFAULT_GATE)
         if need_depth and depth is None:
             depth = self.coverage.depth(pose, self.intr)
         if fused is None:
             fused = depth if depth is not None and self.fuse_intr == self.intr else self.coverage.depth(
                 pose, self.fuse_intr)
         fused_pose = self.noise.apply(pose) if self.noise is not None else pose
-        out = (rgb, None if depth is None else depth.astype(np.float32), fused.astype(np.float32), fused_pose)
+        out = (rgb, None if depth is None else depth.astype(np.float32), fused.astype(np.float32), fused_pose, conf)
         if len(self.cache) < 400:
             self.cache[key] = out
         return out
@@ -88,12 +97,12 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, s
             views.append(vp)
             frames.append((None, pose, None, pose))
             return 0.0
-        rgb, depth, fused, fused_pose = sensor.capture(pose, need_rgb, need_depth)
+        rgb, depth, fused, fused_pose, conf = sensor.capture(pose, need_rgb, need_depth)
         t = time.perf_counter()
         p.observe(Observation(rgb if rgb is not None else _GREY((ctx.intrinsics.height, ctx.intrinsics.width)),
                               depth, pose, vp))
         views.append(vp)
-        frames.append((fused, fused_pose, rgb, pose))
+        frames.append((fused, fused_pose, rgb, pose, conf))
         return time.perf_counter() - t
 
     for vp in init:
@@ -116,15 +125,21 @@ def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant imag
 
 def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, intr: Intrinsics,
                   voxel: float) -> dict:
-    """TSDF-fuses a mission's depth and measures it against the scene's reference points."""
+    """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
+    (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
+    (perception.gate), which becomes TSDF weights as in the service."""
+    from perception.gate import DEFAULT_GATE
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import TSDFFusion
 
     fusion = TSDFFusion(bbox, voxel_size=voxel)
-    for depth, pose, rgb, _ in frames:
+    for fr in frames:
+        depth, pose, rgb = fr[:3]
+        conf = fr[4] if len(fr) > 4 else None
         # colour only where it matches the fused depth's size (it does not enter the metrics)
         try:
-            fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None)
+            fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
+                             confidence=conf, levels=DEFAULT_GATE.weight_levels if conf is not None else 1)
         except RuntimeError as e:
             # Open3D finds the blocks a frame touches from every 4th pixel: a frame whose few target pixels all
             # fall between them touches none and is refused; it holds next to nothing to fuse

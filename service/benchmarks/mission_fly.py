@@ -15,6 +15,7 @@ import numpy as np
 
 from conventions.camera import Intrinsics, look_at_pose, viewpoint_pose
 from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, geodetic_to_enu
+from perception.gate import DEFAULT_GATE, gate_completed
 from service.benchmarks.mission_world import RecordingSink, UdpRelay, VehicleThread
 from service.serve_process import free_port
 
@@ -127,7 +128,10 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
             continue
         dense.append((cap.depth, cap.pose, cap.rgb, cap.pose))
         if f["seq"] in completed:
-            comp.append((completed[f["seq"]], cap.pose, cap.rgb, cap.pose))
+            # gated as the service's reconstruction gates it (perception.gate), so the figure is the product's
+            depth, sigma, sparse = completed[f["seq"]]
+            gated, conf = gate_completed(depth, cap.pose, world.intr, world.bbox, sigma, sparse, DEFAULT_GATE)
+            comp.append((gated, cap.pose, cap.rgb, cap.pose, conf))
         v = views_by_seq.get(f["view_seq"])
         if v is not None:
             pose = look_at_pose(np.asarray(v["enu"]) + shift, center)
@@ -191,14 +195,23 @@ def _landed(c: httpx.Client, mid: str, veh: VehicleThread, pad_enu: np.ndarray, 
     return False
 
 
-def _completed_depths(c: httpx.Client, mid: str, frames: list[dict], out_dir: Path) -> dict[int, np.ndarray]:
+def _completed_depths(c: httpx.Client, mid: str, frames: list[dict], out_dir: Path
+                      ) -> dict[int, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]]:
+    """Per counted frame: the service's completed depth, its MC-dropout σ and the sensor's sparse returns (the
+    last two None when the service stored none), as its reconstruction job reads them."""
     from conventions.frames import png16_to_depth, read_png
 
-    out: dict[int, np.ndarray] = {}
+    out: dict[int, tuple] = {}
     tmp = Path(out_dir) / "completed.png"
+
+    def get(seq: int, kind: str) -> np.ndarray:
+        tmp.write_bytes(c.get(f"/v1/missions/{mid}/frames/{seq}/{kind}.png").content)
+        return png16_to_depth(read_png(tmp)).astype(np.float32)
+
     for f in frames:
         if f["stale"] or "completed" not in f["files"]:
             continue
-        tmp.write_bytes(c.get(f"/v1/missions/{mid}/frames/{f['seq']}/completed.png").content)
-        out[f["seq"]] = png16_to_depth(read_png(tmp)).astype(np.float32)
+        sigma = get(f["seq"], "uncertainty") if "uncertainty" in f["files"] else None
+        sparse = get(f["seq"], "sparse") if "sparse" in f["files"] else None
+        out[f["seq"]] = (get(f["seq"], "completed"), sigma, sparse)
     return out

@@ -1,0 +1,27 @@
+"""`bench planner --set depth=completed` fuses what the service fuses: perception's completion of the sparse
+sensor through the completion gate (perception.gate), with its confidence, not every filled pixel."""
+
+import numpy as np
+
+from conventions.camera import Intrinsics, look_at_pose
+from flightsim.scenes import load_scene
+from planner.benchmarks.missions import Sensor, fused_metrics
+
+
+def test_completed_depth_is_gated_and_carries_its_confidence():
+    scene = load_scene("tower", 0)
+    intr = Intrinsics.from_hfov()
+    sensor = Sensor(scene, intr, "completed", seed=0, coverage=None)
+    c = np.asarray(scene.target_center, np.float64)
+    pose = look_at_pose(c + np.array([0.0, -30.0, 12.0]), c)
+    rgb, depth, fused, fused_pose, conf = sensor.capture(pose, need_rgb=True, need_depth=False)
+    assert rgb is not None and depth is not None and conf is not None
+    assert conf.shape == fused.shape == depth.shape
+    filled, kept = float((depth > 0).mean()), float((fused > 0).mean())
+    assert filled > 0.9  # completion fills nearly every pixel, sky included
+    assert 0.0 < kept < 0.8 * filled  # the gate drops what the network extrapolates
+    assert np.all(conf[fused == 0] == 0) and np.all((conf[fused > 0] > 0) & (conf[fused > 0] <= 1))
+    bbox = np.asarray(scene.target_bbox, np.float64)
+    ref = np.random.default_rng(0).uniform(bbox[0], bbox[1], (200, 3))
+    m = fused_metrics([(fused, fused_pose, rgb, pose, conf)], bbox, ref, intr, 0.25)
+    assert m["coverage"] is not None
