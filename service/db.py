@@ -182,8 +182,11 @@ class Database:
         self.engine: Engine = create_engine(url, **kwargs)
         if url.startswith("sqlite"):
             event.listen(self.engine, "connect", _sqlite_pragmas)
-        Base.metadata.create_all(self.engine)
-        _add_missing_columns(self.engine)
+        with self.engine.begin() as conn:
+            if conn.dialect.name == "postgresql":  # replicas starting at once: one creates the schema, others wait
+                conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": SCHEMA_LOCK})
+            Base.metadata.create_all(conn)
+            _add_missing_columns(conn)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -199,14 +202,16 @@ class Database:
 _ADDED = {"frames": {"view_seq": "INTEGER", "capture_error_m": "FLOAT", "stale": "BOOLEAN DEFAULT FALSE"}}
 
 
-def _add_missing_columns(engine: Engine) -> None:
-    insp = inspect(engine)
+SCHEMA_LOCK = 0x75617673  # PostgreSQL advisory lock key held while the schema is created or extended
+
+
+def _add_missing_columns(conn) -> None:
+    insp = inspect(conn)
     for table, cols in _ADDED.items():
         have = {c["name"] for c in insp.get_columns(table)}
-        with engine.begin() as conn:
-            for name, ddl in cols.items():
-                if name not in have:
-                    conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
+        for name, ddl in cols.items():
+            if name not in have:
+                conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
 
 
 def _sqlite_pragmas(dbapi_conn, _record) -> None:

@@ -324,3 +324,26 @@ def test_graceful_stop_hands_the_mission_over_at_once(tmp_path, pg_url):
         text = c.get(f"/v1/missions/{mid}/events?follow=false").text
         leases = [json.loads(d) for t, d in re.findall(r"event: (\w+)\r?\ndata: (.*)", text) if t == "lease"]
     assert [(x["replica"], x["reason"]) for x in leases] == [(first, "start"), (second, "released")]
+
+
+def test_replicas_starting_at_once_create_the_schema_once(pg_url):
+    """Replicas started together on a fresh database: the schema is created under an advisory lock, so none of
+    them fails on another's CREATE TABLE (seen in `bench service --set replicas=2`: one replica exited)."""
+    from service.db import Database
+
+    barrier = threading.Barrier(4)
+    errors: list = []
+
+    def start() -> None:
+        barrier.wait()
+        try:
+            Database(pg_url).dispose()
+        except Exception as e:  # noqa: BLE001 - the assertion reports it
+            errors.append(repr(e)[:300])
+
+    threads = [threading.Thread(target=start) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not errors, errors
