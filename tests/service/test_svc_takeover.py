@@ -97,9 +97,14 @@ def test_restart_takes_over_the_airborne_vehicle_and_lands_it(tmp_path):
         get = lambda: httpx.get(f"{base}/v1/missions/{mid}", timeout=10).json()  # noqa: E731
         # killed the moment the third view is on the vehicle (watched on the vehicle, not over HTTP: at speedup
         # 20 the vehicle could fly and photograph it between two polls of the API)
+        def third_view_started() -> bool:  # its upload accepted and the mission started (mode MISSION after it)
+            ev = list(veh.ap.events)
+            ups = [i for i, e in enumerate(ev) if "mission accepted" in e]
+            return len(ups) >= 3 and any(e == "mode MISSION" for e in ev[ups[2] + 1:])
+
         t0 = time.monotonic()
-        while sum("mission accepted" in e for e in veh.ap.events) < 3:
-            assert time.monotonic() - t0 < 120, "the third view never reached the vehicle"
+        while not third_view_started():
+            assert time.monotonic() - t0 < 120, "the third view never started on the vehicle"
             time.sleep(0.005)
         t_kill = time.monotonic()
         os.kill(p.pid, signal.SIGKILL)
