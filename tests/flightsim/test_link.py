@@ -14,7 +14,9 @@ from flightsim.frame_sink import DatasetSink, HttpSink, make_sink  # noqa: E402
 
 
 def test_bench_link_quick(tmp_path):
-    res = run(quick=True, meshes=[], out_dir=tmp_path, options={"speedup": "50"})
+    # speedup 20 as the other vehicle tests: at 50 the sim loop left the transport too little time on a loaded
+    # 2-core CI machine (one upload_mission TIMEOUT in a fresh-clone run)
+    res = run(quick=True, meshes=[], out_dir=tmp_path, options={"speedup": "20"})
     for k in ("upload_ok", "independent_download_ok", "mission_completed"):
         assert res[k] is True, (k, res)
     assert res["items"] == 10 and res["frames"] == 10 and res["seconds"] > 0
