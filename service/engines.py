@@ -128,6 +128,23 @@ def limit_blas_threads() -> None:
     threadpool_limits(limits=1, user_api="blas")
 
 
+def take_batch(q: queue.Queue, first: tuple, max_batch: int) -> tuple[list, list]:
+    """``first`` and what is already waiting in ``q`` with the same image size and detect flag, up to
+    ``max_batch`` (a batch never waits for frames); ``later``: the others and a stop mark (None), to requeue."""
+    batch, later = [first], []
+    while len(batch) < max_batch:
+        try:
+            nxt = q.get_nowait()
+        except queue.Empty:
+            break
+        if nxt is None:
+            later.append(nxt)
+            break
+        same = nxt[1].shape == first[1].shape and nxt[4] == first[4]
+        (batch if same else later).append(nxt)
+    return batch, later
+
+
 class PerceptionEngine:
     """Network perception when perception.infer and its weights exist (mode auto or network), else classical
     completion (IP-Basic) with no detections. Shared by all missions. Every network call runs on one
@@ -210,17 +227,7 @@ class PerceptionEngine:
             item = self._queue.get()
             if item is None:
                 return
-            batch, later = [item], []
-            while len(batch) < self.max_batch:  # only what is already waiting: a batch never waits for frames
-                try:
-                    nxt = self._queue.get_nowait()
-                except queue.Empty:
-                    break
-                if nxt is None:
-                    later.append(nxt)
-                    break
-                same = nxt[1].shape == item[1].shape and nxt[4] == item[4]
-                (batch if same else later).append(nxt)
+            batch, later = take_batch(self._queue, item, self.max_batch)
             self._run_batch(batch)
             for it in later:  # another image size or detect flag (or the stop mark): a later round
                 self._queue.put(it)

@@ -22,7 +22,7 @@ from concurrent.futures import Future
 import numpy as np
 
 from conventions.camera import Intrinsics
-from service.engines import Perceived, PerceptionEngine
+from service.engines import Perceived, PerceptionEngine, take_batch
 
 log = logging.getLogger(__name__)
 NAMESPACE = "uavscan"
@@ -118,17 +118,7 @@ class RayPerceptionEngine:
             item = self._queue.get()
             if item is None:
                 return
-            batch, later = [item], []
-            while len(batch) < self.max_batch:
-                try:
-                    nxt = self._queue.get_nowait()
-                except queue.Empty:
-                    break
-                if nxt is None:
-                    later.append(nxt)
-                    break
-                same = nxt[1].shape == item[1].shape and nxt[4] == item[4]
-                (batch if same else later).append(nxt)
+            batch, later = take_batch(self._queue, item, self.max_batch)
             for it in later:
                 self._queue.put(it)
             self.batches[len(batch)] += 1
