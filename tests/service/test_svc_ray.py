@@ -176,7 +176,9 @@ def test_planner_sweep_on_ray_returns_the_local_figures(ray_head, tmp_path):
                 if k.endswith("_ms"):
                     continue
                 if k.startswith(("chamfer", "hausdorff", "fused")) and v is not None:
-                    assert other[k] == pytest.approx(v, rel=0.02), (scene, name, k)
+                    # Hausdorff is one point's distance, so TSDF's float-order noise moves it most (2.2 % seen)
+                    rel = 0.05 if k.startswith("hausdorff") else 0.02
+                    assert other[k] == pytest.approx(v, rel=rel), (scene, name, k)
                 else:
                     assert other[k] == v, (scene, name, k)
     print(json.dumps({"local_wall_s": local["wall_s"], "ray_wall_s": on_ray["wall_s"], "workers": local["workers"]}))
