@@ -113,6 +113,8 @@ class F450:
         self.controller = PositionController(gains)
         self._armed = airborne  # a vehicle placed in the air is flying; one on the ground waits for arm()
         self._pending = 0.0
+        self._parked_s = 0.0  # sim time spent parked (disarmed on the ground), when JSBSim is not run
+        self._grounded_s = 0.0  # how long it has been disarmed on the ground
         self._cmd = Command(0.0, 0.0, 0.0, 0.0)
         pos = self._position()
         self._target = pos.copy()
@@ -200,6 +202,12 @@ class F450:
 
     def _tick(self, dt: float) -> None:
         f = self.fdm
+        if not self._armed and self._parked():
+            # JSBSim's F450 gear barely grips: disarmed on the ground it slid 1–3 m a minute in a 3 m/s wind,
+            # where real static friction (~7 N against ~0.3 N of drag) holds it; parked, it stays put
+            self._parked_s += dt
+            return
+        self._grounded_s = 0.0 if self._armed else self._grounded_s
         if self._armed:
             pos = self._position()
             vel = (f["velocities/v-east-fps"] * FT, f["velocities/v-north-fps"] * FT, -f["velocities/v-down-fps"] * FT)
@@ -211,6 +219,13 @@ class F450:
             self._apply(cmd)
         if not f.run():
             raise RuntimeError("JSBSim F450 step failed")
+
+    def _parked(self) -> bool:
+        """Disarmed on the ground for over a second (settled on its gear)."""
+        if self._parked_s > 0.0 and self._grounded_s > 1.0:
+            return True
+        self._grounded_s = self._grounded_s + self._cur_dt if self._on_ground() else 0.0
+        return self._grounded_s > 1.0
 
     def _apply(self, cmd: Command) -> None:
         f = self.fdm
@@ -248,7 +263,7 @@ class F450:
         f = self.fdm
         vel = np.array([f["velocities/v-east-fps"], f["velocities/v-north-fps"], -f["velocities/v-down-fps"]]) * FT
         return VehicleState(
-            time_s=float(f["simulation/sim-time-sec"]),
+            time_s=float(f["simulation/sim-time-sec"]) + self._parked_s,
             position=self._position(),
             velocity=vel,
             roll=float(f["attitude/phi-rad"]),
