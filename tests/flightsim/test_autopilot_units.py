@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
+from flightsim.autopilot.battery import Battery
 from flightsim.autopilot.capture import frame_meta, trigger_pose
 from flightsim.autopilot.executor import ItemExecutor
 from flightsim.autopilot.items import MISSION_STATE_COMPLETE, MissionValidator, RawItem
 from flightsim.autopilot.modes import ModeMachine
 from flightsim.autopilot.protocol import MissionProtocol
 from flightsim.autopilot.rtl import ReturnToLaunch
-from flightsim.autopilot.battery import Battery
 from flightsim.autopilot.telemetry import landed_state, snapshot
 from flightsim.vehicle import F450, VehicleState
 
