@@ -50,6 +50,26 @@ def _splits(spec: TrainSpec) -> tuple[list[Path], list[Path]]:
     return list(spec.train_dirs), list(spec.test_dirs)
 
 
+def _trim_log(path: Path, step: int) -> None:
+    """Drop what an interrupted run logged past the checkpoint it resumes from (those steps are re-run)."""
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines(keepends=True)
+            if ln.strip() and json.loads(ln).get("step", 0) <= step and not json.loads(ln).get("final")]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(keep))
+    os.replace(tmp, path)
+
+
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (torch's mkldnn check also says yes where it only emulates it)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = print) -> dict:
     torch.set_num_threads(spec.threads)
     out = Path(spec.out)
@@ -57,7 +77,8 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
     cfg = get_config(spec.config)
     torch.manual_seed(spec.seed)
     np.random.seed(spec.seed)
-    model = build_model(cfg, detection=not spec.single_task)
+    model = build_model(cfg, detection=not spec.single_task).to(memory_format=torch.channels_last)
+    amp = native_bf16() if spec.amp is None else spec.amp
     opt = torch.optim.Adam(model.parameters(), lr=spec.lr)
     step_epochs = spec.lr_step_epochs or max(1, spec.epochs // 4)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_epochs, gamma=0.5)
@@ -73,13 +94,15 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
         sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         start_epoch, step = state["epoch"] + 1, state["step"]
+        _trim_log(out / METRICS, step)
         say(f"resumed from {ck} after epoch {state['epoch']} (step {step})")
     elif not spec.resume:
         (out / METRICS).write_text("")
     train_dirs, test_dirs = _splits(spec)
     trainset = FrameSet(train_dirs, prefill=cfg.prefill, flip=True, seed=spec.seed)
     steps_per_epoch = math.ceil(len(trainset) / spec.batch)
-    (out / "spec.json").write_text(json.dumps(spec.to_dict(), indent=2))
+    (out / "spec.json").write_text(json.dumps({**spec.to_dict(), "amp_used": amp}, indent=2))
+    say(f"bf16 autocast {'on' if amp else 'off'} (native bf16 on this CPU: {native_bf16()})")
 
     def log(rec: dict) -> None:
         with open(out / METRICS, "a") as f:
@@ -101,7 +124,7 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
             run: dict[str, float] = {}
             for b in range(steps_per_epoch):
                 batch = collate([trainset[int(j)] for j in order[b * spec.batch:(b + 1) * spec.batch]])
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=spec.amp):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
                     res = model(batch["rgb"], batch["sparse"], batch["prefill"],
                                 targets=batch["targets"] if model.detection else None)
                     loss, parts = total_loss(res, batch["depth"], cfg.depth_scale_m, spec.weights)

@@ -35,7 +35,9 @@ class TrainSpec:
     log_every: int = 10
     weights: LossWeights = field(default_factory=LossWeights)
     max_steps: int = 0  # stop after this many optimiser steps in total (tests); 0 = no limit
-    amp: bool = True  # bf16 autocast for training steps (≈1.8× faster on AMX/AVX-512-BF16 CPUs); eval stays fp32
+    # bf16 autocast for training steps; None = only where the CPU has native bf16 (AMX / AVX-512-BF16): there it
+    # is ≈1.8× faster, on plain AVX-512 it is emulated and 2.4× slower (measured on this project's Xeon)
+    amp: bool | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -35,7 +35,9 @@ def train_perception(
     threads: int = typer.Option(D.threads, "--threads", help="torch CPU threads."),
     data_root: Path = typer.Option(D.data_root, "--data", help="Cache of rendered variants."),
     frames_per_variant: int = typer.Option(D.frames_per_variant, "--frames-per-variant", help="Views rendered per variant."),
-    amp: bool = typer.Option(D.amp, "--amp/--no-amp", help="bf16 autocast for the training steps (CPU)."),
+    amp: bool | None = typer.Option(None, "--amp/--no-amp", show_default="auto",
+                                    help="bf16 autocast for the training steps; default: on only where the CPU has "
+                                         "native bf16 (AMX, AVX-512-BF16), where it is faster; emulated it is slower."),
 ) -> None:
     """Train; prints the final evaluation (unseen variants) as one JSON line."""
     from flightsim.datasets import training_splits

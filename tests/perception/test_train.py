@@ -27,11 +27,16 @@ def test_train_tiny_resume_continues_and_reproduces(tmp_path):
     ck = torch.load(tmp_path / "b" / CHECKPOINT, weights_only=False)
     assert first["steps"] == 2 and ck["epoch"] == 0 and ck["step"] == 2
     n_lines = len((tmp_path / "b" / METRICS).read_text().splitlines())
+    with open(tmp_path / "b" / METRICS, "a") as f:  # what a run killed mid-epoch had logged past its checkpoint
+        f.write(json.dumps({"epoch": 1, "step": 3, "depth_rmse": 9.9}) + "\n")
     resumed = train(_spec(tmp_path, "b", epochs=2, resume=True), progress=False, say=quiet)
     assert resumed["steps"] == 4 and resumed["epochs_done"] == 2  # continued: 2 more steps, not 4 from scratch
     lines = [json.loads(x) for x in (tmp_path / "b" / METRICS).read_text().splitlines()]
     assert len(lines) > n_lines and lines[-1]["final"]  # appended to, not truncated
     assert sum(1 for x in lines if x.get("epoch_end")) == 2
+    steps = [x["step"] for x in lines if "step" in x and not x.get("final")]
+    assert steps == sorted(steps) and 9.9 not in [x.get("depth_rmse") for x in lines]  # the killed run's lines went
+    assert sum(1 for x in lines if x.get("final")) == 1  # the 1-epoch run's final record is not the run's result
     assert abs(straight["rmse_m"] - resumed["rmse_m"]) < 1e-4  # same seed: split run == straight run
     assert {"rmse_m", "rmse_object_m", "map50"} <= set(resumed)
     p = Perceptor(resumed["weights"], config="tiny", threads=1)
