@@ -1,4 +1,4 @@
-"""Throwaway local infrastructure for `bench service --set replicas=N`: a PostgreSQL server (the machine's
+"""Throwaway local infrastructure for `bench service --set replicas=N` and the service tests: a PostgreSQL server (the machine's
 binaries; its own cluster in a temporary directory, Unix socket only) and a Ray head on loopback (token
 authentication with a fresh token). Both are this process's children, stopped on exit; nothing else on the
 machine is touched (no `ray stop`)."""
@@ -32,22 +32,33 @@ def _port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def pg_bin() -> Path | None:
+    """The directory of the machine's PostgreSQL server binaries (initdb, pg_ctl), or None."""
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    if found:
+        return Path(found[-1]).parent
+    which = shutil.which("initdb")
+    return Path(which).parent if which else None
+
+
 @contextlib.contextmanager
 def postgres() -> Iterator[str]:
-    """An SQLAlchemy URL of a fresh database on a new local PostgreSQL server."""
-    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb")) or ([shutil.which("initdb")] if
-                                                                       shutil.which("initdb") else [])
-    if not found:
+    """An SQLAlchemy URL of a fresh, empty database ``uavscan`` on a new local PostgreSQL server: its own
+    cluster in a temporary directory, Unix socket only, stopped and removed afterwards. As root the server runs
+    as the ``postgres`` user (PostgreSQL refuses to run as root). The bench and the tests share it; fsync is
+    off (a throwaway cluster: a crash loses nothing anyone keeps) and 200 connections leave room for several
+    replicas' pools."""
+    bindir = pg_bin()
+    if bindir is None:
         raise RuntimeError("no PostgreSQL server binaries (initdb) here: scripts/setup.sh installs them, or pass "
                            "--set database_url=postgresql+psycopg2://…")
-    bindir = Path(found[-1]).parent
-    root = Path(tempfile.mkdtemp(prefix="uavscan-bench-pg-"))
+    root = Path(tempfile.mkdtemp(prefix="uavscan-pg-"))  # the system temp dir: the postgres user must reach it
     data, sock = root / "data", root / "sock"
     sock.mkdir()
     as_root = os.geteuid() == 0
     user = "postgres" if as_root else os.environ.get("USER", "postgres")
     pre = ["runuser", "-u", "postgres", "--"] if as_root else []
-    if as_root:  # PostgreSQL refuses to run as root
+    if as_root:
         shutil.chown(root, "postgres")
         shutil.chown(sock, "postgres")
     port = _free_port()
@@ -58,12 +69,12 @@ def postgres() -> Iterator[str]:
     try:
         run(str(bindir / "initdb"), "-D", str(data), "-U", user, "-A", "trust", "--no-sync", "-E", "UTF8")
         run(str(bindir / "pg_ctl"), "-D", str(data), "-l", str(root / "server.log"), "-w", "-t", "120", "-o",
-            f"-k {sock} -p {port} -c listen_addresses='' -c max_connections=200", "start")
+            f"-k {sock} -p {port} -c listen_addresses='' -c fsync=off -c max_connections=200", "start")
         run(str(bindir / "createdb"), "-h", str(sock), "-p", str(port), "-U", user, "uavscan")
         yield f"postgresql+psycopg2://{user}@/uavscan?host={sock}&port={port}"
     finally:
-        if (data / "postmaster.pid").exists():
-            subprocess.run([*pre, str(bindir / "pg_ctl"), "-D", str(data), "-m", "fast", "-w", "stop"],
+        if (data / "postmaster.pid").exists():  # immediate: nothing in a throwaway cluster needs a checkpoint
+            subprocess.run([*pre, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
                            capture_output=True, timeout=120)
         shutil.rmtree(root, ignore_errors=True)
 

@@ -7,10 +7,11 @@ import time
 
 import pytest
 from fastapi.testclient import TestClient
-from pg_server import pg_bin, postgres_server
 from svc_helpers import fly, frame_at, mission_body, post_frame
 
 from service.app import create_app
+from service.benchmarks.local_cluster import pg_bin
+from service.benchmarks.local_cluster import postgres as postgres_server
 from service.config import Settings
 
 pytestmark = pytest.mark.skipif(pg_bin() is None, reason="no PostgreSQL binaries here (scripts/setup.sh installs them)")

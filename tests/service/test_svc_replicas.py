@@ -17,12 +17,13 @@ from pathlib import Path
 import httpx
 import pytest
 from helpers import free_tcp_port, free_udp_port
-from pg_server import pg_bin, postgres_server
 from svc_helpers import fly, frame_at, mission_body, post_frame
 from test_svc_takeover import Vehicle, _wait
 
 from conventions.wire import encode_frame
 from flightsim.frame_sink import HttpSink
+from service.benchmarks.local_cluster import pg_bin
+from service.benchmarks.local_cluster import postgres as postgres_server
 
 pytestmark = pytest.mark.skipif(pg_bin() is None, reason="no PostgreSQL binaries here (scripts/setup.sh installs them)")
 TAKEOVER_S = 8.0  # a lease period of 6 s: a loaded 2-core machine stalls a heartbeat by seconds
