@@ -13,13 +13,18 @@ answers), stale_frames, rtl_landed (missions whose vehicle landed at home), tele
 ``--set faults=1`` adds one mission with a server SIGKILL and restart, a 10 s link cut and one refused
 frame upload: faults {missions, missions_completed, frames_lost (acknowledged, then missing), landed}.
 
+Each scene's missions are one unit of work with their own service (``out_dir/<scene>/``): locally they run
+one scene after another in one worker process; with ``--set ray=ADDRESS`` each scene is a Ray task
+(service/benchmarks/ray_map.py), so the scenes fly at once on the cluster with the same JSON.
+
 Options: planners, scenes, views, speedup (20), wind (E,N m/s: 3,1), turbulence (0.3), full_views (288; 48
-quick), perception (auto), seed, faults."""
+quick), perception (auto), seed, faults, ray_cpus (CPUs each scene's Ray task reserves: 2)."""
 
 from __future__ import annotations
 
 import logging
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -59,11 +64,45 @@ def summarise(runs: list[dict]) -> dict:
     }
 
 
-def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+def fly_scene(scene: str, planners: list[str], views: int, cfg: dict, out_dir: Path, env: dict[str, str],
+              fault: bool) -> dict:
+    """One scene's missions, one unit of work: its own `uavscan serve` (data under ``out_dir/<scene>/``), the
+    scene's World, every planner's mission in turn, then the fault mission when ``fault``. Runs in a process
+    pool's worker (or a Ray task): everything it returns is plain data."""
     from service.serve_process import ServeProcess
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    out_dir = Path(out_dir)
+    scene_dir = Path(out_dir) / scene
+    data_dir = scene_dir / "service-data"
+    shutil.rmtree(data_dir, ignore_errors=True)
+    data_dir.mkdir(parents=True)
+    svc = ServeProcess(data_dir, scene_dir / "service.log", env)
+    runs: list[dict] = []
+    fault_runs: list[dict] = []
+    try:
+        health = svc.start()
+        with httpx.Client(base_url=svc.base, timeout=60) as c:
+            known = c.get("/v1/planners").json()["planners"]
+        bad = [p for p in planners if p not in known]
+        if bad:
+            raise ValueError(f"planners {bad} are not served; available: {known}")
+        world = World(scene, cfg["seed"], cfg["full_views"])
+        for p in planners:
+            r = fly_mission(svc, world, p, views, cfg, scene_dir, None)
+            log.info("mission %s on %s: %s", p, scene, {k: r[k] for k in ("state", "frames", "landed")})
+            runs.append(r)
+        if fault:
+            fault_runs.append(fly_mission(svc, world, planners[0], max(views, 8), cfg, scene_dir, Fault()))
+    finally:
+        svc.stop()
+    return {"scene": scene, "perception": health.get("perception"), "runs": runs, "fault_runs": fault_runs}
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from service.benchmarks.ray_map import process_pool
+
+    logging.getLogger("httpx").setLevel(logging.WARNING)
+    out_dir = Path(out_dir).resolve()  # a Ray task's working directory is not this one
     out_dir.mkdir(parents=True, exist_ok=True)
     planners = [p for p in options.get("planners", "sac" if quick else DEFAULT_PLANNERS).split(",") if p]
     scenes = scene_list(meshes, options, "tavern" if quick else DEFAULT_SCENES)
@@ -73,33 +112,17 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     cfg = {"speedup": float(options.get("speedup", 20.0)), "wind_enu": (*wind, 0.0),
            "turbulence": float(options.get("turbulence", 0.3)), "seed": int(options.get("seed", 0)),
            "full_views": int(options.get("full_views", 48 if quick else 288))}
-    import shutil
-
-    data_dir = out_dir / "service-data"
-    shutil.rmtree(data_dir, ignore_errors=True)
-    data_dir.mkdir(parents=True)
     env = {"UAVSCAN_PERCEPTION": options.get("perception", "auto"), "OMP_NUM_THREADS": "1"}
-    svc = ServeProcess(data_dir, out_dir / "service.log", env)
     t0 = time.perf_counter()
-    per: dict[str, list[dict]] = {p: [] for p in planners}
-    fault_runs: list[dict] = []
-    try:
-        health = svc.start()
-        with httpx.Client(base_url=svc.base, timeout=60) as c:
-            known = c.get("/v1/planners").json()["planners"]
-        bad = [p for p in planners if p not in known]
-        if bad:
-            raise ValueError(f"planners {bad} are not served; available: {known}")
-        for scene in scenes:
-            world = World(scene, cfg["seed"], cfg["full_views"])
-            for p in planners:
-                r = fly_mission(svc, world, p, views, cfg, out_dir, None)
-                log.info("mission %s on %s: %s", p, scene, {k: r[k] for k in ("state", "frames", "landed")})
-                per[p].append(r)
-            if faults and not fault_runs:
-                fault_runs.append(fly_mission(svc, world, planners[0], max(views, 8), cfg, out_dir, Fault()))
-    finally:
-        svc.stop()
+    # one worker: locally the missions fly one at a time (real time at speedup 20 needs the CPU); on Ray
+    # (--set ray=…) the scenes fly at once, each task reserving ray_cpus (service + vehicle + renderer)
+    with process_pool(1, ray_cpus=float(options.get("ray_cpus", 2))) as pool:
+        futures = [pool.submit(fly_scene, s, planners, views, cfg, out_dir, env, faults and i == 0)
+                   for i, s in enumerate(scenes)]
+        done = [f.result() for f in futures]
+    per: dict[str, list[dict]] = {p: [r for d in done for r in d["runs"] if r["planner"] == p] for p in planners}
+    fault_runs = [r for d in done for r in d["fault_runs"]]
+    health = {"perception": done[0]["perception"]} if done else {}
     result: dict = {
         "planners": {p: summarise(rs) for p, rs in per.items()},
         "scenes": scenes, "views": views, "perception": health.get("perception"),
