@@ -11,11 +11,16 @@ a live lease on the mission, the request (body and headers as they came, the API
 checks it against the same database) is sent to that replica and its answer returned unchanged. When the
 holder cannot be reached (it died), the request waits until its lease expires, then runs here: this
 replica takes the mission over. A retried frame that the dead holder had committed is recognised by its
-``mission_seq`` + capture time + pose and answered from the stored result, so nothing is counted twice."""
+``mission_seq`` + capture time + pose and answered from the stored result, so nothing is counted twice.
+
+The WebSocket frame stream (``/v1/missions/{id}/stream``) on a replica sends each frame through this same
+router as an in-process ``POST …/frames`` (frame_via_router), so a streamed frame reaches the holder, waits
+out a dead holder's lease and is deduplicated exactly as a posted one."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 
 import httpx
@@ -126,6 +131,60 @@ class ReplicaRouter:
         headers = [(k, v) for k, v in scope.get("headers") or [] if k not in HOP_HEADERS]
         headers.append((FORWARDED.encode(), me.encode()))
         return await self._client.request(scope["method"], url, headers=headers, content=body)
+
+
+async def frame_via_router(ws_scope: dict, mission_id: str, key: str | None, meta: str, rgb: bytes,
+                           depth: bytes | None) -> dict:
+    """One streamed frame as ``POST /v1/missions/{id}/frames`` through the whole app (body limit, this router,
+    the route): the FrameResult, or {"error", "status"} as the stream answers a refused frame."""
+    files = {"rgb": ("rgb", rgb, "application/octet-stream")}
+    if depth is not None:
+        files["sparse_depth"] = ("depth.npy" if depth[:6] == b"\x93NUMPY" else "depth.png", depth,
+                                 "application/octet-stream")
+    req = httpx.Request("POST", "http://replica/", files=files, data={"meta": meta})
+    body = req.read()
+    path = f"/v1/missions/{mission_id}/frames"
+    headers = [(b"content-type", req.headers["content-type"].encode()), (b"content-length", str(len(body)).encode())]
+    if key:
+        headers.append((b"x-api-key", key.encode()))
+    scope = {"type": "http", "asgi": ws_scope.get("asgi", {"version": "3.0"}), "http_version": "1.1",
+             "method": "POST", "scheme": "http", "path": path, "raw_path": path.encode(), "query_string": b"",
+             "root_path": ws_scope.get("root_path", ""), "headers": headers, "client": ws_scope.get("client"),
+             "server": ws_scope.get("server"), "state": dict(ws_scope.get("state") or {}), "app": ws_scope["app"]}
+    status, _headers, chunks = await _call(ws_scope["app"], scope, body)
+    try:
+        out = json.loads(b"".join(chunks) or b"null")
+    except ValueError:
+        out = None
+    if status == 200 and isinstance(out, dict):
+        return out
+    detail = out.get("detail") if isinstance(out, dict) else b"".join(chunks)[:500].decode(errors="replace")
+    return {"error": detail, "status": status}
+
+
+async def _call(app, scope: dict, body: bytes):
+    """Runs an ASGI request in-process with a buffered body; returns (status, headers, body chunks)."""
+    sent = False
+
+    async def receive():
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        await asyncio.Event().wait()  # the request never disconnects: it is ours
+        return {"type": "http.disconnect"}
+
+    status, headers, chunks = 500, [], []
+
+    async def send(msg):
+        nonlocal status, headers
+        if msg["type"] == "http.response.start":
+            status, headers = msg["status"], list(msg.get("headers") or [])
+        elif msg["type"] == "http.response.body":
+            chunks.append(msg.get("body", b""))
+
+    await app(scope, receive, send)
+    return status, headers, chunks
 
 
 def _moved(headers) -> bool:

@@ -11,7 +11,7 @@ from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from starlette.datastructures import FormData, UploadFile
 
-from service import apikeys
+from service import apikeys, replica_http
 from service.api.deps import AppContext, ctx, owned_mission, owned_mission_q
 from service.api.errors import unprocessable
 from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
@@ -176,6 +176,12 @@ async def stream(ws: WebSocket, mission_id: str):
             try:
                 meta_d = parse_frame_meta(meta_txt)
                 depth = await ws.receive_bytes() if meta_d.get("has_depth") else None
+                if c.manager.replica is not None:
+                    # replicas: each frame as a POST …/frames through the replica router, not a WebSocket proxy to
+                    # the holder: one synchronous frame path (its dedup, its 4xx, its wait-out of a dead holder)
+                    await ws.send_json(await replica_http.frame_via_router(ws.scope, mission_id, key, meta_txt,
+                                                                           rgb, depth))
+                    continue
                 kind = "npy" if depth is not None and depth[:6] == b"\x93NUMPY" else "png"
                 res = await _submit(c, mission_id, FrameIn(rgb=rgb, depth=depth, depth_kind=kind, meta=meta_d))
                 await ws.send_json(res)
