@@ -91,11 +91,12 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
             # the detection: a frame from take-off height over the pad, looking at the structure
             cam = home_enu + np.array([0.0, 0.0, 10.0])
             det = renderer.frame(look_at_pose(cam, center), sensor)
-            mission = _create_from_detection(c, det, {"origin": origin}, mission_opts, health, scene, echo)
-            _fly_teleport(c, mission["id"], renderer, sensor, origin, opts, progress)
+            det_meta = {"origin": origin}
+            mission = _create_from_detection(c, det, det_meta, mission_opts, health, scene, echo)
+            poses = _fly_teleport(c, mission["id"], renderer, sensor, origin, opts, progress)
         else:
-            mission = _fly_vehicle(c, opts, home_enu, center, mission_opts, health, scene, progress, echo,
-                                   svc.base)
+            mission, det, det_meta, poses = _fly_vehicle(c, opts, home_enu, center, mission_opts, health, scene,
+                                                         progress, echo, svc.base)
         mid = mission["id"]
         t = mission["target"]
         shift = geodetic_to_enu(origin["lat_deg"], origin["lon_deg"], origin["alt_m"], t["origin"])
@@ -116,7 +117,16 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
         exports = fetch_all(c, mid, out)  # colmap/, nerfstudio/, las/, mission.geojson, mission.kml
         frames = c.get(f"/v1/missions/{mid}/frames").json()["frames"]
         full = _full_scan(scene, renderer, sensor, opts, shift)
+        from service.demo_compare import coverage_curves, fly_orbit_beside
         from service.demo_report import write_report
+
+        curves_of = {mission["planner"]: poses}
+        orbit = None
+        if mission["planner"] != "orbit":
+            orbit = fly_orbit_beside(c, det, det_meta, mission_opts, health, scene, renderer, sensor, origin,
+                                     opts, echo)
+            curves_of["orbit"] = orbit.pop("_poses")
+        curves = coverage_curves(scene, curves_of, full.pop("_poses"))
 
         summary = {
             "mission_id": mid, "scene": opts.scene, "planner": mission["planner"], "state": mission["state"],
@@ -124,7 +134,7 @@ def run_demo(opts: DemoOptions, progress=None, echo=print) -> dict:
             "end_reason": mission["end_reason"], "perception": health["perception"],
             "vehicle": "teleport (ground-station mode)" if opts.teleport else "JSBSim F450 over MAVSDK",
             "target": mission["target"], "reconstruction": job, "full_scan": full,
-            "exports": exports,
+            "orbit": orbit, "coverage_curve": curves, "exports": exports,
             "wall_s": round(time.perf_counter() - t_start, 1),
         }
         write_report(out, summary, c, mid, frames, scene, shift)
@@ -168,6 +178,7 @@ class _RouterSink:
         self.url: str | None = None
         self._http = None
         self.captured: list = []
+        self.delivered: list = []  # true poses (scene frame) of the frames sent to the mission
         self.event = threading.Event()
 
     def __call__(self, frame, meta: dict) -> None:
@@ -179,10 +190,12 @@ class _RouterSink:
             from flightsim.frame_sink import HttpSink
 
             self._http = HttpSink(self.url)
+        self.delivered.append(frame.pose)
         self._http.deliver(frame, meta)
 
 
-def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: DemoOptions, progress) -> None:
+def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: DemoOptions, progress) -> list:
+    """Ground-station mode: renders each proposed view and posts it; returns the frames' poses (scene frame)."""
     from conventions.geo import enu_to_geodetic, geodetic_to_enu
     from conventions.wire import encode_frame
 
@@ -192,7 +205,7 @@ def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: Dem
     t_origin = m["target"]["origin"]
     center_scene = np.asarray(m["target"]["center_enu"]) + geodetic_to_enu(
         *enu_to_geodetic(np.zeros(3), t_origin), origin)
-    i = 0
+    i, poses = 0, []
     while True:
         nv = c.get(f"/v1/missions/{mid}/next-view").json()
         v = nv["view"]
@@ -205,15 +218,17 @@ def _fly_teleport(c: httpx.Client, mid: str, renderer, sensor, origin, opts: Dem
         r = c.post(f"/v1/missions/{mid}/frames", files=files, data=data)
         if r.status_code != 200:
             raise RuntimeError(f"frame {i} refused: {r.status_code} {r.text[:300]}")
+        poses.append(frame.pose)
         i += 1
         if progress:
             progress(r.json()["seq"] + 1, opts.views)
         if r.json()["done"]:
             break
+    return poses
 
 
 def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, center: np.ndarray, mission_opts: dict,
-                 health: dict, scene, progress, echo, base: str) -> dict:
+                 health: dict, scene, progress, echo, base: str) -> tuple[dict, object, dict, list]:
     """Vehicle up; a scout ground station (the demo) takes off and steps towards the structure until it is in
     view, the frame becomes the detection, the service takes over the vehicle for the mission."""
     from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, yaw_to_heading_deg
@@ -274,7 +289,7 @@ def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, cente
         finally:
             gcs.destroy()
 
-    async def main() -> dict:
+    async def main() -> tuple[dict, object, dict, list]:
         ap = Autopilot(f"udpout://127.0.0.1:{svc_udp}", extra_connections=(f"udpout://127.0.0.1:{scout_udp}",),
                        render_fn=render_fn, sink=sink, speedup=opts.speedup, home=pad, home_enu=tuple(home_enu),
                        seed=opts.seed)
@@ -298,7 +313,7 @@ def _fly_vehicle(c: httpx.Client, opts: DemoOptions, home_enu: np.ndarray, cente
                 if m["state"] in ("completed", "aborted", "failed"):
                     if m["state"] == "failed":
                         raise RuntimeError(f"mission failed: {m['end_reason']}")
-                    return m
+                    return m, det, {"origin": meta["origin"]}, list(sink.delivered)
                 await asyncio.sleep(0.5)
             await asyncio.to_thread(c.post, f"/v1/missions/{mid}/abort")
             raise TimeoutError(f"the flight did not finish within {limit} s")
@@ -327,13 +342,16 @@ def _full_scan(scene, renderer, sensor, opts: DemoOptions, shift: np.ndarray) ->
     r = scene.default_radius()
     fusion = TSDFFusion(scene.target_bbox)
     rings = (math.radians(15), math.radians(40))
+    poses = []
     for k in range(n):
         el = rings[k % 2]
         vp = Viewpoint(r, 2 * math.pi * k / n, el)
         f = renderer.frame(viewpoint_pose(scene.target_center, vp), sensor)
         fusion.integrate(f.depth, f.pose, f.intrinsics, f.rgb)
+        poses.append(f.pose)
     mesh = fusion.mesh()
     # the reconstruction endpoint's definition (perception.metrics.target_metrics, the reference's own box):
     # the mission's figures and this one compare
     m = target_metrics(mesh, scene.reference_mesh(), fusion.voxel_size)
-    return {"views": n, **{k: v for k, v in m.items() if isinstance(v, int | float | str) or v is None}}
+    return {"views": n, **{k: v for k, v in m.items() if isinstance(v, int | float | str) or v is None},
+            "_poses": poses}

@@ -10,27 +10,48 @@ from pathlib import Path
 import numpy as np
 
 
-def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray) -> None:
+def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray, summary: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     pts = np.array([f["position_enu"] for f in frames]) - shift if frames else np.zeros((0, 3))
+    orbit = summary.get("orbit") or {}
+    opts = np.array(orbit.get("positions_enu") or np.zeros((0, 3)))
     lo, hi = scene.target_bbox
     fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
     for a, (i, j), name in ((ax[0], (0, 1), "top view (E, N)"), (ax[1], (0, 2), "side view (E, U)")):
         a.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], color="tab:gray", alpha=0.5))
+        if len(opts):
+            a.plot(opts[:, i], opts[:, j], "--s", ms=3, color="tab:orange", alpha=0.8,
+                   label=f"orbit ({orbit['path_m']:.0f} m)")
         if len(pts):
-            a.plot(pts[:, i], pts[:, j], "-o", ms=4, color="tab:blue")
+            a.plot(pts[:, i], pts[:, j], "-o", ms=4, color="tab:blue",
+                   label=f"{summary['planner']} ({summary['path_m']:.0f} m)")
             for k, p in enumerate(pts):
                 a.annotate(str(k), (p[i], p[j]), fontsize=7)
         a.set_aspect("equal")
         a.set_title(name)
         a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(out / "trajectory.png", dpi=90)
     plt.close(fig)
+    curves = summary.get("coverage_curve") or {}
+    if curves:
+        fig, a = plt.subplots(figsize=(6, 3.6))
+        for name, ys in curves.items():
+            a.plot(range(1, len(ys) + 1), ys, "-o" if name == summary["planner"] else "--s", ms=3,
+                   color="tab:blue" if name == summary["planner"] else "tab:orange", label=name)
+        a.set_xlabel("views")
+        a.set_ylabel("coverage (share of what the full scan sees)")
+        a.set_ylim(0, 1.02)
+        a.grid(alpha=0.3)
+        a.legend()
+        fig.tight_layout()
+        fig.savefig(out / "coverage_curve.png", dpi=90)
+        plt.close(fig)
 
 
 def _sheet(out: Path, c, mid: str, frames: list[dict]) -> None:
@@ -101,19 +122,31 @@ def _exports(summary: dict) -> str:
 
 
 def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scene, shift: np.ndarray) -> Path:
-    _plots(out, frames, scene, shift)
+    _plots(out, frames, scene, shift, summary)
     _sheet(out, c, mid, frames)
     rec = summary["reconstruction"].get("metrics", {})
     full = summary["full_scan"]
+    orbit = summary.get("orbit") or {}
+    orec = (orbit.get("reconstruction") or {}).get("metrics", {})
+    curves = summary.get("coverage_curve") or {}
     keys = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "fscore")
-    rows = "".join(f"<tr><td>{k}</td><td>{_fmt(rec.get(k))}</td><td>{_fmt(full.get(k))}</td></tr>" for k in keys)
-    rows += (f"<tr><td>views</td><td>{summary['frames']}</td><td>{full['views']}</td></tr>"
+    ocol = (lambda v: f"<td>{_fmt(v)}</td>") if orbit else (lambda v: "")
+    rows = "".join(f"<tr><td>{k}</td><td>{_fmt(rec.get(k))}</td>{ocol(orec.get(k))}<td>{_fmt(full.get(k))}</td></tr>"
+                   for k in keys)
+    rows += (f"<tr><td>views</td><td>{summary['frames']}</td>{ocol(orbit.get('frames'))}<td>{full['views']}</td></tr>"
+             f"<tr><td>path (m)</td><td>{summary['path_m']}</td>{ocol(orbit.get('path_m'))}<td>–</td></tr>"
+             f"<tr><td>view coverage after the last view</td>"
+             f"<td>{_fmt((curves.get(summary['planner']) or [None])[-1])}</td>"
+             f"{ocol((curves.get('orbit') or [None])[-1])}<td>1.000</td></tr>"
              f"<tr><td>coverage_estimate (no reference)</td><td>{_fmt(rec.get('coverage_estimate'))}</td>"
-             "<td>–</td></tr>")
+             f"{ocol(orec.get('coverage_estimate'))}<td>–</td></tr>")
+    ohead = ("<th>orbit, same target and budget (ground-station mode)</th>" if orbit else "")
     t = summary["target"]
     det = t.get("detection") or {}
     img = "".join(f'<h2>{title}</h2><img src="{name}" style="max-width:100%">'
-                  for title, name in (("Trajectory", "trajectory.png"), ("Captured views", "contact_sheet.png"),
+                  for title, name in (("Trajectory", "trajectory.png"),
+                                      ("Coverage after every view (ground truth, share of what the full scan sees)",
+                                       "coverage_curve.png"), ("Captured views", "contact_sheet.png"),
                                       ("Completed depth (samples)", "completed_depth.png"),
                                       ("MC-dropout depth σ (same samples, 0 … p99)", "uncertainty.png"),
                                       ("Reconstructed mesh", "preview.png")) if (out / name).is_file())
@@ -129,7 +162,7 @@ State <b>{html.escape(summary['state'])}</b> ({html.escape(str(summary['end_reas
 <p>Target from {html.escape(t['source'])}: box {html.escape(str(det.get('box')))}
 ({det.get('points', 0)} depth points), radius {t['radius_m']:.1f} m, height {t['height_m']:.1f} m.</p>
 <h2>Metrics (against the reference mesh)</h2>
-<table><tr><th></th><th>this mission</th><th>full scan (ground-truth depth)</th></tr>{rows}</table>
+<table><tr><th></th><th>this mission ({html.escape(summary['planner'])})</th>{ohead}<th>full scan (ground-truth depth)</th></tr>{rows}</table>
 {img}
 {_exports(summary)}
 <h2>Summary JSON</h2><pre>{html.escape(json.dumps(summary, indent=2, default=float))}</pre>

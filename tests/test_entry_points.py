@@ -39,7 +39,8 @@ def test_demo_quick_flies_a_mission_and_writes_the_report(tmp_path):
     frames = summary["frames"]
     assert 4 <= frames <= 8 and line["frames"] == frames  # --quick: 8 views (a full pass may end it early)
     # the mission's frames are on the service's disk: one RGB image per frame
-    rgb = list((out / "service").rglob("rgb/*.png")) + list((out / "service").rglob("rgb/*.jpg"))
+    mdir = next(d for d in (out / "service").rglob(summary["mission_id"]) if d.is_dir())
+    rgb = list(mdir.rglob("rgb/*.png")) + list(mdir.rglob("rgb/*.jpg"))
     assert len(rgb) == frames, sorted(map(str, rgb))[:3]
     # the reconstruction measured against the scene's reference: the figure the demo must reach
     m = summary["reconstruction"]["metrics"]
@@ -48,8 +49,15 @@ def test_demo_quick_flies_a_mission_and_writes_the_report(tmp_path):
     assert "<html" in html.lower() and summary["mission_id"] in html
     for src in re.findall(r'src="([^"]+\.png)"', html):  # every image the report shows is there
         assert (out / src).is_file() or src.startswith("data:"), src
-    for name in ("mesh.ply", "mesh.glb", "preview.png", "mission.plan"):
+    for name in ("mesh.ply", "mesh.glb", "preview.png", "mission.plan", "coverage_curve.png"):
         assert (out / name).stat().st_size > 100, name
+    # the default planner beside the orbit (issue 14): same target, same budget, one coverage curve each
+    orbit, curves = summary["orbit"], summary["coverage_curve"]
+    assert summary["planner"] != "orbit" and orbit["state"] == "completed" and orbit["reconstruction"]["state"] == "done"
+    assert set(curves) == {summary["planner"], "orbit"} and len(curves["orbit"]) == orbit["frames"]
+    for ys in curves.values():  # a running union: never falls, a share of what the full scan sees
+        assert all(0 <= a <= b <= 1 for a, b in zip(ys, ys[1:], strict=False)) and ys[-1] > 0.3, ys
+    assert "orbit" in html and "coverage_curve.png" in html
 
 
 def test_bench_flight_quick_contract(tmp_path):

@@ -42,6 +42,11 @@ def demo(
             "frames": summary["frames"], "path_m": summary["path_m"], "chamfer_m": rec.get("chamfer_m"),
             "coverage": rec.get("coverage"), "full_chamfer_m": full.get("chamfer_m"),
             "full_coverage": full.get("coverage"), "wall_s": summary["wall_s"], "vehicle": summary["vehicle"]}
+    if summary.get("orbit"):  # the orbit beside it: same target and budget, ground-station mode
+        o = summary["orbit"]
+        line["orbit"] = {"frames": o["frames"], "path_m": o["path_m"],
+                         **{k: (o["reconstruction"].get("metrics") or {}).get(k) for k in ("chamfer_m", "coverage")}}
+    line["view_coverage"] = {k: v[-1] if v else None for k, v in (summary.get("coverage_curve") or {}).items()}
     typer.echo(json.dumps(line, default=float))
     if summary["state"] != "completed" or summary["reconstruction"]["state"] != "done":
         raise typer.Exit(1)
