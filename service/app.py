@@ -189,7 +189,7 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
 
         recon = ReconService(db, settings.data_dir, manager, ReferenceMeshes(settings.reference_dir))
         await manager.resume_all()
-        if replica is None:  # replicas: a job interrupted by a death is not rerun (another may be running it)
+        if replica is None:  # replicas: the heartbeat reruns a dead replica's jobs (service.lease.claim_jobs)
             await recon.resume()
         try:
             yield {"ctx": AppContext(settings, db, manager, metrics, recon)}

@@ -144,6 +144,8 @@ class ReconJob(Base):
     error: Mapped[str | None] = mapped_column(String(2000), nullable=True)
     created_at: Mapped[float] = mapped_column(Float, default=time.time)
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # replica mode: the replica running the job, rerun by another once its heartbeat is dead (service.lease)
+    replica_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
 
 
 class MissionLease(Base):
@@ -199,7 +201,8 @@ class Database:
 
 
 # columns added after the first release: create_all does not alter existing tables
-_ADDED = {"frames": {"view_seq": "INTEGER", "capture_error_m": "FLOAT", "stale": "BOOLEAN DEFAULT FALSE"}}
+_ADDED = {"frames": {"view_seq": "INTEGER", "capture_error_m": "FLOAT", "stale": "BOOLEAN DEFAULT FALSE"},
+          "recon_jobs": {"replica_id": "VARCHAR(32)"}}
 
 
 SCHEMA_LOCK = 0x75617673  # PostgreSQL advisory lock key held while the schema is created or extended

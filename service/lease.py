@@ -19,11 +19,11 @@ import socket
 import time
 from dataclasses import dataclass
 
-from sqlalchemy import select, text, update
+from sqlalchemy import or_, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.db import Database, Mission, MissionLease, ReplicaRecord
+from service.db import Database, Mission, MissionLease, ReconJob, ReplicaRecord
 from service.models import LIVE_STATES
 from service.store import add_event
 
@@ -168,6 +168,34 @@ class Leases:
                     s.add(MissionLease(mission_id=mid, replica_id="", acquired_at=now, epoch=0))
             except IntegrityError:
                 pass
+
+    # ---- reconstruction jobs: the same rules, the holder named on the job's row --------------------------
+    def claim_jobs(self, limit: int = 2) -> list[str]:
+        """Takes over up to ``limit`` unfinished reconstruction jobs whose replica is dead (silent for a lease
+        period) or stopped, or that name none; each is rerun from the start by the caller. Rows locked by
+        their holder's own update right now are skipped, never waited for."""
+        with self.db.session() as s:
+            now = db_now(s)
+            rows = s.execute(
+                select(ReconJob, ReplicaRecord.heartbeat_at, ReplicaRecord.stopped)
+                .join(ReplicaRecord, ReplicaRecord.id == ReconJob.replica_id, isouter=True)
+                .where(ReconJob.state.in_(("queued", "running")),
+                       or_(ReconJob.replica_id.is_(None), ReconJob.replica_id != self.me),
+                       ~self._alive(now) | ReplicaRecord.id.is_(None))
+                .order_by(ReconJob.created_at).limit(limit)
+                .with_for_update(skip_locked=True, of=ReconJob)).all()
+            for job, beat_at, stopped in rows:
+                add_event(s, job.mission_id, "reconstruction", {
+                    "job": job.id, "state": job.state, "replica": self.me, "previous": job.replica_id,
+                    "reason": "released" if stopped else "expired",
+                    "holder_silent_s": round(now - beat_at, 3) if beat_at is not None else None})
+                job.replica_id = self.me
+            return [r[0].id for r in rows]
+
+    def holds_job(self, s: Session, job_id: str) -> ReconJob | None:
+        """The job's fence: its row locked on ``s``'s transaction, or None when another replica took it over."""
+        j = s.get(ReconJob, job_id, with_for_update=True)
+        return j if j is not None and j.replica_id == self.me else None
 
     def holds(self, conn, mission_id: str) -> bool:
         """The fence: on ``conn``'s open transaction, locks the mission's lease row until that transaction

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
@@ -139,6 +140,10 @@ class ReconService:
         self.manager = manager
         self.references = references or ReferenceMeshes(self.data_dir / "references")
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recon")
+        # replica mode: each job names its replica; another reruns it once that one's heartbeat is dead
+        self.replica = getattr(manager, "replica", None)
+        if self.replica is not None:
+            self.replica.recon = self
 
     async def resume(self) -> None:
         """Jobs interrupted by a restart run again from the start (fusion is deterministic)."""
@@ -149,7 +154,7 @@ class ReconService:
 
     def start(self, mission_id: str, params: dict) -> dict:
         j = ReconJob(id=uuid.uuid4().hex[:12], mission_id=mission_id, state="queued", params=params,
-                     metrics={}, created_at=time.time())
+                     metrics={}, created_at=time.time(), replica_id=self.replica.id if self.replica else None)
         with self.db.session() as s:
             s.add(j)
             add_event(s, mission_id, "reconstruction", {"job": j.id, "state": "queued"})
@@ -157,14 +162,32 @@ class ReconService:
         self.pool.submit(self._run, j.id)
         return job_out(j)
 
+    def rerun(self, job_id: str) -> None:
+        """Replica mode: a job this replica took over from a dead one runs again from the start."""
+        self.pool.submit(self._run, job_id)
+
     def out_dir(self, mission_id: str, job_id: str) -> Path:
         return MissionFiles(self.data_dir, mission_id).recon_dir / job_id
 
-    def _set(self, job_id: str, **kw) -> str:
+    def _work_dir(self, mission_id: str, job_id: str) -> Path:
+        """Where this run writes; renamed to out_dir when its result commits. Replicas: a run per replica, so a
+        stalled one that lost the job never writes into the files of the one that took it over."""
+        out = self.out_dir(mission_id, job_id)
+        return out if self.replica is None else out.with_name(f"{job_id}.{self.replica.id}.tmp")
+
+    def _set(self, job_id: str, publish: Path | None = None, **kw) -> str:
         with self.db.session() as s:
-            j = s.get(ReconJob, job_id)
+            if self.replica is None:
+                j = s.get(ReconJob, job_id)
+            else:  # the fence: a job another replica took over is no longer this one's to update
+                j = self.replica.leases.holds_job(s, job_id)
             if j is None:
                 return ""
+            if publish is not None and publish != (out := self.out_dir(j.mission_id, job_id)):
+                shutil.rmtree(out, ignore_errors=True)  # a run that died between its rename and its commit
+                publish.rename(out)
+                for stale in out.parent.glob(f"{job_id}.*.tmp"):  # what dead replicas' runs left behind
+                    shutil.rmtree(stale, ignore_errors=True)
             for k, v in kw.items():
                 setattr(j, k, v)
             add_event(s, j.mission_id, "reconstruction", {"job": job_id, "state": j.state,
@@ -179,10 +202,15 @@ class ReconService:
             if j is None:
                 return
             mid, params = j.mission_id, dict(j.params)
-        self._set(job_id, state="running")
+        if not self._set(job_id, state="running"):
+            return  # taken over by another replica
+        work = self._work_dir(mid, job_id)
         try:
-            metrics = fuse_mission(self.db, self.data_dir, mid, params, self.out_dir(mid, job_id), self.references)
-            self._set(job_id, state="done", metrics=metrics, finished_at=time.time())
+            if work != self.out_dir(mid, job_id):
+                shutil.rmtree(work, ignore_errors=True)
+            metrics = fuse_mission(self.db, self.data_dir, mid, params, work, self.references)
+            if not self._set(job_id, publish=work, state="done", metrics=metrics, finished_at=time.time()):
+                shutil.rmtree(work, ignore_errors=True)  # another replica took the job: its result counts
         except Exception as e:  # reported on the job; the service stays up
             log.exception("reconstruction %s failed", job_id)
             self._set(job_id, state="failed", error=str(e)[:1900], finished_at=time.time())

@@ -29,6 +29,7 @@ from service.lease import LeaseMoved, Leases
 log = logging.getLogger(__name__)
 STORE_MARKER = ".uavscan-store"
 CLAIMS_PER_BEAT = 8  # several survivors share a dead replica's missions: each takes a few per beat
+JOB_CLAIMS_PER_BEAT = 2  # reconstruction jobs run one at a time per replica: take few, leave the rest to others
 _fence = threading.local()  # the mission whose pipeline work this thread is doing
 
 
@@ -105,6 +106,7 @@ class ReplicaCoordinator:
         self.url = advertise_url(settings)
         self.store = store_id(settings.data_dir)
         self.manager = None
+        self.recon = None  # the ReconService, which reruns the jobs this replica takes over
         self.loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task | None = None
         event.listen(db._sessions, "after_begin", self._after_begin)
@@ -179,6 +181,10 @@ class ReplicaCoordinator:
         for mid in sorted(mine | set(claimed)):
             if mid not in m.runtimes:
                 await m.adopt(mid)
+        if self.recon is not None:
+            for jid in await asyncio.to_thread(self.leases.claim_jobs, JOB_CLAIMS_PER_BEAT):
+                log.info("reconstruction %s: taken over (its replica is gone); run again", jid)
+                self.recon.rerun(jid)
 
     async def acquire(self, mission_id: str) -> None:
         """Before a runtime starts here: this replica must hold the mission's lease (LeaseMoved otherwise)."""

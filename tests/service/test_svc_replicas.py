@@ -348,3 +348,35 @@ def test_replicas_starting_at_once_create_the_schema_once(pg_url):
     for t in threads:
         t.join(timeout=120)
     assert not errors, errors
+
+
+def test_reconstruction_job_claimed_only_from_a_dead_replica_and_fenced(pg_url):
+    """A job names its replica: nobody takes it while that replica beats; once it is silent another takes it
+    (once: a third finds nothing), and the old replica's fence no longer finds the job its own."""
+    from service.db import Database, Mission, ReconJob
+    from service.lease import Leases
+
+    db = Database(pg_url)
+    mid, job = os.urandom(8).hex(), os.urandom(6).hex()
+    r1, r2, r3 = (Leases(db, f"job-test-{i}", ttl_s=1.0) for i in (1, 2, 3))
+    for r in (r1, r2, r3):
+        r.register(f"http://{r.me}", "store")
+    try:
+        with db.session() as s:
+            s.add(Mission(id=mid, owner="t", planner="orbit", spec={}, target={}, updated_at=time.time()))
+            s.flush()
+            s.add(ReconJob(id=job, mission_id=mid, state="running", params={}, metrics={}, created_at=time.time(),
+                           replica_id=r1.me))
+        assert r2.claim_jobs() == []  # r1 beats
+        time.sleep(1.3)
+        r2.heartbeat()
+        r3.heartbeat()
+        assert r2.claim_jobs() == [job] and r3.claim_jobs() == []
+        with db.session() as s:
+            assert r1.holds_job(s, job) is None and r2.holds_job(s, job) is not None
+        with db.session() as s:
+            s.get(ReconJob, job).state = "done"
+        r2.release_all()
+        assert r3.claim_jobs() == []  # a finished job is nobody's to rerun
+    finally:
+        db.dispose()
