@@ -77,10 +77,9 @@ def _phase(bases: list[str], camera: _Camera, missions: int, n: int, period_s: f
     for t in threads:
         t.join()
     wall = time.perf_counter() - t0
-    stored = 0
-    for b, mid in mids:
-        stored += len(httpx.get(f"{b}/v1/missions/{mid}/frames", timeout=60).json()["frames"])
-    return {"lat": lat, "wall": wall, "stored": stored, "posted": missions * n, **stats}
+    per_mission = [len(httpx.get(f"{b}/v1/missions/{mid}/frames", timeout=60).json()["frames"]) for b, mid in mids]
+    return {"lat": lat, "wall": wall, "stored": sum(per_mission), "posted": missions * n,
+            "complete": sum(k == n for k in per_mission), "missions": missions, **stats}
 
 
 def _figures(paced: dict, sat: dict) -> dict:
@@ -89,7 +88,10 @@ def _figures(paced: dict, sat: dict) -> dict:
             "p50_frame_ms": pct(paced["server_ms"], 50), "p95_roundtrip_ms": pct(paced["lat"], 95),
             "p95_saturated_ms": pct(sat["lat"], 95),
             "lost_frames": int(sum(p["posted"] - p["stored"] for p in (paced, sat))),
-            "failed_posts": paced["failed"] + sat["failed"], "stale_frames": paced["stale"] + sat["stale"]}
+            "failed_posts": paced["failed"] + sat["failed"], "stale_frames": paced["stale"] + sat["stale"],
+            # every frame acknowledged, every mission (both phases) with all its frames stored
+            "frames_posted": paced["posted"] + sat["posted"], "frames_acked": paced["acked"] + sat["acked"],
+            "missions_complete": paced["complete"] + sat["complete"], "missions_run": paced["missions"] + sat["missions"]}
 
 
 def _measure(bases: list[str], camera: _Camera, missions: int, n: int, period: float, planner: str | None) -> dict:
