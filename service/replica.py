@@ -4,7 +4,9 @@ Each running mission is driven by exactly one replica, the holder of its lease (
 heartbeat (every ``takeover_s / 4`` seconds) keeps its leases valid for ``3/4 · takeover_s``; a replica that
 dies stops beating, and within ``takeover_s`` another one takes its missions over through the runner's resume
 path (a vehicle in the air is taken over as it flies, never armed again). Requests that drive a mission
-(frames, start, abort, delete) reach its holder through service.replica_http, whichever replica they hit.
+(frames, posted or streamed; start, abort, delete) reach its holder through service.replica_http, whichever
+replica they hit. Reconstruction jobs name their replica too: a beat also takes over the unfinished jobs of
+dead replicas and reruns them (service.recon).
 
 The fence: every database transaction of the frame pipeline first locks its mission's lease row and checks
 that this replica still holds it, so a replica that lost its lease (it stalled past the deadline) cannot
