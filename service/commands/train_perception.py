@@ -38,12 +38,24 @@ def train_perception(
     amp: bool | None = typer.Option(None, "--amp/--no-amp", show_default="auto",
                                     help="bf16 autocast for the training steps; default: on only where the CPU has "
                                          "native bf16 (AMX, AVX-512-BF16), where it is faster; emulated it is slower."),
+    ray: str | None = typer.Option(None, "--ray", help="Render the data's missing variants as Ray tasks on the "
+                                   "cluster at this address (HOST:PORT, ray://HOST:PORT, auto); every node must "
+                                   "see --data at the same absolute path. Training stays here."),
 ) -> None:
     """Train; prints the final evaluation (unseen variants) as one JSON line."""
     from flightsim.datasets import training_splits
     from perception.train import train
 
-    train_dirs, test_dirs = training_splits(data_root, frames, test_frames, frames_per_variant, say=typer.echo)
+    if ray:  # the variants as Ray tasks (flightsim/dataset_pool.py), then the same local build finds them cached
+        from flightsim.dataset_pool import training_splits as pooled_splits
+        from service.benchmarks.ray_map import RayExecutor, on_ray
+
+        with on_ray(ray) as info:
+            train_dirs, test_dirs = pooled_splits(data_root, frames, test_frames, frames_per_variant,
+                                                  say=typer.echo, executor=RayExecutor())
+        typer.echo(f"data: {info['ray_tasks']} Ray tasks on {ray}")
+    else:
+        train_dirs, test_dirs = training_splits(data_root, frames, test_frames, frames_per_variant, say=typer.echo)
     spec = TrainSpec(config=config.value, seed=seed, out=out, epochs=epochs, frames=frames,
                      test_frames=test_frames, single_task=single_task, resume=resume, batch=batch, lr=lr,
                      threads=threads, data_root=data_root, frames_per_variant=frames_per_variant, amp=amp,
