@@ -214,6 +214,8 @@ class ReconService:
         except Exception as e:  # reported on the job; the service stays up
             log.exception("reconstruction %s failed", job_id)
             self._set(job_id, state="failed", error=str(e)[:1900], finished_at=time.time())
+            if work != self.out_dir(mid, job_id):
+                shutil.rmtree(work, ignore_errors=True)
 
     def shutdown(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
