@@ -36,7 +36,8 @@ def split_jobs(root: Path, split: str, variants_per_scene: int, frames_per_varia
 def render_all(executor: concurrent.futures.Executor, jobs: list[tuple[Path, str, int]], frames_per_variant: int,
                intr: Intrinsics | None = None) -> int:
     """Renders the ``jobs`` that are not cached yet on ``executor``, all submitted at once; returns how many
-    went to it. A worker's failure is raised here."""
+    went to it. A worker's failure is raised here, and so is a variant a worker made where this process does not
+    see it (the workers' file system is not the caller's)."""
     intr = intr or Intrinsics.from_hfov()
     todo = [(d, n, s) for d, n, s in jobs
             if not cached(d / "generator.json", generator_params(n, s, frames_per_variant, intr), what=str(d))]
@@ -44,6 +45,11 @@ def render_all(executor: concurrent.futures.Executor, jobs: list[tuple[Path, str
     futures = [executor.submit(generate_variant, d.resolve(), n, s, frames_per_variant, intr) for d, n, s in todo]
     for f in futures:
         f.result()
+    unseen = [str(d) for d, n, s in todo
+              if not cached(d / "generator.json", generator_params(n, s, frames_per_variant, intr), what=str(d))]
+    if unseen:  # else the caller would quietly render them all again
+        raise RuntimeError(f"the pool's workers wrote {len(unseen)} variants this process does not see (e.g. "
+                           f"{unseen[0]}): every worker must see the data root at the same absolute path")
     return len(futures)
 
 
