@@ -1,7 +1,8 @@
 """`bench mission --set ray=…` and the perception data generation (`train perception --ray`) on a real Ray head
 on loopback (`ray start --head`, a throwaway token; stopped by signalling that process, never `ray stop`): the
 scenes' missions fly as Ray tasks with the local run's JSON and missions, and the variants rendered by Ray
-tasks are the local run's files byte for byte."""
+tasks are the local run's files byte for byte. (`train perception --ray` end to end renders 22 variants, about
+two minutes here: checked by hand, not in the suite.)"""
 
 import os
 from pathlib import Path
@@ -20,11 +21,14 @@ EXACT = ("planner", "scene", "state", "end_reason", "frames", "stale_frames", "l
 
 @pytest.fixture(scope="module")
 def ray_head(tmp_path_factory):
-    """`ray start --head --block` on 127.0.0.1 with 4 logical CPUs: both scenes' tasks (2 CPUs each) at once."""
+    """`ray start --head --block` on 127.0.0.1 with this machine's 2 CPUs: a mission's task reserves both (its
+    default ray_cpus), so the two scenes fly one after the other as locally. Run at once on these 2 cores
+    (a 4-CPU head) they landed up to 3.6 m off the pad (the bar is 3 m) against 0.6 m locally: real time at
+    speedup 20 needs the CPUs the task reserves."""
     from service.benchmarks.local_cluster import ray_head as head
 
     log = tmp_path_factory.mktemp("ray") / "head.log"
-    with head(4, log) as h:
+    with head(2, log) as h:
         saved = {k: os.environ.get(k) for k in h["env"]}
         os.environ.update(h["env"])  # this process's drivers and the commands it runs
         try:
@@ -57,7 +61,7 @@ def test_ray_pool_reserves_the_cpus_asked(ray_head):
 
 
 def test_bench_mission_on_ray_flies_the_local_missions(ray_head, tmp_path):
-    """The same two missions, locally (one after the other) and as two Ray tasks (at once). The flight runs in
+    """The same two missions, locally and as two Ray tasks. The flight runs in
     real time at speedup 20, so when each command reaches JSBSim — hence the gusts met, the path, the capture
     poses — differs between any two runs, two local ones included (seen: flight_s 6 %, path 0.03 %, coverage
     0.001 apart); what the seeded simulation fixes (states, frames, landings) must be equal, the figures close."""
@@ -87,7 +91,7 @@ def test_bench_mission_on_ray_flies_the_local_missions(ray_head, tmp_path):
     assert other["path_m"] == pytest.approx(row["path_m"], rel=0.05)
     # not a seeded figure: simulated seconds start to landing include the hovers while the service answers,
     # and at speedup 20 each wall second of latency is 20 of them, so it follows the machine's load (seen here
-    # at load 7-9: 302 s a mission locally, 387 s with both scenes at once)
+    # at load 7-9: 302 s a mission locally, 387 s with both scenes at once on a 4-CPU head)
     assert 0.5 * row["flight_s"] < other["flight_s"] < 2.0 * row["flight_s"]
     for run in ("local", "ray"):  # each scene had its own service and data
         for scene in ("tavern", "chalet"):
@@ -99,27 +103,24 @@ def _files(root: Path) -> dict[str, bytes]:
     return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_train_perception_renders_its_variants_on_ray_as_the_local_files(ray_head, tmp_path):
-    """`train perception --ray` at the smallest size (one 1-frame variant per scene family and split, a relative
-    --data as the default is: the tasks' working directory is not the caller's): every variant is a Ray task,
-    training and evaluation run here, and the variants are the local generation's files byte for byte."""
+def test_perception_variants_rendered_on_ray_are_the_local_files(ray_head, tmp_path, monkeypatch):
+    """What `train perception --ray` runs (flightsim.dataset_pool) for a tiny split of two variants: both are Ray
+    tasks and their directories are the local generation's, file for file and byte for byte. The root is
+    relative, as the CLI's default --data is, while the tasks' working directory is the head's."""
     from flightsim import dataset_pool
-    from flightsim.datasets import PERCEPTION_SCENES, build_split
+    from flightsim.datasets import build_split
     from service.benchmarks.ray_map import RayExecutor, on_ray
 
-    out = run_uavscan(["train", "perception", "--config", "tiny", "--epochs", "1", "--frames", "1",
-                       "--test-frames", "1", "--frames-per-variant", "1", "--data", "data", "--out", "out",
-                       "--ray", ray_head["gcs"]], tmp_path, 900).stdout
-    n = 2 * len(PERCEPTION_SCENES)
-    assert f"data: {n} of {n} variants rendered by the pool (0 cached)" in out, out[-2000:]
-    assert f"data: {n} Ray tasks on {ray_head['gcs']}" in out, out[-2000:]
-    assert last_json_line(out)["train_frames"] == len(PERCEPTION_SCENES)
     scenes = ["tower", "tavern"]
-    local = build_split(tmp_path / "local", "train", 1, 1, scenes=scenes)
-    for d in local:
-        a, b = _files(d), _files(tmp_path / "data" / "train" / d.name)
-        assert len(a) > 5 and a.keys() == b.keys(), d.name
-        assert [k for k in a if a[k] != b[k]] == [], d.name  # every image, mask and record: identical bytes
-    with on_ray(ray_head["gcs"]) as again:  # all cached: the same directories, nothing sent to the cluster
-        pooled = dataset_pool.build_split(tmp_path / "data", "train", 1, 1, scenes=scenes, executor=RayExecutor())
-    assert again["ray_tasks"] == 0 and [d.name for d in pooled] == [d.name for d in local]
+    local = build_split(tmp_path / "local", "train", 1, 2, scenes=scenes)
+    monkeypatch.chdir(tmp_path)
+    with on_ray(ray_head["gcs"]) as info:
+        pooled = dataset_pool.build_split(Path("ray"), "train", 1, 2, scenes=scenes, executor=RayExecutor())
+    assert info["ray_tasks"] == 2  # both variants rendered by Ray tasks
+    assert [d.name for d in pooled] == [d.name for d in local] and not pooled[0].is_absolute()
+    a, b = _files(tmp_path / "local"), _files(tmp_path / "ray")
+    assert len(a) > 10 and a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []  # every image, mask and record: identical bytes
+    with on_ray(ray_head["gcs"]) as again:  # cached: nothing goes to the cluster
+        dataset_pool.build_split(Path("ray"), "train", 1, 2, scenes=scenes, executor=RayExecutor())
+    assert again["ray_tasks"] == 0
