@@ -4,7 +4,6 @@ scenes' missions fly as Ray tasks with the local run's JSON and missions, and th
 tasks are the local run's files byte for byte. (`train perception --ray` end to end renders 22 variants, about
 two minutes here: checked by hand, not in the suite.)"""
 
-import os
 from pathlib import Path
 
 import pytest
@@ -17,28 +16,6 @@ MISSION = ["bench", "mission", "--quick", "--set", "planners=orbit", "--set", "s
            "views=3", "--set", "full_views=12", "--set", "perception=classical"]
 # per mission, what the seeded simulation fixes whatever the timing
 EXACT = ("planner", "scene", "state", "end_reason", "frames", "stale_frames", "landed", "link")
-
-
-@pytest.fixture(scope="module")
-def ray_head(tmp_path_factory):
-    """`ray start --head --block` on 127.0.0.1 with this machine's 2 CPUs: a mission's task reserves both (its
-    default ray_cpus), so the two scenes fly one after the other as locally. Run at once on these 2 cores
-    (a 4-CPU head) they landed up to 3.6 m off the pad (the bar is 3 m) against 0.6 m locally: real time at
-    speedup 20 needs the CPUs the task reserves."""
-    from service.benchmarks.local_cluster import ray_head as head
-
-    log = tmp_path_factory.mktemp("ray") / "head.log"
-    with head(2, log) as h:
-        saved = {k: os.environ.get(k) for k in h["env"]}
-        os.environ.update(h["env"])  # this process's drivers and the commands it runs
-        try:
-            yield {**h, "log": log}
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
 
 
 def test_ray_pool_reserves_the_cpus_asked(ray_head):

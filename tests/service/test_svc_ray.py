@@ -21,26 +21,6 @@ from svc_helpers import INTR, sparse_depth, textured
 ray = pytest.importorskip("ray")
 
 
-@pytest.fixture(scope="module")
-def ray_head(tmp_path_factory):
-    """`ray start --head --block` on 127.0.0.1 with a fresh token (service/benchmarks/local_cluster.py), stopped
-    by signalling that process: never `ray stop`, which would stop every Ray cluster on the machine."""
-    from service.benchmarks.local_cluster import ray_head as head
-
-    log = tmp_path_factory.mktemp("ray") / "head.log"
-    with head(2, log) as h:
-        saved = {k: os.environ.get(k) for k in h["env"]}
-        os.environ.update(h["env"])  # this process's drivers and the services it starts
-        try:
-            yield {**h, "log": log}
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-
-
 def _inputs(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(textured(i), sparse_depth(d=8.0 + i, seed=i)) for i in range(n)]
 

@@ -66,6 +66,18 @@ def _replica(data_dir: Path, port: int, url: str, log: Path) -> subprocess.Popen
     raise AssertionError("serve did not come up")
 
 
+def two_replicas(tmp_path: Path, url: str) -> tuple:
+    """Replicas A and B on one store and database: (data, (port_a, port_b), (base_a, base_b), (proc_a, proc_b),
+    (id_a, id_b), logs)."""
+    data = tmp_path / "store"
+    ports = free_tcp_port(), free_tcp_port()
+    bases = tuple(f"http://127.0.0.1:{p}" for p in ports)
+    logs = [tmp_path / "a.log", tmp_path / "b.log"]
+    procs = tuple(_replica(data, p, url, log) for p, log in zip(ports, logs, strict=True))
+    ids = tuple(httpx.get(f"{b}/healthz").headers["x-uavscan-replica"] for b in bases)
+    return data, ports, bases, procs, ids, logs
+
+
 class FailoverSink(HttpSink):
     """The vehicle's frames through a 'load balancer': the first replica that answers (another on a refused
     connection or a 5xx). Remembers every acknowledged answer."""

@@ -10,9 +10,8 @@ import time
 
 import httpx
 import pytest
-from helpers import free_tcp_port
 from svc_helpers import frame_at, mission_body
-from test_svc_replicas import TAKEOVER_S, _events, _replica, pg_server_url, pg_url  # noqa: F401
+from test_svc_replicas import TAKEOVER_S, _events, pg_server_url, pg_url, two_replicas  # noqa: F401
 from test_svc_takeover import _wait
 
 from conventions.wire import encode_frame
@@ -23,13 +22,7 @@ pytestmark = pytest.mark.skipif(pg_bin() is None, reason="no PostgreSQL binaries
 
 
 def test_kill_the_replica_running_a_reconstruction_the_survivor_finishes_it(tmp_path, pg_url):  # noqa: F811
-    data = tmp_path / "store"
-    pa, pb = free_tcp_port(), free_tcp_port()
-    a, b = f"http://127.0.0.1:{pa}", f"http://127.0.0.1:{pb}"
-    logs = [tmp_path / "a.log", tmp_path / "b.log"]
-    ra, rb = _replica(data, pa, pg_url, logs[0]), _replica(data, pb, pg_url, logs[1])
-    ida = httpx.get(f"{a}/healthz").headers["x-uavscan-replica"]
-    idb = httpx.get(f"{b}/healthz").headers["x-uavscan-replica"]
+    data, (pa, pb), (a, b), (ra, rb), (ida, idb), logs = two_replicas(tmp_path, pg_url)
     try:
         mid = httpx.post(f"{b}/v1/missions", json=mission_body(budget={"max_views": 6, "max_path_m": 2000}),
                          timeout=30).json()["id"]

@@ -12,9 +12,8 @@ import time
 
 import httpx
 import pytest
-from helpers import free_tcp_port
 from svc_helpers import frame_at, mission_body
-from test_svc_replicas import TAKEOVER_S, _events, _frames, _replica, pg_server_url, pg_url  # noqa: F401
+from test_svc_replicas import TAKEOVER_S, _events, _frames, pg_server_url, pg_url, two_replicas  # noqa: F401
 
 from conventions.wire import encode_frame
 from service.benchmarks.local_cluster import pg_bin
@@ -33,13 +32,7 @@ def _send(ws, view: dict, i: int, rgb: bytes | None = None) -> dict:
 
 
 def test_stream_to_a_replica_that_does_not_hold_the_mission(tmp_path, pg_url):  # noqa: F811
-    data = tmp_path / "store"
-    pa, pb = free_tcp_port(), free_tcp_port()
-    a, b = f"http://127.0.0.1:{pa}", f"http://127.0.0.1:{pb}"
-    logs = [tmp_path / "a.log", tmp_path / "b.log"]
-    ra, rb = _replica(data, pa, pg_url, logs[0]), _replica(data, pb, pg_url, logs[1])
-    ida = httpx.get(f"{a}/healthz").headers["x-uavscan-replica"]
-    idb = httpx.get(f"{b}/healthz").headers["x-uavscan-replica"]
+    data, (pa, pb), (a, b), (ra, rb), (ida, idb), logs = two_replicas(tmp_path, pg_url)
     stack = contextlib.ExitStack()
     connect = lambda port: stack.enter_context(websockets.connect(  # noqa: E731
         f"ws://127.0.0.1:{port}/v1/missions/{gm}/stream", open_timeout=30))
