@@ -102,26 +102,7 @@ class ReplicaRouter:
 
     async def _local(self, scope, body: bytes, receive):
         """Runs the request here with the buffered body; returns the answer instead of sending it."""
-        sent = False
-
-        async def replay():
-            nonlocal sent
-            if not sent:
-                sent = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()
-
-        status, headers, chunks = 500, [], []
-
-        async def capture(msg):
-            nonlocal status, headers
-            if msg["type"] == "http.response.start":
-                status, headers = msg["status"], list(msg.get("headers") or [])
-            elif msg["type"] == "http.response.body":
-                chunks.append(msg.get("body", b""))
-
-        await self.app(scope, replay, capture)
-        return status, headers, chunks
+        return await _call(self.app, scope, body, receive)
 
     async def _forward(self, scope, base_url: str, body: bytes, me: str) -> httpx.Response:
         if self._client is None:
@@ -162,16 +143,19 @@ async def frame_via_router(ws_scope: dict, mission_id: str, key: str | None, met
     return {"error": detail, "status": status}
 
 
-async def _call(app, scope: dict, body: bytes):
-    """Runs an ASGI request in-process with a buffered body; returns (status, headers, body chunks)."""
+async def _call(app, scope: dict, body: bytes, receive=None):
+    """Runs an ASGI request in-process with a buffered body; returns (status, headers, body chunks). After the
+    body, ``receive`` (the client's own) reports a disconnect; without one the request never disconnects."""
     sent = False
 
-    async def receive():
+    async def replay():
         nonlocal sent
         if not sent:
             sent = True
             return {"type": "http.request", "body": body, "more_body": False}
-        await asyncio.Event().wait()  # the request never disconnects: it is ours
+        if receive is not None:
+            return await receive()
+        await asyncio.Event().wait()  # an in-process request of ours: nobody disconnects
         return {"type": "http.disconnect"}
 
     status, headers, chunks = 500, [], []
@@ -183,7 +167,7 @@ async def _call(app, scope: dict, body: bytes):
         elif msg["type"] == "http.response.body":
             chunks.append(msg.get("body", b""))
 
-    await app(scope, receive, send)
+    await app(scope, replay, send)
     return status, headers, chunks
 
 
