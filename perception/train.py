@@ -61,6 +61,20 @@ def _trim_log(path: Path, step: int) -> None:
     os.replace(tmp, path)
 
 
+def data_fingerprint(dirs: list[Path]) -> str:
+    """What the training frames were made of: each variant's generator record (the simulator's cache key) or,
+    without one, its metadata and frame list. A resumed run on other data would mix two training sets."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for d in dirs:
+        d = Path(d)
+        names = ["generator.json"] if (d / "generator.json").is_file() else ["meta.json", "frames.jsonl"]
+        for n in names:
+            h.update(n.encode() + ((d / n).read_bytes() if (d / n).is_file() else b"-"))
+    return h.hexdigest()[:16]
+
+
 def native_bf16() -> bool:
     """Whether this CPU computes bf16 natively (torch's mkldnn check also says yes where it only emulates it)."""
     try:
@@ -84,11 +98,20 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_epochs, gamma=0.5)
     start_epoch, step = 0, 0
     ck = out / CHECKPOINT
+    train_dirs, test_dirs = _splits(spec)
+    data_key = data_fingerprint(train_dirs)
     if spec.resume and ck.is_file():
         state = torch.load(ck, map_location="cpu", weights_only=False)
         if state["spec"]["config"] != spec.config or state["spec"]["single_task"] != spec.single_task:
             raise ValueError(f"{ck} was made for config {state['spec']['config']!r} "
                              f"single_task={state['spec']['single_task']}; refusing to resume with different ones")
+        if state.get("data") not in (None, data_key):
+            raise ValueError(f"the training data changed since {ck} was written (data key {state['data']} then, "
+                             f"{data_key} now: the simulator's code or the split's settings changed and the frames "
+                             "were re-rendered); resuming would mix two training sets — start a new run with "
+                             "another --out")
+        if state.get("data") is None:
+            say(f"{ck} records no data key (written before keys were kept); resuming on data {data_key}")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -98,10 +121,9 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
         say(f"resumed from {ck} after epoch {state['epoch']} (step {step})")
     elif not spec.resume:
         (out / METRICS).write_text("")
-    train_dirs, test_dirs = _splits(spec)
     trainset = FrameSet(train_dirs, prefill=cfg.prefill, flip=True, seed=spec.seed)
     steps_per_epoch = math.ceil(len(trainset) / spec.batch)
-    (out / "spec.json").write_text(json.dumps({**spec.to_dict(), "amp_used": amp}, indent=2))
+    (out / "spec.json").write_text(json.dumps({**spec.to_dict(), "amp_used": amp, "data_key": data_key}, indent=2))
     say(f"bf16 autocast {'on' if amp else 'off'} (native bf16 on this CPU: {native_bf16()})")
 
     def log(rec: dict) -> None:
@@ -148,7 +170,7 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
             sched.step()
             _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(),
                           "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "epoch": epoch,
-                          "step": step, "spec": spec.to_dict(), "config": cfg.to_dict()}, ck)
+                          "step": step, "spec": spec.to_dict(), "config": cfg.to_dict(), "data": data_key}, ck)
             if stopped:
                 break
     say(f"training done: {step} steps in {time.perf_counter() - t_start:.0f} s; evaluating on unseen variants")

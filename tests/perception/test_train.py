@@ -47,3 +47,13 @@ def test_single_task_twin_trains(tmp_path):
     r = train(_spec(tmp_path, "s", epochs=1, single_task=True), progress=False, say=quiet)
     assert r["single_task"] and "map50" not in r
     assert not Perceptor(r["weights"], config="tiny", threads=1, detection=False).model.detection
+
+
+def test_resume_refuses_when_the_training_data_changed(tmp_path):
+    import pytest
+
+    spec = _spec(tmp_path, "c", epochs=1)
+    train(spec, progress=False, say=quiet)
+    write_synthetic(tmp_path / "train", 8, seed=5)  # the split re-rendered by other code / settings
+    with pytest.raises(ValueError, match="training data changed"):
+        train(TrainSpec(**{**spec.__dict__, "epochs": 2, "resume": True}), progress=False, say=quiet)
