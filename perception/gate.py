@@ -10,10 +10,13 @@ only where the completion is believable, each test measured on its own in docs/r
 - **support**: it is within ``support_px`` pixels of a sensor return — far from every return (sky, far
   background, big holes) the network extrapolates;
 - **edges**: it is not at a depth discontinuity (local depth range over a ``edge_px`` window above
-  ``edge_rel`` × depth): completion blends foreground and background there, the classic flying pixels;
+  ``edge_rel`` × depth): completion blends foreground and background there, the classic flying pixels.
+  ``edge_mode="near"`` drops only what lies more than ``edge_rel`` × depth behind the nearest depth in its
+  window (the blend and the far side), keeping the near side — the target's silhouette — that "range" drops too;
 - **sigma**: its MC-dropout standard deviation is at most ``sigma_rel`` × depth.
 
-The kept pixels carry a confidence in (0, 1] (1 − σ / (``sigma_rel`` · depth), floored at ``min_conf``), which
+The kept pixels carry a confidence in (0, 1] (1 − σ / (``sigma_rel`` · depth), floored at ``min_conf``; with
+``support_weight`` also × (1 − distance to the nearest return / ``support_px``)), which
 :class:`perception.tsdf.TSDFFusion` turns into integer TSDF weights.
 """
 
@@ -33,9 +36,11 @@ class CompletionGate:
     support_px: float | None = 12.0
     edge_rel: float | None = 0.05
     edge_px: int = 5
+    edge_mode: str = "range"  # range: drop both sides of a discontinuity; near: keep the pixels on its near side
     sigma_rel: float | None = 0.006  # σ/d on the tavern scan: median 0.0026, p90 0.0077 (T = 4)
     min_conf: float = 0.2
     weight_levels: int = 3  # confidence → TSDF weight 1 … levels; 1 = unweighted
+    support_weight: bool = False  # confidence also falls with the distance to the nearest return (× 1 − dist/support_px)
 
     def with_(self, **kw) -> CompletionGate:
         return replace(self, **kw)
@@ -58,6 +63,7 @@ def gate_completed(depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics, 
     if d.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth is {d.shape}, intrinsics say {(intrinsics.height, intrinsics.width)}")
     keep = d > 0
+    support_conf = None
     if gate.range_margin_rel is not None:
         b = np.asarray(bbox, np.float64).reshape(2, 3)
         centre = b.mean(axis=0)
@@ -69,15 +75,25 @@ def gate_completed(depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics, 
         if no_return.all():
             keep[:] = False
         else:
-            keep &= cv2.distanceTransform(no_return, cv2.DIST_L2, 3) <= gate.support_px
+            dist_px = cv2.distanceTransform(no_return, cv2.DIST_L2, 3)
+            keep &= dist_px <= gate.support_px
+            if gate.support_weight:
+                support_conf = np.clip(1.0 - dist_px / max(gate.support_px, 1e-6), gate.min_conf, 1.0)
     if gate.edge_rel is not None:
         k = np.ones((gate.edge_px, gate.edge_px), np.uint8)
-        filled = np.where(d > 0, d, 0.0).astype(np.float32)
         lo = cv2.erode(np.where(d > 0, d, np.float32(1e6)).astype(np.float32), k)
-        keep &= (cv2.dilate(filled, k) - lo) <= gate.edge_rel * np.maximum(d, 1e-3)
+        if gate.edge_mode == "near":
+            keep &= (d - lo) <= gate.edge_rel * np.maximum(d, 1e-3)
+        elif gate.edge_mode == "range":
+            hi = cv2.dilate(np.where(d > 0, d, 0.0).astype(np.float32), k)
+            keep &= (hi - lo) <= gate.edge_rel * np.maximum(d, 1e-3)
+        else:
+            raise ValueError(f"edge_mode must be range or near, got {gate.edge_mode!r}")
     conf = keep.astype(np.float32)
     if gate.sigma_rel is not None and sigma is not None:
         rel = np.asarray(sigma, np.float32) / np.maximum(d, 1e-3)
         keep &= rel <= gate.sigma_rel
         conf = np.where(keep, np.clip(1.0 - rel / gate.sigma_rel, gate.min_conf, 1.0), 0.0).astype(np.float32)
+    if support_conf is not None:
+        conf = np.where(keep, np.maximum(conf * support_conf, gate.min_conf), 0.0).astype(np.float32)
     return np.where(keep, d, 0.0).astype(np.float32), np.where(keep, conf, 0.0).astype(np.float32)

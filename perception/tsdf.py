@@ -111,28 +111,47 @@ class TSDFFusion:
         color = np.zeros((*d.shape, 3), np.uint8) if rgb is None else np.ascontiguousarray(rgb[..., :3], np.uint8)
         extrinsic = np.linalg.inv(pose)
         if confidence is None:
-            self._integrate(d, color, extrinsic, intrinsics, d_max)
+            touched = self._integrate(d, color, extrinsic, intrinsics, d_max) is not None
         else:
             conf = np.asarray(confidence, np.float32)
             if conf.shape != d.shape:
                 raise ValueError(f"confidence is {conf.shape}, depth is {d.shape}")
+            touched = False
+            blocks = None
             for k in range(max(1, int(levels))):
                 dk = np.where(conf > k / max(1, int(levels)), d, 0.0).astype(np.float32)
                 if not (dk > 0).any():
                     break
-                self._integrate(dk, color, extrinsic, intrinsics, d_max)
+                # each level is a subset of the first: its blocks are already allocated
+                blocks = self._integrate(dk, color, extrinsic, intrinsics, d_max, blocks)
+                if blocks is None:
+                    break
+                touched = True
+        if not touched:
+            self.frames_skipped += 1
+            return False
         self.frames_integrated += 1
         return True
 
-    def _integrate(self, d, color, extrinsic, intr: Intrinsics, d_max: float) -> None:
+    def _integrate(self, d, color, extrinsic, intr: Intrinsics, d_max: float, blocks=None):
+        """Integrates one depth map; returns the touched blocks, or None when Open3D found none (it samples
+        the depth every few pixels for allocation, so a handful of isolated pixels can touch nothing)."""
         import open3d as o3d
 
         K = o3d.core.Tensor(intr.K, o3d.core.float64)
         E = o3d.core.Tensor(extrinsic, o3d.core.float64)
         depth_t = o3d.t.geometry.Image(o3d.core.Tensor(d))
         color_t = o3d.t.geometry.Image(o3d.core.Tensor(color.astype(np.float32) / 255.0))
-        blocks = self._vbg.compute_unique_block_coordinates(depth_t, K, E, 1.0, d_max, self.trunc / self.voxel_size)
+        if blocks is None:
+            try:
+                blocks = self._vbg.compute_unique_block_coordinates(depth_t, K, E, 1.0, d_max,
+                                                                    self.trunc / self.voxel_size)
+            except RuntimeError as e:
+                if "No block is touched" in str(e):
+                    return None
+                raise
         self._vbg.integrate(blocks, depth_t, color_t, K, K, E, 1.0, d_max, self.trunc / self.voxel_size)
+        return blocks
 
     # ---- extraction -----------------------------------------------------------------------------------------
     def _crop_box(self):

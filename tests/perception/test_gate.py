@@ -48,6 +48,33 @@ def test_edges_drop_the_blend_across_a_depth_step():
     assert (out[:, :35] == 10.0).all() and (out[:, 45:] == 12.0).all()  # flat surfaces keep every pixel
 
 
+def test_near_edges_keep_the_near_side_and_drop_the_blend():
+    """Completion smears a step over a few pixels; "near" keeps what lies on the step's near side (the
+    target's silhouette) and drops the blend and the far side next to it, where "range" drops both sides."""
+    d = np.full((60, 80), 10.0, np.float32)
+    d[:, 40] = 11.0  # a flying pixel between the two surfaces
+    d[:, 41:] = 12.0
+    near, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5, edge_mode="near"))
+    both, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5))
+    assert (near[:, :40] == 10.0).all()  # the near side up to the step
+    assert (near[:, 40:43] == 0).all() and (near[:, 45:] == 12.0).all()
+    assert (both[:, 38:40] == 0).all()  # range mode loses the near side's silhouette too
+    with pytest.raises(ValueError, match="edge_mode"):
+        gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_mode="far"))
+
+
+def test_support_weight_trusts_pixels_near_a_return_more():
+    d = np.full((60, 80), 10.0, np.float32)
+    sparse = np.zeros_like(d)
+    sparse[30, 10] = 10.0  # one return on the left
+    g = NO_GATE.with_(support_px=20.0, support_weight=True, weight_levels=3)
+    out, conf = gate_completed(d, POSE, INTR, BBOX, sparse=sparse, gate=g)
+    assert conf[30, 10] == pytest.approx(1.0) and conf[30, 10] > conf[30, 20] > conf[30, 28] > 0
+    assert (out[:, 40:] == 0).all() and (conf[:, 40:] == 0).all()  # beyond support_px: dropped
+    _, flat = gate_completed(d, POSE, INTR, BBOX, sparse=sparse, gate=g.with_(support_weight=False))
+    assert flat[30, 20] == flat[30, 10] == 1.0
+
+
 def test_sigma_drops_unsure_pixels_and_grades_the_rest():
     d = np.full((60, 80), 10.0, np.float32)
     sigma = np.zeros_like(d)

@@ -84,6 +84,24 @@ def test_frames_without_depth_are_skipped():
         f.integrate(np.zeros((10, 10), np.float32), T, INTR)
 
 
+def test_a_few_isolated_pixels_neither_abort_nor_lose_the_frame():
+    """Open3D allocates blocks from every few pixels only: a confidence level (or a whole gated frame) of a
+    handful of isolated pixels touches no block, and Open3D aborts the integration with an error."""
+    box, ground = scene_meshes()
+    T = ring_poses()[0]
+    d = raycast([box, ground], T)
+    conf = np.full(d.shape, 0.2, np.float32)
+    conf[61, 81] = 1.0  # the only pixel of the upper weight levels, off Open3D's sampling grid
+    f = TSDFFusion(BBOX, voxel_size=0.05)
+    assert f.integrate(d, T, INTR, confidence=conf, levels=3)
+    assert f.frames_integrated == 1 and len(f.mesh().triangles) > 500
+    lone = np.zeros_like(d)
+    lone[61, 81] = d[61, 81]
+    g = TSDFFusion(BBOX, voxel_size=0.05)
+    assert not g.integrate(lone, T, INTR)  # nothing allocated: skipped, not an error
+    assert g.frames_skipped == 1
+
+
 def test_fuse_dataset_dense_and_sparse(tmp_path):
     box, ground = scene_meshes()
     w = DatasetWriter(tmp_path / "ds", INTR, scene={"name": "box"},
