@@ -22,7 +22,7 @@ The kept pixels carry a confidence in (0, 1] (1 − σ / (``sigma_rel`` · depth
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import cv2
 import numpy as np
@@ -47,6 +47,43 @@ class CompletionGate:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def gate_from_options(options: dict[str, str], base: CompletionGate | None = None) -> CompletionGate | None:
+    """The gate a benchmark's ``--set`` options ask for: ``gate=off`` → None (fuse the completion as it comes),
+    else ``base`` (DEFAULT_GATE) with each ``gate.FIELD=VALUE`` applied (``none`` turns a test off), so a
+    gate can be tried without editing code. Raises ValueError naming an unknown field or a bad value."""
+    if str(options.get("gate", "on")).lower() in ("off", "0", "no", "false"):
+        return None
+    g = base or DEFAULT_GATE
+    types = {f.name: f.type for f in fields(CompletionGate)}
+    kw: dict = {}
+    for key, raw in options.items():
+        if not key.startswith("gate."):
+            continue
+        name, text = key[5:], str(raw).strip()
+        if name not in types:
+            raise ValueError(f"--set {key}: CompletionGate has no field {name!r} (fields: {', '.join(types)})")
+        t = str(types[name])
+        try:
+            if text.lower() == "none" and "None" in t:
+                kw[name] = None
+            elif t.startswith("bool"):
+                if text.lower() not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                    raise ValueError(text)
+                kw[name] = text.lower() in ("1", "true", "yes", "on")
+            elif t.startswith("int"):
+                kw[name] = int(text)
+            elif t.startswith("float"):
+                kw[name] = float(text)
+            else:
+                kw[name] = text
+        except ValueError:
+            raise ValueError(f"--set {key}={raw}: expected {t}") from None
+    out = g.with_(**kw)
+    if out.edge_mode not in ("range", "near"):
+        raise ValueError(f"--set gate.edge_mode={out.edge_mode}: expected range or near")
+    return out
 
 
 NO_GATE = CompletionGate(range_margin_rel=None, support_px=None, edge_rel=None, sigma_rel=None, weight_levels=1)

@@ -4,8 +4,9 @@ scan's metrics against the reference surface (perception.metrics.target_metrics:
 
 Options (``--set``): ``scenes=tavern,…`` (default tavern), ``views=N`` (default 288; quick 24),
 ``use=depth|sparse|completed`` (completed: the perception network's completion of the sparse sensor with
-MC-dropout σ, T = ``mc``, default 4, as the service runs it), ``gate=on|off`` (completed depth through
-perception.gate's default gate, default on), ``subset=K`` (also fuse K evenly spaced views of the scan, default
+MC-dropout σ, T = ``mc``, default 4, as the service runs it; ``weights=PATH`` another network), ``gate=on|off``
+(completed depth through perception.gate's default gate, default on; ``gate.FIELD=V`` changes one of its
+settings, e.g. ``gate.edge_mode=near``, ``gate.sigma_rel=none``), ``subset=K`` (also fuse K evenly spaced views of the scan, default
 15 with completed depth: more views must not make it worse), ``voxel=V`` (metres; default bbox diagonal / 200).
 """
 
@@ -45,11 +46,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     perceptor, gate = None, None
     subset = int(options.get("subset", 15 if use == "completed" else 0))
     if use == "completed":
-        from perception.gate import DEFAULT_GATE
+        from perception.gate import gate_from_options
         from perception.infer import Perceptor
 
         perceptor = Perceptor(options.get("weights"), threads=1, mc_samples=int(options.get("mc", 4)))
-        gate = DEFAULT_GATE if options.get("gate", "on") not in ("off", "0", "no") else None
+        gate = gate_from_options(options)
     per_scene: dict[str, dict] = {}
     with Progress() as bar:
         for scene in scenes:

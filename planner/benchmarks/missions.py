@@ -25,7 +25,7 @@ class Sensor:
     optional pose noise on the pose handed to fusion (the planner always gets the commanded viewpoint)."""
 
     def __init__(self, scene: Any, intr: Intrinsics, depth_mode: str, seed: int, coverage: Any,
-                 pose_noise_m: float = 0.0, fuse_intr: Intrinsics | None = None) -> None:
+                 pose_noise_m: float = 0.0, fuse_intr: Intrinsics | None = None, gate: Any = None) -> None:
         from flightsim.render import Renderer
 
         if depth_mode not in ("dense", "completed"):
@@ -34,6 +34,7 @@ class Sensor:
         self.intr, self.depth_mode, self.coverage = intr, depth_mode, coverage
         # completed depth is the network's output at the camera's resolution: fused as it comes
         self.fuse_intr = intr if fuse_intr is None or depth_mode == "completed" else fuse_intr
+        self.gate = None
         if depth_mode == "completed":
             from flightsim.sensors import SparseDepthSensor
             from perception.infer import Perceptor
@@ -42,6 +43,9 @@ class Sensor:
             # MC dropout (T = 4, as missions run it) for the σ the completion gate reads
             self.perceptor = Perceptor(threads=1, mc_samples=4)
             self.bbox = np.asarray(scene.target_bbox, np.float64)
+            from perception.gate import DEFAULT_GATE
+
+            self.gate = DEFAULT_GATE if gate is None else gate  # a perception.gate.CompletionGate
         self.noise = None
         if pose_noise_m > 0:
             from flightsim.sensors import PoseNoise
@@ -60,14 +64,14 @@ class Sensor:
             f = self.renderer.render(pose)
             rgb = f.rgb
             if self.depth_mode == "completed":
-                from perception.gate import DEFAULT_GATE, gate_completed
+                from perception.gate import gate_completed
 
                 sparse = self.sparse.sample(f.depth)
                 pred = self.perceptor.predict(f.rgb, sparse, self.intr)
                 depth = pred.depth
                 # fused as the service fuses it: only what the network is sure of, weighted (perception.gate)
                 sigma = None if pred.variance is None else np.sqrt(np.maximum(pred.variance, 0.0))
-                fused, conf = gate_completed(depth, pose, self.intr, self.bbox, sigma, sparse, DEFAULT_GATE)
+                fused, conf = gate_completed(depth, pose, self.intr, self.bbox, sigma, sparse, self.gate)
         if need_depth and depth is None:
             depth = self.coverage.depth(pose, self.intr)
         if fused is None:
@@ -124,26 +128,22 @@ def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant imag
 
 
 def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, intr: Intrinsics,
-                  voxel: float) -> dict:
+                  voxel: float, levels: int | None = None) -> dict:
     """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
     (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
-    (perception.gate), which becomes TSDF weights as in the service."""
+    (perception.gate), which becomes TSDF weights as in the service (``levels``: the gate's weight_levels,
+    default the service's gate)."""
     from perception.gate import DEFAULT_GATE
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import TSDFFusion
 
+    levels = DEFAULT_GATE.weight_levels if levels is None else int(levels)
     fusion = TSDFFusion(bbox, voxel_size=voxel)
     for fr in frames:
         depth, pose, rgb = fr[:3]
         conf = fr[4] if len(fr) > 4 else None
         # colour only where it matches the fused depth's size (it does not enter the metrics)
-        try:
-            fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
-                             confidence=conf, levels=DEFAULT_GATE.weight_levels if conf is not None else 1)
-        except RuntimeError as e:
-            # Open3D finds the blocks a frame touches from every 4th pixel: a frame whose few target pixels all
-            # fall between them touches none and is refused; it holds next to nothing to fuse
-            if "No block is touched" not in str(e):
-                raise
+        fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
+                         confidence=conf, levels=levels if conf is not None else 1)
     return reconstruction_metrics(fusion.point_cloud(), None, voxel, n_points=len(reference_pts),
                                   target_bbox=bbox, reference_pts=reference_pts)

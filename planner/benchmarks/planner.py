@@ -21,7 +21,9 @@ Options (``--set K=V``): ``mode``; ``depth`` = dense | completed; ``pose_noise``
 poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` (surface samples, 3000);
 ``points`` (fusion metric points); ``workers`` (scene processes, 2 at most: this is a 2-core machine; 1 runs in
 process); ``up`` (z | y, the up axis of ``--mesh`` files); ``cache`` = 0 and ``cache_dir`` (the scenes' ground truth,
-out/cache/bench_planner by default, planner/benchmarks/scene_cache.py). Decision time is the wall time per view in
+out/cache/bench_planner by default, planner/benchmarks/scene_cache.py); with ``depth=completed``, ``gate=off`` (fuse
+the completion as it comes) or ``gate.FIELD=V`` (perception.gate.CompletionGate, the service's gate otherwise).
+Decision time is the wall time per view in
 ``observe`` + ``next_view``.
 """
 
@@ -85,6 +87,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     cache_dir = options.get("cache_dir", None if quick else "out/cache/bench_planner")
     if options.get("cache", "1") == "0":
         cache_dir = None
+    gate = None
+    if options.get("depth", "dense") == "completed":
+        from perception.gate import NO_GATE, gate_from_options
+
+        # gate=off fuses the completion as it comes; gate.FIELD=V tries another gate than the service's
+        gate = gate_from_options(options) or NO_GATE
     first_of_family: set[str] = set()
     specs = []
     for i, (scene_name, variant) in enumerate(scenes):
@@ -102,7 +110,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             out_dir=str(out_dir),
             ig_options=IG_QUICK if quick else IG_BENCH, draw_trajectories=family not in first_of_family and (
                 bool(meshes) or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
-            draw_dissimilarity=i == 0, cache_dir=cache_dir))
+            draw_dissimilarity=i == 0, cache_dir=cache_dir, gate=gate))
         first_of_family.add(family)
     if specs and specs[0].depth_mode not in ("dense", "completed"):
         raise ValueError(f"depth must be dense or completed, got {specs[0].depth_mode!r}")
@@ -143,6 +151,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     pngs = [done[s.label]["pngs"] for s in specs]
     result = summarise(per_scene, planners, curves, budget, mode, specs[0].depth_mode, out_dir, KEYS)
     result["bars"] = bars(result, per_scene, mode)
+    if gate is not None:
+        result["gate"] = gate.to_dict()
     result["pngs"].update(trajectories=[p["trajectories"] for p in pngs if "trajectories" in p],
                           bov_dissimilarity=next((p["bov_dissimilarity"] for p in pngs
                                                   if "bov_dissimilarity" in p), None))

@@ -48,6 +48,7 @@ class SceneSpec:
     draw_trajectories: bool = False
     draw_dissimilarity: bool = False
     cache_dir: str | None = None  # the ground-truth cache (planner/benchmarks/scene_cache.py); None: off
+    gate: Any = None  # depth=completed: a perception.gate.CompletionGate (None: the service's default)
 
 
 def _pose_key(pose: np.ndarray) -> bytes:
@@ -110,7 +111,8 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
     ctx = scene_shell(scene, intr, budget, envelope=env)
     cov = SceneCoverage(scene, spec.n_samples, CoverageCriterion(mode), seed=spec.variant)
     fuse_intr = Intrinsics.from_hfov(*spec.fuse_intr) if spec.fuse_intr else intr
-    sensor = Sensor(scene, intr, spec.depth_mode, spec.variant, cov, spec.pose_noise, fuse_intr=fuse_intr)
+    sensor = Sensor(scene, intr, spec.depth_mode, spec.variant, cov, spec.pose_noise, fuse_intr=fuse_intr,
+                    gate=spec.gate)
     fuse_intr = sensor.fuse_intr
     cands = candidate_views(ctx)
     cand_poses = [ctx.pose(v) for v in cands]
@@ -173,7 +175,8 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
         runs[name] = r
         n = len(r["views"])
         curve = coverage_curve(covered([f[3] for f in r["frames"]]), cov.n_reference)
-        m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, fuse_intr, voxel) if fuse else {}
+        m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, fuse_intr, voxel,
+                          levels=sensor.gate.weight_levels if sensor.gate else None) if fuse else {}
         row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
         fused = m.get("coverage")
         row["coverage"] = float(curve[-1]) if mode == "inspection" and n else fused

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conventions.camera import Intrinsics, look_at_pose
-from perception.gate import DEFAULT_GATE, NO_GATE, gate_completed
+from perception.gate import DEFAULT_GATE, NO_GATE, gate_completed, gate_from_options
 from perception.tsdf import TSDFFusion
 
 INTR = Intrinsics.from_hfov(80, 60, 70)
@@ -107,3 +107,15 @@ def test_confident_pixels_outweigh_unsure_ones_in_the_tsdf():
     # weights 3:1 put the zero crossing ~0.075 m behind the sure wall; equal weights ~0.15 m
     assert wall[1.0] < wall[0.2] - 0.04
     assert wall[1.0] == pytest.approx(0.075, abs=0.04) and wall[0.2] == pytest.approx(0.15, abs=0.04)
+
+
+def test_benchmark_options_change_one_setting_or_turn_the_gate_off():
+    g = gate_from_options({"gate.edge_mode": "near", "gate.sigma_rel": "none", "gate.weight_levels": "5",
+                           "gate.support_weight": "true", "views": "15"})
+    assert (g.edge_mode, g.sigma_rel, g.weight_levels, g.support_weight) == ("near", None, 5, True)
+    assert g.support_px == DEFAULT_GATE.support_px  # the rest stays the service's
+    assert gate_from_options({}) == DEFAULT_GATE and gate_from_options({"gate": "off"}) is None
+    for bad, says in (({"gate.sigma": "1"}, "no field 'sigma'"), ({"gate.edge_rel": "wide"}, "expected float"),
+                      ({"gate.edge_mode": "far"}, "range or near"), ({"gate.support_weight": "2"}, "bool")):
+        with pytest.raises(ValueError, match=says):
+            gate_from_options(bad)

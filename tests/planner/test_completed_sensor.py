@@ -25,3 +25,18 @@ def test_completed_depth_is_gated_and_carries_its_confidence():
     ref = np.random.default_rng(0).uniform(bbox[0], bbox[1], (200, 3))
     m = fused_metrics([(fused, fused_pose, rgb, pose, conf)], bbox, ref, intr, 0.25)
     assert m["coverage"] is not None
+
+
+def test_the_bench_fuses_through_the_gate_it_is_given():
+    from perception.gate import NO_GATE, gate_from_options
+
+    scene = load_scene("tower", 0)
+    intr = Intrinsics.from_hfov()
+    c = np.asarray(scene.target_center, np.float64)
+    pose = look_at_pose(c + np.array([0.0, -30.0, 12.0]), c)
+    kept = {}
+    for name, gate in (("default", None), ("off", NO_GATE),
+                       ("strict", gate_from_options({"gate.support_px": "3"}))):
+        fused = Sensor(scene, intr, "completed", seed=0, coverage=None, gate=gate).capture(pose, True, False)[2]
+        kept[name] = float((fused > 0).mean())
+    assert kept["off"] > 0.9 > kept["default"] > kept["strict"] > 0.0

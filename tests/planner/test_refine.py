@@ -3,6 +3,7 @@ import math
 
 import numpy as np
 import open3d as o3d
+import pytest
 from typer.testing import CliRunner
 
 from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
@@ -121,3 +122,14 @@ def test_fusion_and_refine_benches_smoke(tmp_path):
     assert abs(r["chamfer_full_m"] - f["chamfer_m"]) < 0.1 * f["chamfer_m"]
     assert set(r["per_scene"]) == {"tavern"}
     assert (tmp_path / "tavern_kept_distance.png").is_file()
+
+
+def test_fusion_bench_fuses_completed_depth_through_the_gate_asked_for(tmp_path):
+    from service.benchmarks.simulated import fusion as run_fusion
+
+    opts = {"views": "6", "use": "completed", "subset": "3", "mc": "2"}
+    f = run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={**opts, "gate.edge_mode": "near"})
+    assert f["gate"]["edge_mode"] == "near" and f["gate"]["support_px"] == 12.0
+    assert f["frames"] == 6 and f["per_scene"]["tavern"]["subset"]["views"] == 3
+    with pytest.raises(ValueError, match="no field"):
+        run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={**opts, "gate.edges": "near"})
