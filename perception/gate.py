@@ -33,14 +33,14 @@ from conventions.camera import Intrinsics
 @dataclass(frozen=True)
 class CompletionGate:
     range_margin_rel: float | None = 0.0  # None: off; else the sphere's radius grown by this fraction
-    support_px: float | None = 12.0
-    edge_rel: float | None = 0.05
+    support_px: float | None = 8.0
+    edge_rel: float | None = 0.1
     edge_px: int = 5
-    edge_mode: str = "range"  # range: drop both sides of a discontinuity; near: keep the pixels on its near side
+    edge_mode: str = "near"  # range: drop both sides of a discontinuity; near: keep the pixels on its near side
     sigma_rel: float | None = 0.006  # σ/d on the tavern scan: median 0.0026, p90 0.0077 (T = 4)
     min_conf: float = 0.2
     weight_levels: int = 3  # confidence → TSDF weight 1 … levels; 1 = unweighted
-    support_weight: bool = False  # confidence also falls with the distance to the nearest return (× 1 − dist/support_px)
+    support_weight: bool = True  # confidence also falls with the distance to the nearest return (× 1 − dist/support_px)
 
     def with_(self, **kw) -> CompletionGate:
         return replace(self, **kw)

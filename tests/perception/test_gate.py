@@ -43,7 +43,7 @@ def test_support_drops_pixels_far_from_every_return():
 def test_edges_drop_the_blend_across_a_depth_step():
     d = np.full((60, 80), 10.0, np.float32)
     d[:, 40:] = 12.0
-    out, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5))
+    out, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5, edge_mode="range"))
     assert (out[:, 38:42] == 0).all()  # at the step
     assert (out[:, :35] == 10.0).all() and (out[:, 45:] == 12.0).all()  # flat surfaces keep every pixel
 
@@ -55,7 +55,7 @@ def test_near_edges_keep_the_near_side_and_drop_the_blend():
     d[:, 40] = 11.0  # a flying pixel between the two surfaces
     d[:, 41:] = 12.0
     near, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5, edge_mode="near"))
-    both, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5))
+    both, _ = gate_completed(d, POSE, INTR, BBOX, gate=NO_GATE.with_(edge_rel=0.05, edge_px=5, edge_mode="range"))
     assert (near[:, :40] == 10.0).all()  # the near side up to the step
     assert (near[:, 40:43] == 0).all() and (near[:, 45:] == 12.0).all()
     assert (both[:, 38:40] == 0).all()  # range mode loses the near side's silhouette too

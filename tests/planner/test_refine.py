@@ -128,8 +128,10 @@ def test_fusion_bench_fuses_completed_depth_through_the_gate_asked_for(tmp_path)
     from service.benchmarks.simulated import fusion as run_fusion
 
     opts = {"views": "6", "use": "completed", "subset": "3", "mc": "2"}
-    f = run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={**opts, "gate.edge_mode": "near"})
-    assert f["gate"]["edge_mode"] == "near" and f["gate"]["support_px"] == 12.0
+    from perception.gate import DEFAULT_GATE
+
+    f = run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={**opts, "gate.edge_mode": "range"})
+    assert f["gate"]["edge_mode"] == "range" and f["gate"]["support_px"] == DEFAULT_GATE.support_px
     assert f["frames"] == 6 and f["per_scene"]["tavern"]["subset"]["views"] == 3
     with pytest.raises(ValueError, match="no field"):
         run_fusion(quick=True, meshes=[], out_dir=tmp_path, options={**opts, "gate.edges": "near"})
