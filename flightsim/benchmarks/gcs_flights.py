@@ -132,6 +132,8 @@ def plan_flight(plan: dict, speedup: float = 20.0, timeout_s: float = 120.0, **v
             res["arm"] = g.command(CMD_ARM, 1)
             res["mission"] = g.set_mode("MISSION")
             res["landed"] = g.wait_state(lambda: len(g.reached) > 0 and not v.ap.vehicle.armed, timeout_s)
+            # the RTL item is reported reached after the vehicle has disarmed: give its message time to arrive
+            g.wait_state(lambda: len(items) - 1 in g.reached, 5.0)
             res["reached"] = sorted(set(g.reached))
             res["modes_seen"] = list(g.modes)
             res["home_error_m"] = round(v.home_distance_m(), 3)
