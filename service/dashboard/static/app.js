@@ -108,41 +108,42 @@ async function refreshMissions() {
 }
 
 function renderMissions() {
+  // rows are keyed by mission id and updated in place: rebuilding them every poll would swap the element under a
+  // pending click (and a user's text selection) for a new one
   const body = $("missions").querySelector("tbody");
-  body.replaceChildren();
+  const old = new Map([...body.querySelectorAll("tr")].map((tr) => [tr.dataset.id, tr]));
   for (const m of missions) {
-    const tr = document.createElement("tr");
-    tr.dataset.id = m.id;
-    if (sel && sel.id === m.id) tr.className = "selected";
-    const cells = [
-      [m.name ? `${m.name} ` : "", m.id],
-      [m.state],
-      [`${m.frames} / ${m.budget.max_views}`],
-      [`${m.budget.max_views} views, ${fmt(m.budget.max_path_m, 0)} m`],
-      [m.planner],
-    ];
-    cells.forEach(([a, b], i) => {
-      const td = document.createElement("td");
-      if (i === 0) {
-        td.textContent = a;
-        const code = document.createElement("code");
-        code.textContent = b;
-        td.appendChild(code);
-      } else if (i === 1) {
-        const s = document.createElement("span");
-        s.className = `badge ${a}`;
-        s.textContent = a;
-        td.appendChild(s);
-      } else {
-        td.textContent = a;
-      }
-      td.className = ["name", "state", "views", "budget", "planner"][i];
-      tr.appendChild(td);
-    });
-    tr.addEventListener("click", () => select(m.id));
-    body.appendChild(tr);
+    let tr = old.get(m.id);
+    old.delete(m.id);
+    if (!tr) tr = missionRow(m.id);
+    tr.className = sel && sel.id === m.id ? "selected" : "";
+    const td = tr.children;
+    td[0].firstChild.textContent = m.name ? `${m.name} ` : "";
+    td[0].lastChild.textContent = m.id;
+    const badge = td[1].firstChild;
+    badge.className = `badge ${m.state}`;
+    badge.textContent = m.state;
+    td[2].textContent = `${m.frames} / ${m.budget.max_views}`;
+    td[3].textContent = `${m.budget.max_views} views, ${fmt(m.budget.max_path_m, 0)} m`;
+    td[4].textContent = m.planner;
+    body.appendChild(tr); // moves an existing row into the list's order
   }
+  for (const tr of old.values()) tr.remove();
   $("missions-empty").hidden = missions.length > 0;
+}
+
+function missionRow(id) {
+  const tr = document.createElement("tr");
+  tr.dataset.id = id;
+  for (const cls of ["name", "state", "views", "budget", "planner"]) {
+    const td = document.createElement("td");
+    td.className = cls;
+    if (cls === "name") td.append(document.createTextNode(""), document.createElement("code"));
+    if (cls === "state") td.appendChild(document.createElement("span"));
+    tr.appendChild(td);
+  }
+  tr.addEventListener("click", () => select(id));
+  return tr;
 }
 
 // ---- one mission ----------------------------------------------------------------------------------------
