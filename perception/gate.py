@@ -13,7 +13,11 @@ only where the completion is believable, each test measured on its own in docs/r
   ``edge_rel`` × depth): completion blends foreground and background there, the classic flying pixels.
   ``edge_mode="near"`` drops only what lies more than ``edge_rel`` × depth behind the nearest depth in its
   window (the blend and the far side), keeping the near side — the target's silhouette — that "range" drops too;
-- **sigma**: its MC-dropout standard deviation is at most ``sigma_rel`` × depth.
+- **sigma**: its MC-dropout standard deviation is at most ``sigma_rel`` × depth;
+- **support across views** (at extraction, not per pixel): a voxel is kept only if its fused weight is at least
+  ``weight_per_view`` × the number of frames fused (never below the fusion's floor of 0.5). The floaters left by
+  a long scan are surfaces one view put there at low confidence and no other view confirmed; a short mission's
+  surfaces are often seen once, so the bar rises with the number of views (at 0.02 it starts to bite above 25).
 
 The kept pixels carry a confidence in (0, 1] (1 − σ / (``sigma_rel`` · depth), floored at ``min_conf``; with
 ``support_weight`` also × (1 − distance to the nearest return / ``support_px``)), which
@@ -41,6 +45,7 @@ class CompletionGate:
     min_conf: float = 0.2
     weight_levels: int = 3  # confidence → TSDF weight 1 … levels; 1 = unweighted
     support_weight: bool = True  # confidence also falls with the distance to the nearest return (× 1 − dist/support_px)
+    weight_per_view: float | None = 0.02  # extraction threshold = this × frames fused (None: the fusion's 0.5)
 
     def with_(self, **kw) -> CompletionGate:
         return replace(self, **kw)
@@ -86,8 +91,15 @@ def gate_from_options(options: dict[str, str], base: CompletionGate | None = Non
     return out
 
 
-NO_GATE = CompletionGate(range_margin_rel=None, support_px=None, edge_rel=None, sigma_rel=None, weight_levels=1)
+NO_GATE = CompletionGate(range_margin_rel=None, support_px=None, edge_rel=None, sigma_rel=None, weight_levels=1,
+                         weight_per_view=None)
 DEFAULT_GATE = CompletionGate()
+
+
+def weight_per_frame(gate: CompletionGate | None) -> float:
+    """What :class:`perception.tsdf.TSDFFusion` takes as ``weight_per_frame`` for completions fused through
+    ``gate`` (0 = the fusion's fixed threshold)."""
+    return 0.0 if gate is None or gate.weight_per_view is None else float(gate.weight_per_view)
 
 
 def gate_completed(depth: np.ndarray, pose: np.ndarray, intrinsics: Intrinsics, bbox: np.ndarray,

@@ -39,6 +39,7 @@ class TSDFFusion:
         margin: float | None = None,
         weight_threshold: float = 0.5,
         ground_clearance: float | None = None,
+        weight_per_frame: float = 0.0,
     ):
         import open3d as o3d
 
@@ -56,6 +57,11 @@ class TSDFFusion:
         # Open3D keeps voxels with weight > threshold and one frame adds weight 1: 0.5 keeps surfaces seen once
         # (its default 3.0, or 1.0, silently drops everything a small refined view set saw only once)
         self.weight_threshold = float(weight_threshold)
+        # a gated completion's floaters carry little weight next to a surface many views confirm: the threshold
+        # can grow with the frames fused (perception.gate.CompletionGate.weight_per_view)
+        if weight_per_frame < 0:
+            raise ValueError("weight_per_frame must be >= 0")
+        self.weight_per_frame = float(weight_per_frame)
         # extraction cuts everything below the box's floor + this (the ground the target stands on)
         self.ground_clearance = float(ground_clearance) if ground_clearance is not None else self.voxel_size
         self.frames_integrated = 0
@@ -154,6 +160,12 @@ class TSDFFusion:
         return blocks
 
     # ---- extraction -----------------------------------------------------------------------------------------
+    @property
+    def extraction_threshold(self) -> float:
+        """The weight a voxel needs to be extracted: ``weight_threshold``, or ``weight_per_frame`` × frames
+        fused where that is higher."""
+        return max(self.weight_threshold, self.weight_per_frame * self.frames_integrated)
+
     def _crop_box(self):
         import open3d as o3d
 
@@ -166,7 +178,7 @@ class TSDFFusion:
 
         if self.frames_integrated == 0:
             return o3d.geometry.TriangleMesh()
-        m = self._vbg.extract_triangle_mesh(weight_threshold=self.weight_threshold).to_legacy()
+        m = self._vbg.extract_triangle_mesh(weight_threshold=self.extraction_threshold).to_legacy()
         if crop and len(m.vertices):
             m = m.crop(self._crop_box())
         m.compute_vertex_normals()
@@ -177,7 +189,7 @@ class TSDFFusion:
 
         if self.frames_integrated == 0:
             return o3d.geometry.PointCloud()
-        pc = self._vbg.extract_point_cloud(weight_threshold=self.weight_threshold).to_legacy()
+        pc = self._vbg.extract_point_cloud(weight_threshold=self.extraction_threshold).to_legacy()
         if crop and len(pc.points):
             pc = pc.crop(self._crop_box())
         return pc

@@ -64,7 +64,7 @@ def _png_depth(files: MissionFiles, rel: str | None) -> np.ndarray | None:
 
 def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path,
                  references: ReferenceMeshes | None = None) -> dict:
-    from perception.gate import DEFAULT_GATE, gate_completed
+    from perception.gate import DEFAULT_GATE, gate_completed, weight_per_frame
     from perception.meshio import export_mesh, render_mesh
     from perception.tsdf import TSDFFusion
 
@@ -74,8 +74,10 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         frames = frames_of(s, mission_id)
     files = MissionFiles(data_dir, mission_id)
     bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
-    fusion = TSDFFusion(bbox, voxel_size=params.get("voxel_size_m"))
     kind = "completed" if params.get("use", "completed") == "completed" else "sparse"
+    # a long mission's completed depth keeps only surfaces several views support (perception.gate)
+    fusion = TSDFFusion(bbox, voxel_size=params.get("voxel_size_m"),
+                        weight_per_frame=weight_per_frame(DEFAULT_GATE) if kind == "completed" else 0.0)
     center = np.asarray(target["center_enu"], dtype=np.float64)
     radius = 0.5 * float(np.linalg.norm(bbox[1] - bbox[0]))
     t0 = time.perf_counter()

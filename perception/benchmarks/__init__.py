@@ -33,6 +33,12 @@ class LoadedFrames:
     def __len__(self) -> int:
         return len(self.poses)
 
+    def weight_per_frame(self, gate=None) -> float:
+        """The TSDFFusion ``weight_per_frame`` for these frames fused through ``gate``."""
+        from perception.gate import weight_per_frame
+
+        return weight_per_frame(gate) if self.use == "completed" else 0.0
+
     def integrate(self, fusion, i: int, gate=None) -> bool:
         """Fuses frame ``i``; completed depth goes through ``gate`` (perception.gate.CompletionGate) first."""
         if self.use != "completed" or gate is None:
@@ -48,7 +54,7 @@ class LoadedFrames:
 def fuse_loaded(frames: LoadedFrames, bbox: np.ndarray, indices=None, voxel_size: float | None = None, gate=None):
     from perception.tsdf import TSDFFusion
 
-    fusion = TSDFFusion(bbox, voxel_size=voxel_size)
+    fusion = TSDFFusion(bbox, voxel_size=voxel_size, weight_per_frame=frames.weight_per_frame(gate))
     for i in range(len(frames)) if indices is None else indices:
         frames.integrate(fusion, i, gate)
     return fusion

@@ -61,7 +61,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
                 bar.update(task, description=f"{tag}: completing depth")
             frames = LoadedFrames(ds, use=use, perceptor=perceptor)
             bbox = target_bbox_of(ds)
-            fusion = TSDFFusion(bbox, voxel_size=voxel)
+            fusion = TSDFFusion(bbox, voxel_size=voxel, weight_per_frame=frames.weight_per_frame(gate))
             bar.update(task, description=f"{tag}: fusing", total=len(frames), completed=0)
             t0, c0 = time.perf_counter(), time.process_time()
             for i in range(len(frames)):

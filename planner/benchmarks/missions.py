@@ -9,12 +9,15 @@ benchmark fuses 160×120: a quarter of the rays and of the TSDF integration, doc
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from conventions.camera import Intrinsics, Viewpoint
 from planner.base import Observation, PlanContext, make_planner, travel_m
+
+if TYPE_CHECKING:
+    from perception.gate import CompletionGate
 
 RGB_PLANNERS = ("sac",)
 DEPTH_PLANNERS = ("ig",)  # the only planner that reads a frame's depth (its occupancy map)
@@ -128,22 +131,23 @@ def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant imag
 
 
 def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, intr: Intrinsics,
-                  voxel: float, levels: int | None = None) -> dict:
+                  voxel: float, gate: CompletionGate | None = None) -> dict:
     """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
     (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
-    (perception.gate), which becomes TSDF weights as in the service (``levels``: the gate's weight_levels,
-    default the service's gate)."""
-    from perception.gate import DEFAULT_GATE
+    (perception.gate), which becomes TSDF weights as in the service, and the extraction asks for the gate's
+    support across views (``gate``: the one that made the confidences, default the service's)."""
+    from perception.gate import DEFAULT_GATE, weight_per_frame
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import TSDFFusion
 
-    levels = DEFAULT_GATE.weight_levels if levels is None else int(levels)
-    fusion = TSDFFusion(bbox, voxel_size=voxel)
+    gate = DEFAULT_GATE if gate is None else gate
+    gated = any(len(fr) > 4 and fr[4] is not None for fr in frames)
+    fusion = TSDFFusion(bbox, voxel_size=voxel, weight_per_frame=weight_per_frame(gate) if gated else 0.0)
     for fr in frames:
         depth, pose, rgb = fr[:3]
         conf = fr[4] if len(fr) > 4 else None
         # colour only where it matches the fused depth's size (it does not enter the metrics)
         fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
-                         confidence=conf, levels=levels if conf is not None else 1)
+                         confidence=conf, levels=gate.weight_levels if conf is not None else 1)
     return reconstruction_metrics(fusion.point_cloud(), None, voxel, n_points=len(reference_pts),
                                   target_bbox=bbox, reference_pts=reference_pts)

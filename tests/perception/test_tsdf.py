@@ -71,6 +71,35 @@ def test_surface_seen_by_one_frame_is_extracted():
     assert len(f.mesh().triangles) > 500 and len(f.point_cloud().points) > 500
 
 
+def test_weight_per_frame_drops_a_floater_no_other_view_confirms():
+    """One frame of 16 carries a wrong plane 1 m in front of the box: with the threshold fixed it stays in the
+    mesh as a floater; with ``weight_per_frame`` the extraction asks for more than one frame's weight."""
+    box, ground = scene_meshes()
+    poses = ring_poses()
+    room = BBOX + np.array([[-1.5, -1.5, 0.0], [1.5, 1.5, 0.0]])  # the floater lies inside the target's box
+    meshes = {}
+    for wpf in (0.0, 0.1):
+        f = TSDFFusion(room, voxel_size=0.05, weight_per_frame=wpf)
+        for i, T in enumerate(poses):
+            d = raycast([box, ground], T)
+            if i == 0:
+                d = np.where(d > 0, np.maximum(d - 1.0, 0.1), 0.0).astype(np.float32)
+            assert f.integrate(d, T, INTR)
+        assert f.extraction_threshold == pytest.approx(max(0.5, wpf * 16))
+        meshes[wpf] = f.mesh()
+    ref = o3d.t.geometry.RaycastingScene()
+    ref.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(box))
+
+    def far(mesh):  # vertices more than 0.5 m from the box's surface
+        q = o3d.core.Tensor(np.asarray(mesh.vertices, np.float32))
+        return int((ref.compute_distance(q).numpy() > 0.5).sum())
+
+    assert far(meshes[0.0]) > 100
+    assert far(meshes[0.1]) == 0 and len(meshes[0.1].triangles) > 1000
+    with pytest.raises(ValueError):
+        TSDFFusion(BBOX, weight_per_frame=-1.0)
+
+
 def test_frames_without_depth_are_skipped():
     f = TSDFFusion(BBOX)
     T = ring_poses()[0]
