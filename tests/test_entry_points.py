@@ -74,7 +74,8 @@ def test_bench_perception_quick_contract(tmp_path):
     r = _bench("perception", tmp_path, f"data={tmp_path / 'data'}", "threads=1")
     _typed(r, {"frames": int, "rmse_m": float, "rmse_ipbasic_m": float, "rmse_nearest_m": float,
                "rmse_single_task_m": float, "map50": float, "ms_per_frame": float, "bars": dict})
-    assert r["frames"] >= 6 and set(r["bars"]) >= {"rmse_le_0.7_ipbasic", "map50_ge_0.8", "ms_le_150"}
+    assert r["frames"] >= 6 and set(r["bars"]) >= {"rmse_le_0.7_ipbasic", "rmse_le_0.25_ipbasic", "map50_ge_0.9",
+                                                    "every_ap50_ge_0.8", "ms_le_150"}
     # the shipped network's bar on unseen variants (speed is not asserted: the test machine is shared)
     assert r["rmse_m"] <= 0.7 * r["rmse_ipbasic_m"] and r["rmse_m"] < r["rmse_nearest_m"]
     assert r["map50"] >= 0.5  # 18 quick frames give 0.60 (the full 240-frame run 0.975)

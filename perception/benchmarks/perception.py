@@ -205,6 +205,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     res["panel"] = str(panel)
     res["bars"] = {
         "rmse_le_0.7_ipbasic": res["rmse_m"] <= 0.7 * res["rmse_ipbasic_m"],
+        # issue 15's bars for the networks trained on the frames missions fly
+        "rmse_le_0.25_ipbasic": res["rmse_m"] <= 0.25 * res["rmse_ipbasic_m"],
+        "map50_ge_0.9": res["map50"] >= 0.9,
+        "every_ap50_ge_0.8": bool(res["ap50"]) and min(res["ap50"].values()) >= 0.8,
         "rmse_lt_nearest": res["rmse_m"] < res["rmse_nearest_m"],
         "object_multi_lt_single": res["rmse_object_multi_m"] < res["rmse_object_single_m"],
         "map50_ge_0.8": res["map50"] >= 0.8,
