@@ -38,7 +38,7 @@ from conventions.camera import Intrinsics
 class CompletionGate:
     range_margin_rel: float | None = 0.0  # None: off; else the sphere's radius grown by this fraction
     support_px: float | None = 8.0
-    edge_rel: float | None = 0.05
+    edge_rel: float | None = 0.1  # near mode; 0.05 before the 20-epoch net (docs/reconstruction.md, session 7)
     edge_px: int = 5
     edge_mode: str = "near"  # range: drop both sides of a discontinuity; near: keep the pixels on its near side
     sigma_rel: float | None = 0.006  # σ/d on the tavern scan: median 0.0026, p90 0.0077 (T = 4)
