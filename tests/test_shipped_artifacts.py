@@ -20,7 +20,7 @@ VOXEL = sorted((ROOT / "planner" / "voxel" / "weights").glob("*.pt"))
 
 # seeded figures of the shipped files (4 frames: tavern + tower, test seed 100000, 2 frames each)
 FIGURES = {
-    "multitask_default.pt": {"rmse_m": 1.022, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
+    "multitask_default.pt": {"rmse_m": 0.832, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
     "singletask_default.pt": {"rmse_m": 0.829},
 }
 # the actor's deterministic action on three seeded observations (see _observations)
