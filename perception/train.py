@@ -185,6 +185,10 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
                    "single_task": spec.single_task, "config": spec.config, "seed": spec.seed})
     weights = export_weights(model, out / "model.pt", meta={k: result[k] for k in result if k != "ap50_per_class"})
     result["weights"] = str(weights)
+    from perception.curves import plot_training
+
+    result["curves"] = str(plot_training([("multi-task" if model.detection else "single-task", out / METRICS)],
+                                         out / "curves.png"))
     (out / FINAL).write_text(json.dumps(result, indent=2, default=float))
     log({"final": True, **{k: v for k, v in result.items() if k != "ap50_per_class"}})
     return result

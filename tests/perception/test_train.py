@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import torch
 
@@ -46,6 +47,7 @@ def test_train_tiny_resume_continues_and_reproduces(tmp_path):
 def test_single_task_twin_trains(tmp_path):
     r = train(_spec(tmp_path, "s", epochs=1, single_task=True), progress=False, say=quiet)
     assert r["single_task"] and "map50" not in r
+    assert Path(r["curves"]).name == "curves.png" and Path(r["curves"]).stat().st_size > 5_000
     assert not Perceptor(r["weights"], config="tiny", threads=1, detection=False).model.detection
 
 
