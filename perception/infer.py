@@ -9,6 +9,7 @@ and detection still runs on the RGB.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ import torch
 
 from conventions.camera import Intrinsics
 from perception.baselines import complete
+from perception.calibration import KINDS, DepthCalibration
 from perception.models import DepthDetectNet, NetConfig, build_model
 from perception.uncertainty import mc_depth
 
@@ -36,6 +38,7 @@ class Prediction:
     labels: np.ndarray  # N int64, CLASS_NAMES index
     scores: np.ndarray  # N float32
     ms: float = 0.0  # wall time of this prediction
+    raw_depth: np.ndarray | None = None  # the network's depth before the weights' calibration (= depth without one)
 
 
 def validate_inputs(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics | None) -> np.ndarray:
@@ -76,6 +79,23 @@ def complete_classical(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsi
     return complete(validate_inputs(rgb, sparse, intrinsics), method)
 
 
+def fold_batchnorm(module: torch.nn.Module) -> torch.nn.Module:
+    """Folds every BatchNorm2d that directly follows a (transposed) conv in a container into that conv, in place
+    (inference only: the running statistics become the conv's weights and bias). torch has the per-pair fusion
+    (torch.nn.utils.fusion) but no walk over a model; outputs agree to ~1e-5 m and a frame is ≈15 % faster here."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for child in module.children():
+        fold_batchnorm(child)
+    kids = list(module.named_children())
+    for (n1, a), (n2, b) in zip(kids, kids[1:], strict=False):
+        if isinstance(a, torch.nn.Conv2d | torch.nn.ConvTranspose2d) and isinstance(b, torch.nn.BatchNorm2d) \
+                and not (a.training or b.training):
+            setattr(module, n1, fuse_conv_bn_eval(a, b, transpose=isinstance(a, torch.nn.ConvTranspose2d)))
+            setattr(module, n2, torch.nn.Identity())
+    return module
+
+
 def load_weights(path: Path, device: str = "cpu") -> DepthDetectNet:
     path = Path(path)
     if not path.is_file():
@@ -85,13 +105,18 @@ def load_weights(path: Path, device: str = "cpu") -> DepthDetectNet:
         raise ValueError(f"{path} is not a uavscan perception weights file")
     model = build_model(NetConfig.from_dict(ckpt["config"]), detection=bool(ckpt.get("detection", True)))
     model.load_state_dict(ckpt["state_dict"])  # copy_ casts the fp16 file back to fp32
+    model.calibration = {k: DepthCalibration.from_dict(v) for k, v in (ckpt.get("calibration") or {}).items()}
     return model.to(device).eval()
 
 
 class Perceptor:
     def __init__(self, weights: str | Path | None = None, config: str = "default", threads: int = 2,
                  mc_samples: int = 0, device: str = "cpu", detection: bool = True,
-                 model: DepthDetectNet | None = None):
+                 model: DepthDetectNet | None = None, calibration: str = "structure"):
+        """``calibration``: which of the weights' depth calibrations (perception.calibration) every prediction
+        gets — ``structure`` (default), ``scene`` or ``none``; weights without one predict uncalibrated."""
+        if calibration not in (*KINDS, "none"):
+            raise ValueError(f"calibration must be one of {', '.join((*KINDS, 'none'))}, got {calibration!r}")
         if mc_samples < 0:
             raise ValueError(f"mc_samples must be ≥ 0, got {mc_samples}")
         if threads < 1:
@@ -108,14 +133,20 @@ class Perceptor:
             model = load_weights(Path(weights), device)
             if model.cfg.name != config:
                 raise ValueError(f"{weights} holds config {model.cfg.name!r}, not {config!r}")
-        # channels-last: oneDNN's convolutions run 25–30 % faster on it here, with the same outputs (to 1e-5)
-        self.model = model.to(device).eval().to(memory_format=torch.channels_last)
+        # channels-last: oneDNN's convolutions run 25–30 % faster on it here, with the same outputs (to 1e-5);
+        # BatchNorm folded into a copy (the caller's model — a training run's — keeps its own layers)
+        cals = getattr(model, "calibration", None) or {}
+        model = fold_batchnorm(copy.deepcopy(model).to(device).eval())
+        self.model = model.to(memory_format=torch.channels_last)
         self.weights = weights
+        self.calibration: DepthCalibration | None = None if calibration == "none" else cals.get(calibration)
         self._lock = threading.Lock()
 
     @classmethod
-    def from_model(cls, model: DepthDetectNet, threads: int = 2, mc_samples: int = 0) -> Perceptor:
-        return cls(config=model.cfg.name, threads=threads, mc_samples=mc_samples, model=model)
+    def from_model(cls, model: DepthDetectNet, threads: int = 2, mc_samples: int = 0,
+                   calibration: str = "structure") -> Perceptor:
+        return cls(config=model.cfg.name, threads=threads, mc_samples=mc_samples, model=model,
+                   calibration=calibration)
 
     @property
     def config(self) -> NetConfig:
@@ -149,7 +180,8 @@ class Perceptor:
             depth, var = out["depth"], None
             if mc:
                 depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
-        depth = depth.clamp_min(0.0)[:, 0].cpu().numpy()
+        raw = depth.clamp_min(0.0)[:, 0].cpu().numpy()
+        depth = raw if self.calibration is None else self.calibration.apply(raw)  # 0 (no return) stays 0
         var = var[:, 0].cpu().numpy() if var is not None else None
         ms = (time.perf_counter() - t0) * 1000.0 / len(items)
         preds = []
@@ -163,6 +195,6 @@ class Perceptor:
                 boxes=det["boxes"].cpu().numpy().astype(np.float32) if det else np.zeros((0, 4), np.float32),
                 labels=det["labels"].cpu().numpy().astype(np.int64) if det else np.zeros(0, np.int64),
                 scores=det["scores"].cpu().numpy().astype(np.float32) if det else np.zeros(0, np.float32),
-                ms=ms,
+                ms=ms, raw_depth=d if empty else raw[i].astype(np.float32),
             ))
         return preds

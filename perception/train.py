@@ -23,6 +23,7 @@ from perception.models import DepthDetectNet, build_model, get_config
 from perception.models.metrics import evaluate
 from perception.train_spec import TrainSpec
 
+CALIBRATION_EVERY = 4  # every 4th training frame fits the depth calibration (275 of 1100: ~1 min on 2 cores)
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
 FINAL = "final.json"
@@ -38,8 +39,9 @@ def export_weights(model: DepthDetectNet, path: Path, meta: dict | None = None) 
     """Shipped-weights file: config + fp16 state dict (halves the size; fp32 inference after loading)."""
     sd = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
+    cal = {k: c.to_dict() for k, c in (getattr(model, "calibration", None) or {}).items() if c is not None}
     _atomic_save({"config": model.cfg.to_dict(), "detection": model.detection, "state_dict": sd,
-                  "meta": meta or {}}, path)
+                  "meta": meta or {}, "calibration": cal}, path)
     return path
 
 
@@ -73,6 +75,17 @@ def data_fingerprint(dirs: list[Path]) -> str:
         for n in names:
             h.update(n.encode() + ((d / n).read_bytes() if (d / n).is_file() else b"-"))
     return h.hexdigest()[:16]
+
+
+def fit_depth_calibration(model: DepthDetectNet, train_dirs: list[Path], threads: int = 1,
+                          every: int = CALIBRATION_EVERY) -> dict:
+    """perception.calibration's fits of ``model`` (eval mode) on every ``every``-th frame of the training split."""
+    from conventions.frames import Dataset
+    from perception.calibration import calibrate_frames
+    from perception.infer import Perceptor
+
+    frames = (f for d in train_dirs for i, f in enumerate(Dataset(Path(d))) if i % every == 0)
+    return calibrate_frames(Perceptor.from_model(model, threads=threads, calibration="none"), frames)
 
 
 def native_bf16() -> bool:
@@ -178,17 +191,40 @@ def train(spec: TrainSpec, progress: bool = True, say: Callable[[str], None] = p
     from perception.infer import Perceptor
 
     model.eval()
+    model.calibration = fit_depth_calibration(model, train_dirs, spec.threads)
+    say(f"depth calibration fitted on every {CALIBRATION_EVERY}th training frame: "
+        + ", ".join(f"{k} {c.offsets_m[0]:+.2f} … {c.offsets_m[-1]:+.2f} m" for k, c in model.calibration.items()))
     frames = [f for d in test_dirs for f in Dataset(d)]
     result = evaluate(Perceptor.from_model(model, threads=spec.threads), frames)
+    result["calibration"] = {k: c.to_dict() for k, c in model.calibration.items()}
     result.update({"steps": step, "epochs_done": epoch + 1 if spec.epochs > start_epoch else start_epoch,
                    "train_frames": len(trainset), "test_variants": len(test_dirs),
                    "single_task": spec.single_task, "config": spec.config, "seed": spec.seed})
-    weights = export_weights(model, out / "model.pt", meta={k: result[k] for k in result if k != "ap50_per_class"})
+    weights = export_weights(model, out / "model.pt", meta={k: result[k] for k in result if k not in ("ap50_per_class", "calibration")})
     result["weights"] = str(weights)
     from perception.curves import plot_training
 
     result["curves"] = str(plot_training([("multi-task" if model.detection else "single-task", out / METRICS)],
                                          out / "curves.png"))
     (out / FINAL).write_text(json.dumps(result, indent=2, default=float))
-    log({"final": True, **{k: v for k, v in result.items() if k != "ap50_per_class"}})
+    log({"final": True, **{k: v for k, v in result.items() if k not in ("ap50_per_class", "calibration")}})
     return result
+
+
+def calibrate_weights(weights: Path, train_dirs: list[Path], out: Path | None = None, threads: int = 1,
+                      every: int = CALIBRATION_EVERY) -> dict:
+    """Fits the depth calibration of a weights file on ``train_dirs`` and writes the file again (to ``out``, or
+    in place) with everything else byte-for-byte as it was; returns {kind: DepthCalibration}."""
+    from perception.infer import load_weights
+
+    weights = Path(weights)
+    cal = fit_depth_calibration(load_weights(weights), train_dirs, threads, every)
+    if not cal:
+        raise ValueError(f"no depth calibration could be fitted on {len(train_dirs)} training variants")
+    ckpt = torch.load(weights, map_location="cpu", weights_only=True)
+    ckpt["calibration"] = {k: c.to_dict() for k, c in cal.items()}
+    ckpt.setdefault("meta", {})["calibration_data"] = data_fingerprint(train_dirs)
+    target = Path(out) if out else weights
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_save(ckpt, target)
+    return cal

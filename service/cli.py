@@ -32,7 +32,8 @@ for _name, _group in GROUPS.items():
 
 # One module per command; a module registers its commands on `app` or on one of GROUPS.
 COMMAND_MODULES = [
-    "bench", "survey", "vehicle", "reconstruct", "refine", "train_perception", "perception_show",
+    "bench", "survey", "vehicle", "reconstruct", "refine", "train_perception", "calibrate_perception",
+    "perception_show",
     "train_policy", "train_voxel", "serve", "keys", "demo", "export",
 ]
 

@@ -20,8 +20,8 @@ VOXEL = sorted((ROOT / "planner" / "voxel" / "weights").glob("*.pt"))
 
 # seeded figures of the shipped files (4 frames: tavern + tower, test seed 100000, 2 frames each)
 FIGURES = {
-    "multitask_default.pt": {"rmse_m": 0.832, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
-    "singletask_default.pt": {"rmse_m": 0.829},
+    "multitask_default.pt": {"rmse_m": 0.839, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
+    "singletask_default.pt": {"rmse_m": 0.834},
 }
 # the actor's deterministic action on three seeded observations (see _observations)
 POLICY_ACTIONS = {
@@ -55,6 +55,8 @@ def test_perception_weights_hold_their_figures(path, frames):
     from perception.models.metrics import DepthAccumulator, DetectionAccumulator
 
     model = load_weights(path)
+    # shipped with both depth calibrations (perception.calibration), fitted on its training split
+    assert set(model.calibration) == {"structure", "scene"}
     p = Perceptor.from_model(model, threads=1)
     net, ipb, det = DepthAccumulator(), DepthAccumulator(), DetectionAccumulator()
     for f in frames:

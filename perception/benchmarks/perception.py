@@ -115,9 +115,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     multi = Perceptor(options.get("multi"), threads=threads)
     single = Perceptor(options.get("single"), threads=threads, detection=False)
 
-    acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest")}
+    acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest", "multi_raw", "single_raw")}
     obj = {k: DepthAccumulator() for k in acc}
     det = DetectionAccumulator()
+    bias: dict[str, list[np.ndarray]] = {"multi": [], "multi_raw": []}  # signed errors on object pixels
     ms = []
     with Progress(transient=True) as bar:
         task = bar.add_task("perception: unseen variants", total=len(frames))
@@ -127,9 +128,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
             ms.append(pm.ms)
             m = object_mask(f)
             for k, d in (("multi", pm.depth), ("single", ps.depth), ("ipbasic", ip_basic(f.sparse_depth)),
-                         ("nearest", nearest_fill(f.sparse_depth))):
+                         ("nearest", nearest_fill(f.sparse_depth)), ("multi_raw", pm.raw_depth),
+                         ("single_raw", ps.raw_depth)):
                 acc[k].add(d, f.depth)
                 obj[k].add(d, f.depth, m)
+            v = m & (f.depth > 0)
+            bias["multi"].append((pm.depth - f.depth)[v][::7])
+            bias["multi_raw"].append((pm.raw_depth - f.depth)[v][::7])
             gb, gl = frame_targets(f)
             det.add(pm.boxes, pm.labels, pm.scores, gb, gl)
             bar.advance(task)
@@ -145,6 +150,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
         "mae_ipbasic_m": acc["ipbasic"].mae, "mae_nearest_m": acc["nearest"].mae,
         "rmse_object_multi_m": obj["multi"].rmse, "rmse_object_single_m": obj["single"].rmse,
         "rmse_object_ipbasic_m": obj["ipbasic"].rmse, "rmse_object_nearest_m": obj["nearest"].rmse,
+        # the networks before their depth calibration (perception.calibration; the figures above are after it)
+        "uncalibrated": {"rmse_m": acc["multi_raw"].rmse, "rmse_object_m": obj["multi_raw"].rmse,
+                         "rmse_single_task_m": acc["single_raw"].rmse,
+                         "rmse_object_single_m": obj["single_raw"].rmse,
+                         "object_median_error_m": float(np.median(np.concatenate(bias["multi_raw"])))},
+        "object_median_error_m": float(np.median(np.concatenate(bias["multi"]))),
+        "calibration": {"multi": multi.calibration is not None, "single": single.calibration is not None},
         "map50": map50, "ap50": {CLASS_NAMES[c]: v for c, v in per_class.items()},
         "ms_per_frame": float(np.median(ms)), "threads": threads,
     }

@@ -109,3 +109,21 @@ def test_complete_classical():
     for method in ("ipbasic", "nearest"):
         d = complete_classical(rgb, sp, k, method=method)
         assert d.shape == (H, W) and (d > 0).mean() > 0.99
+
+
+def test_batchnorm_is_folded_into_a_copy_with_the_same_outputs(weights):
+    m = load_weights(weights)
+    with torch.no_grad():  # non-trivial running statistics, so that folding has something to fold
+        for bn in (x for x in m.modules() if isinstance(x, torch.nn.BatchNorm2d)):
+            bn.running_mean.uniform_(-0.2, 0.2)
+            bn.running_var.uniform_(0.5, 2.0)
+    p = Perceptor.from_model(m, threads=1)
+    assert not any(isinstance(x, torch.nn.BatchNorm2d) for x in p.model.modules())
+    assert any(isinstance(x, torch.nn.BatchNorm2d) for x in m.modules())  # the caller's model is untouched
+    rgb, sp, k = _frame(3)
+    from perception.baselines import complete
+
+    with torch.no_grad():
+        ref = m(torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255, torch.from_numpy(sp)[None, None],
+                torch.from_numpy(complete(sp, m.cfg.prefill))[None, None], with_detections=False)["depth"]
+    np.testing.assert_allclose(p.predict(rgb, sp, k, detect=False).depth, ref.clamp_min(0)[0, 0].numpy(), atol=1e-4)

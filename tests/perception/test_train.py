@@ -4,7 +4,7 @@ from pathlib import Path
 import torch
 
 from perception.data import write_synthetic
-from perception.infer import Perceptor
+from perception.infer import Perceptor, load_weights
 from perception.train import CHECKPOINT, METRICS, TrainSpec, train
 
 
@@ -40,6 +40,7 @@ def test_train_tiny_resume_continues_and_reproduces(tmp_path):
     assert sum(1 for x in lines if x.get("final")) == 1  # the 1-epoch run's final record is not the run's result
     assert abs(straight["rmse_m"] - resumed["rmse_m"]) < 1e-4  # same seed: split run == straight run
     assert {"rmse_m", "rmse_object_m", "map50"} <= set(resumed)
+    assert "scene" in resumed["calibration"] and load_weights(resumed["weights"]).calibration  # fitted and shipped
     p = Perceptor(resumed["weights"], config="tiny", threads=1)
     assert p.model.detection
 
