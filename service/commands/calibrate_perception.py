@@ -5,6 +5,7 @@ this command calibrates weights trained before it existed, or again on other dat
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import typer
@@ -28,7 +29,7 @@ def calibrate_perception(
     """Fit on every 4th frame of the training split; prints the offsets (metres, per predicted depth) as JSON."""
     import torch
 
-    from flightsim.datasets import training_splits
+    from flightsim.datasets import PERCEPTION_SCENES, build_split
     from perception.train import calibrate_weights
 
     if frames is None:  # the split the weights were trained on, as their meta records it
@@ -37,7 +38,10 @@ def calibrate_perception(
         except Exception as e:  # noqa: BLE001 - any unreadable file is the user's wrong --weights
             raise typer.BadParameter(f"{weights} is not a perception weights file ({e})", param_hint="--weights") from None
         frames = int(meta.get("train_frames", D.frames))
-    train_dirs, _ = training_splits(data_root, frames, 0, frames_per_variant, say=typer.echo)
+    # the training split only (as training_splits rounds it: whole variants of every scene family)
+    per_scene = max(1, math.ceil(frames / (len(PERCEPTION_SCENES) * frames_per_variant)))
+    typer.echo(f"data: {per_scene} train variants per scene under {data_root}")
+    train_dirs = build_split(data_root, "train", per_scene, frames_per_variant, progress=lambda n: typer.echo(f"  {n}"))
     try:
         cal = calibrate_weights(weights, train_dirs, out, threads)
     except ValueError as e:
