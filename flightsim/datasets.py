@@ -199,13 +199,17 @@ def build_split(root: Path, split: str, variants_per_scene: int, frames_per_vari
     return dirs
 
 
+def variants_for(frames: int, frames_per_variant: int) -> int:
+    """Variants per scene that hold at least ``frames`` frames over all scenes (whole variants, at least one)."""
+    return max(1, math.ceil(frames / (len(PERCEPTION_SCENES) * frames_per_variant)))
+
+
 def training_splits(root: Path, frames: int, test_frames: int, frames_per_variant: int,
                     say: Callable[[str], None] = print) -> tuple[list[Path], list[Path]]:
     """The train and test variant directories holding at least ``frames`` / ``test_frames`` frames over all
     scenes (rounded up to whole variants)."""
-    per = len(PERCEPTION_SCENES) * frames_per_variant
-    n_train = max(1, math.ceil(frames / per))
-    n_test = max(1, math.ceil(test_frames / per))
+    n_train = variants_for(frames, frames_per_variant)
+    n_test = variants_for(test_frames, frames_per_variant)
     say(f"data: {n_train} train / {n_test} test variants per scene under {root}")
     tr = build_split(root, "train", n_train, frames_per_variant, progress=lambda n: say(f"  {n}"))
     te = build_split(root, "test", n_test, frames_per_variant, progress=lambda n: say(f"  {n}"))

@@ -82,7 +82,7 @@ def complete_classical(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsi
 def fold_batchnorm(module: torch.nn.Module) -> torch.nn.Module:
     """Folds every BatchNorm2d that directly follows a (transposed) conv in a container into that conv, in place
     (inference only: the running statistics become the conv's weights and bias). torch has the per-pair fusion
-    (torch.nn.utils.fusion) but no walk over a model; outputs agree to ~1e-5 m and a frame is ≈15 % faster here."""
+    (torch.nn.utils.fusion) but no walk over a model; outputs agree to ~1e-5 m, the T = 4 frame ≈ 7 % faster (A/B)."""
     from torch.nn.utils.fusion import fuse_conv_bn_eval
 
     for child in module.children():

@@ -5,7 +5,6 @@ this command calibrates weights trained before it existed, or again on other dat
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import typer
@@ -29,7 +28,7 @@ def calibrate_perception(
     """Fit on every 4th frame of the training split; prints the offsets (metres, per predicted depth) as JSON."""
     import torch
 
-    from flightsim.datasets import PERCEPTION_SCENES, build_split
+    from flightsim.datasets import build_split, variants_for
     from perception.train import calibrate_weights
 
     if frames is None:  # the split the weights were trained on, as their meta records it
@@ -38,8 +37,7 @@ def calibrate_perception(
         except Exception as e:  # noqa: BLE001 - any unreadable file is the user's wrong --weights
             raise typer.BadParameter(f"{weights} is not a perception weights file ({e})", param_hint="--weights") from None
         frames = int(meta.get("train_frames", D.frames))
-    # the training split only (as training_splits rounds it: whole variants of every scene family)
-    per_scene = max(1, math.ceil(frames / (len(PERCEPTION_SCENES) * frames_per_variant)))
+    per_scene = variants_for(frames, frames_per_variant)  # the training split only, rounded as training rounds it
     typer.echo(f"data: {per_scene} train variants per scene under {data_root}")
     train_dirs = build_split(data_root, "train", per_scene, frames_per_variant, progress=lambda n: typer.echo(f"  {n}"))
     try:
