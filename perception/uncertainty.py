@@ -1,8 +1,10 @@
 """Monte-Carlo dropout (Gal & Ghahramani 2016, thesis §3.3.3): predictive mean and variance of the depth over
 T stochastic passes with only the dropout modules active (BatchNorm keeps its running statistics).
 
-Dropout lives only in the decoder, so the encoder runs once and the T passes re-run the decoder alone; the
-passes run one after another, which on two CPU cores beats one batched pass."""
+Dropout lives only in the decoder, so the encoder runs once and the T passes re-run the decoder alone — and
+of the decoder only what lies behind a dropout mask: each stage's share over its encoder skip is computed
+once (``Decoder.skip_terms``). The passes run one after another, which on two CPU cores beats one batched
+pass."""
 
 from __future__ import annotations
 
@@ -43,8 +45,9 @@ def mc_depth(model: nn.Module, feats: list[Tensor], hw: tuple[int, int], prefill
             raise ValueError("model has no dropout modules: MC dropout needs config dropout > 0")
         mean = None
         m2 = None
+        terms = model.decoder.skip_terms(feats)
         for t in range(samples):  # Welford: no T×H×W stack kept in memory
-            d = model.depth_from(feats, hw, prefill)
+            d = model.depth_from(feats, hw, prefill, terms)
             if mean is None:
                 mean, m2 = d.clone(), torch.zeros_like(d)
             else:

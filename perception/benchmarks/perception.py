@@ -11,6 +11,8 @@ frames_per_variant=N, robustness=0|1 (default 1 for the full run, 0 for --quick)
 Speed: ``ms_per_frame`` is the median of the accuracy loop's deterministic multi-task passes (detector
 included); ``ms_per_frame_mc4`` times what the service runs on every mission frame — MC dropout with T = 4
 (its ``perception_mc_samples`` default), depth and variance, no detector — and the speed bar is held to it.
+Both are medians over frames spread through the same loop (the T = 4 pass on about 100 of them), so a CPU
+whose speed drifts during the run weighs on both alike.
 """
 
 from __future__ import annotations
@@ -60,13 +62,17 @@ def _time_model(perceptor, frame, n: int, warmup: bool = True, detect: bool = Tr
     return float(np.median(ts))
 
 
+def service_perceptor(model, threads: int):
+    """The network as the service runs it on mission frames: MC dropout with its T (time it with detect=False)."""
+    from perception.infer import Perceptor
+
+    return Perceptor.from_model(model, threads=threads, mc_samples=SERVICE_MC_SAMPLES)
+
+
 def service_frame_ms(model, frame, threads: int, n: int, detect: bool = False) -> float:
     """Median ms per frame of what the service runs on a mission frame: MC dropout with its T, no detector
     (``detect=True``: the detection frame a mission is created from)."""
-    from perception.infer import Perceptor
-
-    return _time_model(Perceptor.from_model(model, threads=threads, mc_samples=SERVICE_MC_SAMPLES), frame, n,
-                       detect=detect)
+    return _time_model(service_perceptor(model, threads), frame, n, detect=detect)
 
 
 def _robust_table(res: dict) -> str:
@@ -119,13 +125,17 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     obj = {k: DepthAccumulator() for k in acc}
     det = DetectionAccumulator()
     bias: dict[str, list[np.ndarray]] = {"multi": [], "multi_raw": []}  # signed errors on object pixels
-    ms = []
+    ms, ms_mc = [], []
+    service = service_perceptor(multi.model, threads)
+    mc_every = max(1, len(frames) // 100)
     with Progress(transient=True) as bar:
         task = bar.add_task("perception: unseen variants", total=len(frames))
-        for f in frames:
+        for i, f in enumerate(frames):
             pm = multi.predict(f.rgb, f.sparse_depth, f.intrinsics)
             ps = single.predict(f.rgb, f.sparse_depth, f.intrinsics)
             ms.append(pm.ms)
+            if i % mc_every == 0:
+                ms_mc.append(service.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False).ms)
             m = object_mask(f)
             for k, d in (("multi", pm.depth), ("single", ps.depth), ("ipbasic", ip_basic(f.sparse_depth)),
                          ("nearest", nearest_fill(f.sparse_depth)), ("multi_raw", pm.raw_depth),
@@ -163,7 +173,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
     res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
-    res["ms_per_frame_mc4"] = service_frame_ms(multi.model, frames[0], threads, 5 if quick else 20)
+    res["ms_per_frame_mc4"] = float(np.median(ms_mc[1:] or ms_mc))  # the first pays the allocator's warm-up
+    res["ms_per_frame_mc4_frames"] = len(ms_mc)
+    res["ms_per_frame_mc4_burst"] = service_frame_ms(multi.model, frames[0], threads, 5 if quick else 20)
     res["ms_per_frame_mc4_detect"] = service_frame_ms(multi.model, frames[0], threads, 3 if quick else 10,
                                                       detect=True)
     del r34

@@ -106,6 +106,37 @@ class Decoder(nn.Module):
             x = torch.cat([x, skip], dim=1)
         return self.final(x)[..., : hw[0], : hw[1]]
 
+    # Repeated passes over one set of encoder features (MC dropout) differ only behind the dropout masks, and
+    # each transposed conv is linear in its input: its share over the concatenated encoder skip (two thirds of
+    # the decoder's multiply-adds) is the same in every pass. torch has no such split, so it is written here.
+    def skip_terms(self, feats: list[Tensor]) -> list[Tensor]:
+        """The pass-invariant parts: [stage 0's activation before its dropout, then for each later stage and
+        the final conv the transposed conv of its encoder skip, bias included]."""
+        first = self.ups[0][:-1](feats[5])[..., : feats[4].shape[-2], : feats[4].shape[-1]]
+        terms = [first]
+        for k, conv in [(k, self.ups[k][0]) for k in range(1, len(self.ups))] + [(len(self.ups), self.final)]:
+            terms.append(_conv_t_part(conv, feats[5 - k], conv.weight.shape[0] - feats[5 - k].shape[1], None))
+        return terms
+
+    def forward_from(self, feats: list[Tensor], terms: list[Tensor], hw: tuple[int, int]) -> Tensor:
+        """The same output as ``forward(feats, hw)`` (to float rounding), reusing ``skip_terms(feats)``: only
+        the dropout and the decoder's own channels are computed again."""
+        x = self.ups[0][-1](terms[0])
+        for k in range(1, len(self.ups)):
+            up, skip = self.ups[k], feats[4 - k]
+            z = _conv_t_part(up[0], x, 0, terms[k])
+            x = up[1:](z)[..., : skip.shape[-2], : skip.shape[-1]]
+        return _conv_t_part(self.final, x, 0, terms[-1])[..., : hw[0], : hw[1]]
+
+
+def _conv_t_part(conv: nn.ConvTranspose2d, x: Tensor, start: int, add: Tensor | None) -> Tensor:
+    """``conv`` applied to input channels start … start + C of its weight only (C = x's channels): with
+    ``add`` given, no bias and ``add`` summed in (it carries the other channels' share and the bias)."""
+    w = conv.weight[start:start + x.shape[1]]
+    y = F.conv_transpose2d(x, w, conv.bias if add is None else None, conv.stride, conv.padding,
+                           conv.output_padding, conv.groups, conv.dilation)
+    return y if add is None else y.add_(add)
+
 
 class DetectionHead(nn.Module):
     """FPN over e1..e4 (+ max-pool level) → RPN → RoI heads; all torchvision modules."""
@@ -170,8 +201,11 @@ class DepthDetectNet(nn.Module):
             x = F.pad(x, (0, pw, 0, ph))  # zero = mean colour / no depth sample
         return x, ImageList(x, [(h, w)] * x.shape[0])
 
-    def depth_from(self, feats: list[Tensor], hw: tuple[int, int], prefill: Tensor | None) -> Tensor:
-        d = self.decoder(feats, hw) * self.cfg.depth_scale_m
+    def depth_from(self, feats: list[Tensor], hw: tuple[int, int], prefill: Tensor | None,
+                   skip_terms: list[Tensor] | None = None) -> Tensor:
+        """``skip_terms``: the decoder's ``skip_terms(feats)``, for repeated passes over the same features."""
+        d = self.decoder(feats, hw) if skip_terms is None else self.decoder.forward_from(feats, skip_terms, hw)
+        d = d * self.cfg.depth_scale_m
         if self.has_prefill:
             d = d + prefill  # residual over the classical fill: the network learns the correction
         return d

@@ -109,3 +109,34 @@ def test_mc_dropout_variance_and_determinism():
         assert n == 5
         assert not any(x.training for x in m.modules() if isinstance(x, torch.nn.BatchNorm2d))
     assert not any(x.training for x in m.modules())
+
+
+@pytest.mark.parametrize("folded", [False, True])
+def test_decoder_reusing_its_skip_terms_is_the_same_decoder(folded):
+    """MC dropout reuses each stage's share over the encoder skips (Decoder.skip_terms): the passes must be the
+    plain decoder's, dropout masks included, with BatchNorm as trained or folded into the convs."""
+    from perception.infer import fold_batchnorm
+
+    torch.manual_seed(0)
+    m = build_model("tiny").eval()
+    for p in m.decoder.parameters():  # trained-looking weights everywhere (the final layer starts at zero)
+        torch.nn.init.normal_(p, std=0.2)
+    for bn in (x for x in m.decoder.modules() if isinstance(x, torch.nn.BatchNorm2d)):
+        bn.running_mean.normal_(0, 0.3)
+        bn.running_var.uniform_(0.5, 2.0)
+    if folded:
+        fold_batchnorm(m)
+    rgb, sp, pf = _inputs(2, 60, 90)
+    with torch.no_grad():
+        feats = m(rgb, sp, pf, with_detections=False)["feats"]
+        terms = m.decoder.skip_terms(feats)
+        plain = m.depth_from(feats, (60, 90), pf)
+        assert torch.allclose(m.depth_from(feats, (60, 90), pf, terms), plain, atol=1e-4)
+        with dropout_active(m.decoder):
+            torch.manual_seed(5)
+            a = [m.depth_from(feats, (60, 90), pf) for _ in range(3)]
+            torch.manual_seed(5)
+            b = [m.depth_from(feats, (60, 90), pf, terms) for _ in range(3)]
+    assert not torch.allclose(a[0], a[1])  # the masks differ from pass to pass …
+    for x, y in zip(a, b, strict=True):  # … and are the same draws in both ways of computing a pass
+        assert torch.allclose(x, y, atol=1e-4)
