@@ -21,6 +21,7 @@ import torch
 from conventions.camera import Intrinsics
 from perception.baselines import complete
 from perception.calibration import KINDS, DepthCalibration
+from perception.edge_refine import DEFAULT_EDGE_REFINE, EdgeRefine, refine_edges
 from perception.models import DepthDetectNet, NetConfig, build_model
 from perception.uncertainty import mc_depth
 
@@ -38,7 +39,8 @@ class Prediction:
     labels: np.ndarray  # N int64, CLASS_NAMES index
     scores: np.ndarray  # N float32
     ms: float = 0.0  # wall time of this prediction
-    raw_depth: np.ndarray | None = None  # the network's depth before the weights' calibration (= depth without one)
+    # the network's own depth, before the weights' calibration and the edge refinement (perception.edge_refine)
+    raw_depth: np.ndarray | None = None
 
 
 def validate_inputs(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics | None) -> np.ndarray:
@@ -112,9 +114,11 @@ def load_weights(path: Path, device: str = "cpu") -> DepthDetectNet:
 class Perceptor:
     def __init__(self, weights: str | Path | None = None, config: str = "default", threads: int = 2,
                  mc_samples: int = 0, device: str = "cpu", detection: bool = True,
-                 model: DepthDetectNet | None = None, calibration: str = "structure"):
+                 model: DepthDetectNet | None = None, calibration: str = "structure",
+                 edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE):
         """``calibration``: which of the weights' depth calibrations (perception.calibration) every prediction
-        gets — ``structure`` (default), ``scene`` or ``none``; weights without one predict uncalibrated."""
+        gets — ``structure`` (default), ``scene`` or ``none``; weights without one predict uncalibrated.
+        ``edge_refine``: the RGB-guided refinement of the depth at its discontinuities (None: off)."""
         if calibration not in (*KINDS, "none"):
             raise ValueError(f"calibration must be one of {', '.join((*KINDS, 'none'))}, got {calibration!r}")
         if mc_samples < 0:
@@ -140,13 +144,15 @@ class Perceptor:
         self.model = model.to(memory_format=torch.channels_last)
         self.weights = weights
         self.calibration: DepthCalibration | None = None if calibration == "none" else cals.get(calibration)
+        self.edge_refine = edge_refine
         self._lock = threading.Lock()
 
     @classmethod
     def from_model(cls, model: DepthDetectNet, threads: int = 2, mc_samples: int = 0,
-                   calibration: str = "structure") -> Perceptor:
+                   calibration: str = "structure", edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE
+                   ) -> Perceptor:
         return cls(config=model.cfg.name, threads=threads, mc_samples=mc_samples, model=model,
-                   calibration=calibration)
+                   calibration=calibration, edge_refine=edge_refine)
 
     @property
     def config(self) -> NetConfig:
@@ -182,6 +188,8 @@ class Perceptor:
                 depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
         raw = depth.clamp_min(0.0)[:, 0].cpu().numpy()
         depth = raw if self.calibration is None else self.calibration.apply(raw)  # 0 (no return) stays 0
+        if self.edge_refine is not None:
+            depth = np.stack([refine_edges(d, r, self.edge_refine) for d, (r, _, _) in zip(depth, items, strict=True)])
         var = var[:, 0].cpu().numpy() if var is not None else None
         ms = (time.perf_counter() - t0) * 1000.0 / len(items)
         preds = []

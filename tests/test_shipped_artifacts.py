@@ -18,10 +18,11 @@ PERCEPTION = sorted((ROOT / "perception" / "weights").glob("*.pt"))
 POLICIES = sorted((ROOT / "planner" / "weights").glob("*/policy.pt"))
 VOXEL = sorted((ROOT / "planner" / "voxel" / "weights").glob("*.pt"))
 
-# seeded figures of the shipped files (4 frames: tavern + tower, test seed 100000, 2 frames each)
+# seeded figures of the shipped files (4 frames: tavern + tower, test seed 100000, 2 frames each), as the
+# Perceptor serves them (calibrated, edges refined: 0.839 / 0.834 m before perception.edge_refine)
 FIGURES = {
-    "multitask_default.pt": {"rmse_m": 0.839, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
-    "singletask_default.pt": {"rmse_m": 0.834},
+    "multitask_default.pt": {"rmse_m": 0.690, "map50": 1.0},  # IP-Basic on the same frames: 3.711 m
+    "singletask_default.pt": {"rmse_m": 0.690},
 }
 # the actor's deterministic action on three seeded observations (see _observations)
 POLICY_ACTIONS = {
@@ -65,8 +66,8 @@ def test_perception_weights_hold_their_figures(path, frames):
         ipb.add(ip_basic(f.sparse_depth), f.depth)
         det.add(pr.boxes, pr.labels, pr.scores, *frame_targets(f))
     fig = FIGURES[path.name]
-    assert net.rmse <= 0.5 * ipb.rmse  # the bench's bar is 0.7×; these frames give ≈ 0.27×
-    assert net.rmse == pytest.approx(fig["rmse_m"], rel=0.1)
+    assert net.rmse <= 0.5 * ipb.rmse  # the bench's bar is 0.7×; these frames give ≈ 0.19×
+    assert net.rmse == pytest.approx(fig["rmse_m"], rel=0.1), net.rmse
     if "map50" in fig:
         map50, per_class = det.map(0.5)
         assert map50 == pytest.approx(fig["map50"], abs=0.1) and map50 >= 0.8

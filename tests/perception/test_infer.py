@@ -126,4 +126,4 @@ def test_batchnorm_is_folded_into_a_copy_with_the_same_outputs(weights):
     with torch.no_grad():
         ref = m(torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255, torch.from_numpy(sp)[None, None],
                 torch.from_numpy(complete(sp, m.cfg.prefill))[None, None], with_detections=False)["depth"]
-    np.testing.assert_allclose(p.predict(rgb, sp, k, detect=False).depth, ref.clamp_min(0)[0, 0].numpy(), atol=1e-4)
+    np.testing.assert_allclose(p.predict(rgb, sp, k, detect=False).raw_depth, ref.clamp_min(0)[0, 0].numpy(), atol=1e-4)
