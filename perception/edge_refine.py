@@ -57,8 +57,9 @@ def refine_edges(depth: np.ndarray, rgb: np.ndarray, p: EdgeRefine = EdgeRefine(
     pw = w + 2 * r
     # flat indices into copies padded by r (no clipping per neighbour); one neighbour offset at a time over the
     # band's N pixels keeps every array N long and in cache: ≈ 2× faster than N × K arrays at once
-    dpad = np.pad(depth, r).ravel()
-    planes = [np.pad(rgb[..., c], r).ravel().astype(np.float32) for c in range(3)]
+    dpad = cv2.copyMakeBorder(depth, r, r, r, r, cv2.BORDER_CONSTANT, value=0).ravel()
+    cpad = cv2.copyMakeBorder(rgb, r, r, r, r, cv2.BORDER_CONSTANT, value=0).astype(np.float32)
+    planes = [np.ascontiguousarray(cpad[..., c]).ravel() for c in range(3)]
     centre = (ys + r) * pw + (xs + r)
     own = [pl[centre] for pl in planes]
     num = np.zeros(len(ys), np.float32)
@@ -71,7 +72,7 @@ def refine_edges(depth: np.ndarray, rgb: np.ndarray, p: EdgeRefine = EdgeRefine(
         dist2 += (planes[2][idx] - own[2]) ** 2
         wgt = np.exp(dist2 * a + np.float32(-(dy * dy + dx * dx) / (2.0 * p.sigma_space ** 2)))
         nd = dpad[idx]
-        wgt *= nd > 0  # padding and pixels without depth say nothing; the centre (weight 1) always counts
+        wgt[nd <= 0] = 0.0  # padding and pixels without depth say nothing; the centre (weight 1) always counts
         num += wgt * nd
         den += wgt
     out[ys, xs] = num / den

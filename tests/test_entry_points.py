@@ -75,8 +75,8 @@ def test_bench_perception_quick_contract(tmp_path):
     _typed(r, {"frames": int, "rmse_m": float, "rmse_ipbasic_m": float, "rmse_nearest_m": float,
                "rmse_single_task_m": float, "map50": float, "ms_per_frame": float, "ms_per_frame_mc4": float,
                "bars": dict})
-    # the T = 4 pass is timed inside the accuracy loop (every frame of a run this short), not in a burst after it
-    assert r["ms_per_frame_mc4_frames"] == r["frames"] and r["ms_per_frame_mc4"] > 0
+    # both passes are timed on frames spread through the split (every frame of a run this short), not one frame
+    assert r["timed_frames"] == r["frames"] and r["ms_per_frame_mc4"] > 0 and r["ms_per_frame_in_loop"] > 0
     assert r["frames"] >= 6 and set(r["bars"]) >= {"rmse_le_0.7_ipbasic", "rmse_le_0.25_ipbasic", "map50_ge_0.9",
                                                     "every_ap50_ge_0.8", "ms_le_150"}
     # the shipped network's bar on unseen variants (speed is not asserted: the test machine is shared)

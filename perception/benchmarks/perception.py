@@ -8,11 +8,14 @@ frames_per_variant=N, robustness=0|1 (default 1 for the full run, 0 for --quick)
 (MC-dropout passes of the uncertainty study, default 8), multi=PATH / single=PATH (weights), threads=N
 (default 2).
 
-Speed: ``ms_per_frame`` is the median of the accuracy loop's deterministic multi-task passes (detector
-included); ``ms_per_frame_mc4`` times what the service runs on every mission frame — MC dropout with T = 4
-(its ``perception_mc_samples`` default), depth and variance, no detector — and the speed bar is held to it.
-Both are medians over frames spread through the same loop (the T = 4 pass on about 100 of them), so a CPU
-whose speed drifts during the run weighs on both alike.
+Speed: ``ms_per_frame`` is the median deterministic multi-task pass (detector included) and
+``ms_per_frame_mc4`` the median of what the service runs on every mission frame — MC dropout with T = 4 (its
+``perception_mc_samples`` default), depth and variance, no detector; the speed bar is held to both. They are
+timed in one pass after the accuracy loop over about 100 frames spread through the split, the two on each
+frame in turn, with only the served network running — as in the service, which gives perception its own
+process — so a CPU whose speed drifts weighs on both alike. ``ms_per_frame_in_loop`` is the same pass timed
+inside the accuracy loop, between the single-task twin and the classical fills (each call there finds the
+caches full of the other models: ≈ 30 % slower on this CPU).
 """
 
 from __future__ import annotations
@@ -75,6 +78,25 @@ def service_frame_ms(model, frame, threads: int, n: int, detect: bool = False) -
     return _time_model(service_perceptor(model, threads), frame, n, detect=detect)
 
 
+def _timing_pass(multi, frames: list, threads: int, n: int = 100) -> dict:
+    """The deterministic pass and the service's T = 4 pass in turn on ≈ ``n`` frames spread through the split."""
+    service = service_perceptor(multi.model, threads)
+    sub = frames[:: max(1, len(frames) // n)]
+    f0 = sub[0]  # warm-up: the allocator and oneDNN's kernel choice
+    multi.predict(f0.rgb, f0.sparse_depth, f0.intrinsics)
+    service.predict(f0.rgb, f0.sparse_depth, f0.intrinsics, detect=False)
+    det, mc = [], []
+    for f in sub:
+        det.append(multi.predict(f.rgb, f.sparse_depth, f.intrinsics).ms)
+        mc.append(service.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False).ms)
+    return {"ms_per_frame": float(np.median(det)), "ms_per_frame_mc4": float(np.median(mc)),
+            "timed_frames": len(sub)}
+
+
+def _calibrated(perceptor, raw: np.ndarray) -> np.ndarray:
+    return raw if perceptor.calibration is None else perceptor.calibration.apply(raw)
+
+
 def _robust_table(res: dict) -> str:
     lines = ["| input | RMSE multi (m) | RMSE single (m) | object RMSE multi (m) | object RMSE single (m) |"
              " IP-Basic RMSE (m) |", "| --- | --- | --- | --- | --- | --- |"]
@@ -121,25 +143,23 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     multi = Perceptor(options.get("multi"), threads=threads)
     single = Perceptor(options.get("single"), threads=threads, detection=False)
 
-    acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest", "multi_raw", "single_raw")}
+    acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest", "multi_raw", "single_raw",
+                                           "multi_unrefined", "single_unrefined")}
     obj = {k: DepthAccumulator() for k in acc}
     det = DetectionAccumulator()
     bias: dict[str, list[np.ndarray]] = {"multi": [], "multi_raw": []}  # signed errors on object pixels
-    ms, ms_mc = [], []
-    service = service_perceptor(multi.model, threads)
-    mc_every = max(1, len(frames) // 100)
+    ms = []
     with Progress(transient=True) as bar:
         task = bar.add_task("perception: unseen variants", total=len(frames))
-        for i, f in enumerate(frames):
+        for f in frames:
             pm = multi.predict(f.rgb, f.sparse_depth, f.intrinsics)
             ps = single.predict(f.rgb, f.sparse_depth, f.intrinsics)
             ms.append(pm.ms)
-            if i % mc_every == 0:
-                ms_mc.append(service.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False).ms)
             m = object_mask(f)
             for k, d in (("multi", pm.depth), ("single", ps.depth), ("ipbasic", ip_basic(f.sparse_depth)),
                          ("nearest", nearest_fill(f.sparse_depth)), ("multi_raw", pm.raw_depth),
-                         ("single_raw", ps.raw_depth)):
+                         ("single_raw", ps.raw_depth), ("multi_unrefined", _calibrated(multi, pm.raw_depth)),
+                         ("single_unrefined", _calibrated(single, ps.raw_depth))):
                 acc[k].add(d, f.depth)
                 obj[k].add(d, f.depth, m)
             v = m & (f.depth > 0)
@@ -165,16 +185,20 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
                          "rmse_single_task_m": acc["single_raw"].rmse,
                          "rmse_object_single_m": obj["single_raw"].rmse,
                          "object_median_error_m": float(np.median(np.concatenate(bias["multi_raw"])))},
+        # calibrated but without the edge refinement (perception.edge_refine; the figures above have it)
+        "unrefined": {"rmse_m": acc["multi_unrefined"].rmse, "rmse_object_m": obj["multi_unrefined"].rmse,
+                      "rmse_single_task_m": acc["single_unrefined"].rmse,
+                      "rmse_object_single_m": obj["single_unrefined"].rmse},
+        "edge_refine": multi.edge_refine.to_dict() if multi.edge_refine else None,
         "object_median_error_m": float(np.median(np.concatenate(bias["multi"]))),
         "calibration": {"multi": multi.calibration is not None, "single": single.calibration is not None},
         "map50": map50, "ap50": {CLASS_NAMES[c]: v for c, v in per_class.items()},
-        "ms_per_frame": float(np.median(ms)), "threads": threads,
+        "ms_per_frame_in_loop": float(np.median(ms)), "threads": threads,
     }
+    res.update(_timing_pass(multi, frames, threads))
     r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
     res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
-    res["ms_per_frame_mc4"] = float(np.median(ms_mc[1:] or ms_mc))  # the first pays the allocator's warm-up
-    res["ms_per_frame_mc4_frames"] = len(ms_mc)
     res["ms_per_frame_mc4_burst"] = service_frame_ms(multi.model, frames[0], threads, 5 if quick else 20)
     res["ms_per_frame_mc4_detect"] = service_frame_ms(multi.model, frames[0], threads, 3 if quick else 10,
                                                       detect=True)

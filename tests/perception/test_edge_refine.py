@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from perception.edge_refine import DEFAULT_EDGE_REFINE, EdgeRefine, discontinuity_band, refine_edges, window_offsets
+from perception.edge_refine import (
+    DEFAULT_EDGE_REFINE,
+    EdgeRefine,
+    discontinuity_band,
+    refine_edges,
+    window_offsets,
+)
 from perception.infer import Perceptor
 from perception.models import build_model
 
