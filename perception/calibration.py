@@ -118,7 +118,9 @@ def calibrate_frames(perceptor, frames: Iterable) -> dict[str, DepthCalibration]
     for f in frames:
         if f.depth is None or f.sparse_depth is None:
             raise ValueError("calibration frames need sparse and dense depth")
-        pred = perceptor.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False).depth
+        p = perceptor.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False)
+        # the network's own depth: what a calibration is applied to (before the edge refinement)
+        pred = p.depth if p.raw_depth is None else p.raw_depth
         fits["scene"].add(pred, f.depth)
         fits["structure"].add(pred, f.depth, object_mask(f))
     out = {}

@@ -95,3 +95,23 @@ def test_cli_refuses_a_file_that_is_not_weights(tmp_path):
     r = CliRunner().invoke(groups["train"], ["--weights", str(bad)])  # a one-command Typer runs it directly
     text = " ".join(r.output.replace("│", " ").split())  # rich wraps the message in a box
     assert r.exit_code == 2 and "not a perception weights file" in text
+
+
+def test_fit_is_of_the_networks_own_depth_not_of_its_refined_edges(tmp_path):
+    """A calibration is applied to the network's depth before the edge refinement, so it is fitted on that."""
+    from conventions.frames import Dataset
+    from perception.edge_refine import refine_edges
+
+    torch.manual_seed(0)
+    model = build_model("tiny").eval()
+    torch.nn.init.normal_(model.decoder.final.weight, std=0.2)
+    frames = list(Dataset(write_synthetic(tmp_path / "train", 6, seed=0)))
+    on = Perceptor.from_model(model, threads=1, calibration="none")
+    off = Perceptor.from_model(model, threads=1, calibration="none", edge_refine=None)
+    f = frames[0]
+    d = off.predict(f.rgb, f.sparse_depth, detect=False).depth
+    assert not np.array_equal(refine_edges(d, f.rgb), d)  # the refinement has edges to work on here
+    a, b = calibrate_frames(on, frames), calibrate_frames(off, frames)
+    assert a.keys() == b.keys() and a
+    for k in a:
+        assert a[k] == b[k]
