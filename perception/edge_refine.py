@@ -8,7 +8,7 @@ the mean depth of its neighbours weighted by colour similarity and distance, so 
 colour it shares. Interior pixels are left as they are.
 
 Written here rather than taken from OpenCV: ``cv2.ximgproc.jointBilateralFilter`` is only in the contrib
-build (a second, conflicting cv2 package), and filtering the band alone is what keeps it to a few ms.
+build (a second, conflicting cv2 package), and filtering the band alone is what keeps it to ≈ 11 ms a frame.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class EdgeRefine:
         return asdict(self)
 
 
-# chosen on the shipped networks' training frames (every 5th): RMSE 0.962 → 0.824 m there, ≈ 10 ms per frame
+# chosen on the shipped networks' training frames (every 5th): RMSE 0.962 → 0.824 m there, ≈ 11 ms per frame
 DEFAULT_EDGE_REFINE = EdgeRefine()
 
 
