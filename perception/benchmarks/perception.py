@@ -15,7 +15,7 @@ timed in one pass after the accuracy loop over about 100 frames spread through t
 frame in turn, with only the served network running — as in the service, which gives perception its own
 process — so a CPU whose speed drifts weighs on both alike. ``ms_per_frame_in_loop`` is the same pass timed
 inside the accuracy loop, between the single-task twin and the classical fills (each call there finds the
-caches full of the other models'; on this CPU it came out 22 % slower in one run and 16 % faster in another,
+caches full of the other models; on this CPU it came out 22 % slower in one run and 16 % faster in another,
 so the two differ by the machine's drift more than by the method).
 """
 
