@@ -92,6 +92,29 @@ def _crop(points: np.ndarray, bbox: np.ndarray | None, margin: float, floor: flo
     return points[np.all((points >= lo) & (points <= hi), axis=1)]
 
 
+def canonical_mesh(vertices: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with its vertices in lexicographic order (coincident ones merged) and its triangles likewise
+    (each rotated to start at its smallest index, orientation kept). Open3D's TSDF extraction emits the same
+    vertex set in an order that follows its thread count, and seeded sampling follows the order: canonical
+    order makes every metric the same on one thread (a Ray task) as on many."""
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(v) == 0:
+        return v, t
+    # np.unique sorts the rows and merges coincident vertices, so ties cannot carry the input order through
+    v, rank = np.unique(v, axis=0, return_inverse=True)
+    t = rank.reshape(-1)[t]
+    first = np.argmin(t, axis=1)
+    t = np.stack([t[np.arange(len(t)), (first + k) % 3] for k in range(3)], axis=1)
+    return v, t[np.lexsort(t.T[::-1])]
+
+
+def canonical_points(points: np.ndarray) -> np.ndarray:
+    """Points in lexicographic order, coincident ones merged (see :func:`canonical_mesh`: a seeded subsample
+    follows the order)."""
+    return np.unique(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0)
+
+
 def _geometry_points(geom, n: int, rng: np.random.Generator, bbox, margin, keep_tris=None,
                      dense: bool = False, floor: float | None = None) -> np.ndarray:
     import open3d as o3d
@@ -105,12 +128,13 @@ def _geometry_points(geom, n: int, rng: np.random.Generator, bbox, margin, keep_
             cen = verts[tris].mean(axis=1)
             lo, hi = _box(bbox, margin, floor)
             tris = tris[np.all((cen >= lo) & (cen <= hi), axis=1)]
+        verts, tris = canonical_mesh(verts, tris)
         pts = sample_mesh(verts, tris, n, rng)
         if dense and len(tris):
             pts = np.concatenate([pts, verts[np.unique(tris)]], axis=0)
         return pts
     pts = np.asarray(geom.points if hasattr(geom, "points") else geom.vertices, dtype=np.float64)
-    pts = _crop(pts, bbox, margin, floor)
+    pts = canonical_points(_crop(pts, bbox, margin, floor))
     cap = 10 * n if dense else n
     if len(pts) > cap:
         pts = pts[rng.choice(len(pts), size=cap, replace=False)]

@@ -61,3 +61,29 @@ def test_empty_reconstruction_and_deterministic_seed():
     with pytest.raises(ValueError):
         reconstruction_metrics(ref, o3d.geometry.TriangleMesh(), voxel_size=0.05)
     assert not math.isnan(a["hausdorff_m"])
+
+
+def _reordered(mesh: o3d.geometry.TriangleMesh, seed: int) -> o3d.geometry.TriangleMesh:
+    """The same surface with its vertices permuted, its triangles shuffled and each rotated (orientation kept):
+    what Open3D's TSDF extraction emits on another thread count."""
+    rng = np.random.default_rng(seed)
+    v, t = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    perm = rng.permutation(len(v))
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    t = inv[t][rng.permutation(len(t))]
+    shift = rng.integers(0, 3, len(t))
+    t = np.stack([t[np.arange(len(t)), (shift + k) % 3] for k in range(3)], axis=1)
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[perm]), o3d.utility.Vector3iVector(t))
+
+
+def test_metrics_do_not_depend_on_the_order_of_vertices_triangles_or_points():
+    ref = sphere()
+    recon = sphere(r=1.05, shift=(0.1, 0.0, 0.0))
+    a = reconstruction_metrics(recon, ref, voxel_size=0.05, n_points=3000, seed=2)
+    b = reconstruction_metrics(_reordered(recon, 1), _reordered(ref, 2), voxel_size=0.05, n_points=3000, seed=2)
+    assert a == b  # exactly: the order is the only difference
+    pts = np.asarray(recon.vertices)
+    cloud = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)) for p in (pts, pts[::-1].copy())]
+    assert (reconstruction_metrics(cloud[0], ref, voxel_size=0.05, n_points=300, seed=2)
+            == reconstruction_metrics(cloud[1], ref, voxel_size=0.05, n_points=300, seed=2))

@@ -137,8 +137,9 @@ def test_serve_with_ray_perception_flies_missions(ray_head, tmp_path):
 
 def test_planner_sweep_on_ray_returns_the_local_figures(ray_head, tmp_path):
     """Two scenes (tavern, two seeds) go to the cluster as two Ray tasks; the JSON has the local run's keys and
-    its figures: view sequences, coverage curves and AUCs exactly; the fused-mesh metrics to 2 % (TSDF
-    fusion's float sums follow the worker's thread count, which Ray sets to one per task)."""
+    its figures exactly: view sequences, coverage curves, AUCs and the fused-mesh metrics (Open3D's extraction
+    order follows the worker's thread count, which Ray sets to one per task; the metrics sample a canonical
+    order, so they do not)."""
     args = ["bench", "planner", "--quick", "--set", "scenes=tavern", "--set", "seeds=2"]
     local = last_json_line(run_uavscan([*args, "--artifacts", str(tmp_path / "local")], tmp_path, 900).stdout)
     on_ray = last_json_line(run_uavscan([*args, "--artifacts", str(tmp_path / "ray"), "--set",
@@ -153,12 +154,6 @@ def test_planner_sweep_on_ray_returns_the_local_figures(ray_head, tmp_path):
             other = per[1][scene][name]
             assert row.keys() == other.keys()
             for k, v in row.items():
-                if k.endswith("_ms"):
-                    continue
-                if k.startswith(("chamfer", "hausdorff", "fused")) and v is not None:
-                    # Hausdorff is one point's distance, so TSDF's float-order noise moves it most (2.2 % seen)
-                    rel = 0.05 if k.startswith("hausdorff") else 0.02
-                    assert other[k] == pytest.approx(v, rel=rel), (scene, name, k)
-                else:
+                if not k.endswith("_ms"):  # timings aside, every figure is the same number
                     assert other[k] == v, (scene, name, k)
     print(json.dumps({"local_wall_s": local["wall_s"], "ray_wall_s": on_ray["wall_s"], "workers": local["workers"]}))
