@@ -135,7 +135,8 @@ def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, int
     """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
     (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
     (perception.gate), which becomes TSDF weights as in the service, and the extraction asks for the gate's
-    support across views (``gate``: the one that made the confidences, default the service's)."""
+    support across views (``gate``: the one that made the confidences, default the service's). The fused
+    *mesh* is scored (docs/design.md metrics), as everywhere else."""
     from perception.gate import DEFAULT_GATE, weight_per_frame
     from perception.metrics import reconstruction_metrics
     from perception.tsdf import TSDFFusion
@@ -149,5 +150,6 @@ def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, int
         # colour only where it matches the fused depth's size (it does not enter the metrics)
         fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
                          confidence=conf, levels=gate.weight_levels if conf is not None else 1)
-    return reconstruction_metrics(fusion.point_cloud(), None, voxel, n_points=len(reference_pts),
+    # the mesh, as the reconstruction endpoint, the demo and `uavscan reconstruct` score it: what the user gets
+    return reconstruction_metrics(fusion.mesh(), None, voxel, n_points=len(reference_pts),
                                   target_bbox=bbox, reference_pts=reference_pts)
