@@ -66,6 +66,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
                  references: ReferenceMeshes | None = None) -> dict:
     from perception.gate import DEFAULT_GATE, gate_completed, weight_per_frame
     from perception.meshio import export_mesh, render_mesh
+    from perception.photo_refine import DEFAULT_PHOTO_REFINE, refine_views
     from perception.tsdf import TSDFFusion
 
     with db.session() as s:
@@ -81,7 +82,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     center = np.asarray(target["center_enu"], dtype=np.float64)
     radius = 0.5 * float(np.linalg.norm(bbox[1] - bbox[0]))
     t0 = time.perf_counter()
-    poses = []
+    views = []  # (depth, pose, intrinsics, rgb, confidence)
     for f in frames:
         if kind not in f.files or f.stale:  # a stale frame answered no view: it is not the mission's data
             continue
@@ -97,6 +98,17 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
             sigma = _png_depth(files, f.files.get("uncertainty"))
             sparse = _png_depth(files, f.files.get("sparse"))
             depth, conf = gate_completed(depth, pose, intr, bbox, sigma, sparse, DEFAULT_GATE)
+        views.append((depth, pose, intr, rgb, conf))
+    photo = None
+    if kind == "completed" and len(views) > 1:
+        # what the network kept, re-estimated against the colour of the neighbouring views (multi-view stereo
+        # along each ray: perception.photo_refine); docs/reconstruction.md measures it
+        depths, moved = refine_views([v[0] for v in views], [v[3] for v in views], [v[1] for v in views],
+                                     [v[2] for v in views], DEFAULT_PHOTO_REFINE)
+        views = [(d, *v[1:]) for d, v in zip(depths, views, strict=True)]
+        photo = {**DEFAULT_PHOTO_REFINE.to_dict(), "moved": round(moved, 4), "s": round(time.perf_counter() - t0, 3)}
+    poses = []
+    for depth, pose, intr, rgb, conf in views:
         fusion.integrate(depth, pose, intr, rgb, confidence=conf, levels=DEFAULT_GATE.weight_levels)
         poses.append(pose)
     fuse_s = time.perf_counter() - t0
@@ -114,7 +126,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         "frames": len(frames), "frames_integrated": fusion.frames_integrated, "voxel_size_m": fusion.voxel_size,
         "vertices": int(len(verts)), "triangles": int(len(mesh.triangles)), "fuse_s": round(fuse_s, 3),
         "coverage_estimate": azimuth_coverage(verts, center, np.array([p[:3, 3] for p in poses]).reshape(-1, 3)),
-        "depth": kind, **({"gate": DEFAULT_GATE.to_dict()} if kind == "completed" else {}),
+        "depth": kind, **({"gate": DEFAULT_GATE.to_dict(), "photo_refine": photo} if kind == "completed" else {}),
     }
     ref_name = params.get("reference_mesh") or spec.get("reference_mesh")
     if ref_name:

@@ -22,7 +22,9 @@ poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` 
 ``points`` (fusion metric points); ``workers`` (scene processes, 2 at most: this is a 2-core machine; 1 runs in
 process); ``up`` (z | y, the up axis of ``--mesh`` files); ``cache`` = 0 and ``cache_dir`` (the scenes' ground truth,
 out/cache/bench_planner by default, planner/benchmarks/scene_cache.py); with ``depth=completed``, ``gate=off`` (fuse
-the completion as it comes) or ``gate.FIELD=V`` (perception.gate.CompletionGate, the service's gate otherwise).
+the completion as it comes) or ``gate.FIELD=V`` (perception.gate.CompletionGate, the service's gate otherwise), and
+``photo=off`` (fuse the gated completion without the service's multi-view photometric refinement,
+perception.photo_refine).
 Decision time is the wall time per view in
 ``observe`` + ``next_view``.
 """
@@ -93,6 +95,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
         # gate=off fuses the completion as it comes; gate.FIELD=V tries another gate than the service's
         gate = gate_from_options(options) or NO_GATE
+    photo = options.get("photo", "on") != "off"
     first_of_family: set[str] = set()
     specs = []
     for i, (scene_name, variant) in enumerate(scenes):
@@ -110,7 +113,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             out_dir=str(out_dir),
             ig_options=IG_QUICK if quick else IG_BENCH, draw_trajectories=family not in first_of_family and (
                 bool(meshes) or quick or mode == "thesis" or family in DRAWN_FAMILIES or options.get("figures") == "all"),
-            draw_dissimilarity=i == 0, cache_dir=cache_dir, gate=gate))
+            draw_dissimilarity=i == 0, cache_dir=cache_dir, gate=gate, photo=photo))
         first_of_family.add(family)
     if specs and specs[0].depth_mode not in ("dense", "completed"):
         raise ValueError(f"depth must be dense or completed, got {specs[0].depth_mode!r}")
@@ -152,7 +155,10 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     result = summarise(per_scene, planners, curves, budget, mode, specs[0].depth_mode, out_dir, KEYS)
     result["bars"] = bars(result, per_scene, mode)
     if gate is not None:
+        from perception.photo_refine import DEFAULT_PHOTO_REFINE
+
         result["gate"] = gate.to_dict()
+        result["photo_refine"] = DEFAULT_PHOTO_REFINE.to_dict() if photo else None
     result["pngs"].update(trajectories=[p["trajectories"] for p in pngs if "trajectories" in p],
                           bov_dissimilarity=next((p["bov_dissimilarity"] for p in pngs
                                                   if "bov_dissimilarity" in p), None))

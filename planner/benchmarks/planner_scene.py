@@ -49,6 +49,7 @@ class SceneSpec:
     draw_dissimilarity: bool = False
     cache_dir: str | None = None  # the ground-truth cache (planner/benchmarks/scene_cache.py); None: off
     gate: Any = None  # depth=completed: a perception.gate.CompletionGate (None: the service's default)
+    photo: bool = True  # depth=completed: the service's multi-view photometric refinement before fusion
 
 
 def _pose_key(pose: np.ndarray) -> bytes:
@@ -176,7 +177,7 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
         n = len(r["views"])
         curve = coverage_curve(covered([f[3] for f in r["frames"]]), cov.n_reference)
         m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, fuse_intr, voxel,
-                          gate=sensor.gate) if fuse else {}
+                          gate=sensor.gate, photo="default" if spec.photo else None) if fuse else {}
         row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
         fused = m.get("coverage")
         row["coverage"] = float(curve[-1]) if mode == "inspection" and n else fused

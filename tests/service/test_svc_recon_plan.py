@@ -20,6 +20,9 @@ def test_reconstruction_and_downloads(client, tmp_path):
     assert j["state"] == "done", j
     m = j["metrics"]
     assert m["frames"] == m["frames_integrated"] == 4
+    # the gated completions were re-estimated against each other's colour before fusion (perception.photo_refine)
+    assert m["depth"] == "completed" and m["photo_refine"]["neighbours"] >= 1
+    assert 0.0 <= m["photo_refine"]["moved"] <= 1.0 and m["photo_refine"]["s"] >= 0.0
     ply = client.get(f"/v1/missions/{mid}/reconstruction/mesh.ply")
     assert ply.status_code == 200 and ply.content.startswith(b"ply")
     # the served mesh is the one measured: its vertices lie in the target box (+ fusion margin), and the
