@@ -38,7 +38,7 @@ class PhotoRefine:
         return asdict(self)
 
 
-# chosen on the six thesis families' structure_scan views (docs/reconstruction.md, session 10)
+# tried on the tavern and chalet, then checked on all six thesis families (docs/reconstruction.md, session 10)
 DEFAULT_PHOTO_REFINE = PhotoRefine()
 
 
