@@ -103,10 +103,11 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     if kind == "completed" and len(views) > 1:
         # what the network kept, re-estimated against the colour of the neighbouring views (multi-view stereo
         # along each ray: perception.photo_refine); docs/reconstruction.md measures it
+        t_photo = time.perf_counter()
         depths, moved = refine_views([v[0] for v in views], [v[3] for v in views], [v[1] for v in views],
                                      [v[2] for v in views], DEFAULT_PHOTO_REFINE)
         views = [(d, *v[1:]) for d, v in zip(depths, views, strict=True)]
-        photo = {**DEFAULT_PHOTO_REFINE.to_dict(), "moved": round(moved, 4), "s": round(time.perf_counter() - t0, 3)}
+        photo = {**DEFAULT_PHOTO_REFINE.to_dict(), "moved": round(moved, 4), "s": round(time.perf_counter() - t_photo, 3)}
     poses = []
     for depth, pose, intr, rgb, conf in views:
         fusion.integrate(depth, pose, intr, rgb, confidence=conf, levels=DEFAULT_GATE.weight_levels)

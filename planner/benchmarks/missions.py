@@ -131,13 +131,13 @@ def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant imag
 
 
 def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, intr: Intrinsics,
-                  voxel: float, gate: CompletionGate | None = None, photo: Any = "default") -> dict:
+                  voxel: float, gate: CompletionGate | None = None, photo: bool = True) -> dict:
     """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
     (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
     (perception.gate), which becomes TSDF weights as in the service, and the extraction asks for the gate's
     support across views (``gate``: the one that made the confidences, default the service's). Gated
-    completions are refined against each other's colour first (``photo``: a perception.photo_refine.PhotoRefine,
-    default the service's; None: off), as the reconstruction endpoint does. The fused *mesh* is scored
+    completions are refined against each other's colour first (``photo``; perception.photo_refine's defaults),
+    as the reconstruction endpoint does. The fused *mesh* is scored
     (docs/design.md metrics), as everywhere else."""
     from perception.gate import DEFAULT_GATE, weight_per_frame
     from perception.metrics import reconstruction_metrics
@@ -145,12 +145,11 @@ def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, int
     from perception.tsdf import TSDFFusion
 
     gate = DEFAULT_GATE if gate is None else gate
-    photo = DEFAULT_PHOTO_REFINE if photo == "default" else photo
     gated = any(len(fr) > 4 and fr[4] is not None for fr in frames)
     depths = [fr[0] for fr in frames]
-    if gated and photo is not None:
+    if gated and photo:
         depths, _ = refine_views([fr[0] if len(fr) > 4 and fr[4] is not None else None for fr in frames],
-                                 [fr[2] for fr in frames], [fr[1] for fr in frames], intr, photo)
+                                 [fr[2] for fr in frames], [fr[1] for fr in frames], intr, DEFAULT_PHOTO_REFINE)
         depths = [d if d is not None else fr[0] for d, fr in zip(depths, frames, strict=True)]
     fusion = TSDFFusion(bbox, voxel_size=voxel, weight_per_frame=weight_per_frame(gate) if gated else 0.0)
     for fr, depth in zip(frames, depths, strict=True):

@@ -177,7 +177,7 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
         n = len(r["views"])
         curve = coverage_curve(covered([f[3] for f in r["frames"]]), cov.n_reference)
         m = fused_metrics(r["frames"], scene.target_bbox, ref_pts, fuse_intr, voxel,
-                          gate=sensor.gate, photo="default" if spec.photo else None) if fuse else {}
+                          gate=sensor.gate, photo=spec.photo) if fuse else {}
         row = {k: m.get(k) for k in ("chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel")}
         fused = m.get("coverage")
         row["coverage"] = float(curve[-1]) if mode == "inspection" and n else fused
