@@ -78,8 +78,13 @@ def test_refine_views_picks_neighbours_and_passes_views_without_colour_or_depth(
     depths = [d * np.float32(1.02) for _, d, _ in views] + [None]
     rgbs = [rgb for rgb, _, _ in views] + [views[0][0]]
     poses = [p for _, _, p in views] + [views[0][2]]
-    out, share = refine_views(depths, rgbs, poses, INTR, PhotoRefine(neighbours=2))
+    out, share = refine_views(depths, rgbs, poses, INTR, PhotoRefine(neighbours=2), workers=3)
     assert out[3] is None and 0.3 < share <= 1.0
+    done = []  # one thread gives the same depths, bit for bit, and reports every view in order
+    serial, share1 = refine_views(depths, rgbs, poses, INTR, PhotoRefine(neighbours=2), progress=done.append,
+                                  workers=1)
+    assert share1 == share and done == [1, 2, 3]
+    assert all(np.array_equal(a, b) for a, b in zip(out[:3], serial[:3], strict=True))
     for (_, truth, _), before, after in zip(views, depths, out, strict=False):
         v = truth > 0
         assert np.median(np.abs(after - truth)[v]) < np.median(np.abs(before - truth)[v])
