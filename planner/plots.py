@@ -21,8 +21,10 @@ def _plt():
 def trajectories_png(path: Path, surface_points: np.ndarray, center: np.ndarray,
                      runs: Mapping[str, np.ndarray], title: str = "") -> Path:
     """One 3D panel per planner: the target's surface points and the camera positions in flight order."""
-    plt = _plt()
     n = len(runs)
+    if n == 0:
+        raise ValueError("trajectories_png needs at least one run to draw")
+    plt = _plt()
     cols = min(4, n)
     rows = int(np.ceil(n / cols))
     fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))

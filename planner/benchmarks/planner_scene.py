@@ -193,13 +193,12 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
             r["frames"] = []
     pngs: dict[str, str] = {}
     slug = label.replace("#", "_")
-    if spec.draw_trajectories:
+    planned = {k: np.array([ctx.position(v) for v in r["views"]]) for k, r in runs.items() if k != "full"}
+    if spec.draw_trajectories and planned:  # `--set planners=full` alone plans nothing to draw
         # 1200 surface points draw the shape; the full sample set made the figure ~8 s per scene
         pts = cov.points[np.random.default_rng(0).permutation(len(cov.points))[:1200]]
-        pngs["trajectories"] = str(trajectories_png(
-            out_dir / f"trajectories_{slug}.png", pts, ctx.center,
-            {k: np.array([ctx.position(v) for v in r["views"]]) for k, r in runs.items() if k != "full"},
-            title=f"{label}: planned views ({mode} envelope)"))
+        pngs["trajectories"] = str(trajectories_png(out_dir / f"trajectories_{slug}.png", pts, ctx.center, planned,
+                                                    title=f"{label}: planned views ({mode} envelope)"))
     if spec.draw_dissimilarity and "sac" in runs and any(f[2] is not None for f in runs["sac"]["frames"]):
         pngs["bov_dissimilarity"] = str(dissimilarity_png(out_dir / f"bov_dissimilarity_{slug}.png",
                                                           dissimilarity_views(runs["sac"]),

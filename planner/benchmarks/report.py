@@ -38,11 +38,12 @@ def summarise(per_scene: dict, planners: Sequence[str], curves: dict, budget: in
     mean_curves = {n: [(k + 1, float(v)) for k, v in enumerate(np.mean([padded(c, budget) for c in cs], axis=0))]
                    for n, cs in curves.items()}
     png = coverage_curves_png(out_dir / "coverage_vs_views.png", mean_curves,
-                              title=f"{mode} coverage, mean over {len(per_scene)} scene(s), {depth_mode} depth")
+                              title=f"{mode} coverage, mean over {len(per_scene)} scene(s), {depth_mode} depth"
+                              ) if any(mean_curves.values()) else None  # `planners=full` alone has no curve
     families = sorted({s.split("#")[0] for s in per_scene})
     return {"budget": budget, "mode": mode, "scenes": list(per_scene), "families": families, "depth": depth_mode,
             "planners": means, "paired": paired_vs(aucs), "headroom_auc_to_oracle": headroom,
-            "per_scene": per_scene, "pngs": {"coverage_vs_views": str(png)}}
+            "per_scene": per_scene, "pngs": {"coverage_vs_views": str(png) if png else None}}
 
 
 def bars(result: dict, per_scene: dict, mode: str) -> dict:

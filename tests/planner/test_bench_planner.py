@@ -107,3 +107,12 @@ def test_oracle_greedy_set_cover_and_refuses_without_ground_truth() -> None:
     assert p.next_view() is None
     with pytest.raises(ValueError, match="ground truth"):
         make_planner("oracle", ctx)
+
+
+def test_the_full_scan_alone_runs_to_its_figures(tmp_path: Path) -> None:
+    """`--set planners=full` plans no views to draw and no curve: it reports the full scan instead of crashing
+    after the scan (it did, in the trajectory figure, after ~10 minutes of a six-family run)."""
+    res = run(quick=True, meshes=[_u_building(tmp_path / "u.ply")], out_dir=tmp_path / "out",
+              options={"budget": "5", "points": "800", "samples": "600", "planners": "full", "mode": "thesis"})
+    assert list(res["planners"]) == ["full"] and res["planners"]["full"]["coverage"] > 0.5
+    assert res["pngs"]["coverage_vs_views"] is None and res["pngs"]["trajectories"] == []
