@@ -23,7 +23,7 @@ from conventions.camera import (
     yaw_towards,
 )
 from conventions.frames import DatasetWriter
-from conventions.hemisphere import hemisphere_pattern, hemisphere_rings, ring_counts  # noqa: F401 - re-exported
+from conventions.hemisphere import hemisphere_pattern
 from flightsim.scenes import Scene, load_scene
 from flightsim.sensors import PoseNoise, SparseDepthSensor
 
@@ -39,18 +39,6 @@ def hemisphere_viewpoints(scene: Scene, n_views: int = 288, radius: float | None
     seeded azimuth so neighbouring rings interleave. At the defaults it is the metrics' reference scan."""
     r = float(radius) if radius is not None else scene.default_radius(intrinsics)
     return hemisphere_pattern(r, n_views, min_el_deg, max_el_deg, seed)
-
-
-def hemisphere_overlap(scene: Scene, n_views: int, radius: float | None = None,
-                       intrinsics: Intrinsics | None = None) -> float:
-    """Approximate forward overlap of neighbouring views on the target's near surface."""
-    intr = intrinsics or Intrinsics.from_hfov()
-    r = float(radius) if radius is not None else scene.default_radius(intr)
-    els = hemisphere_rings(n_views, math.radians(5), math.radians(80))
-    step = 2 * math.pi * np.cos(els).sum() / n_views  # angle about the centre between neighbours
-    near = max(r - scene.target_radius, 1e-3)
-    footprint = 2 * near * math.tan(intr.hfov / 2)
-    return float(max(0.0, 1.0 - step * r / footprint))
 
 
 def orbit_viewpoints(scene: Scene, n_views: int, radius: float | None = None,

@@ -1,4 +1,4 @@
-"""Which pixels of a *completed* depth map are evidence about the target, and how much (issue 15 part 3).
+"""Which pixels of a *completed* depth map are evidence about the target, and how much.
 
 Completing a 0.7 % sparse sensor fills every pixel, and TSDF fusion of every filled pixel falls apart as views
 are added: each view's errors (≈ 1 m RMSE) land at different places and pile up as floaters. A pixel is fused
@@ -38,7 +38,7 @@ from conventions.camera import Intrinsics
 class CompletionGate:
     range_margin_rel: float | None = 0.0  # None: off; else the sphere's radius grown by this fraction
     support_px: float | None = 8.0
-    edge_rel: float | None = 0.1  # near mode; 0.05 before the 20-epoch net (docs/reconstruction.md, session 7)
+    edge_rel: float | None = 0.1  # near mode; tuned on the shipped net (docs/reconstruction.md)
     edge_px: int = 5
     edge_mode: str = "near"  # range: drop both sides of a discontinuity; near: keep the pixels on its near side
     sigma_rel: float | None = 0.006  # σ/d on the tavern scan: median 0.0026, p90 0.0077 (T = 4)

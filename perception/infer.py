@@ -10,6 +10,8 @@ and detection still runs on the RGB.
 from __future__ import annotations
 
 import copy
+import importlib.util
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -29,6 +31,12 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = {("default", True): WEIGHTS_DIR / "multitask_default.pt",
            ("default", False): WEIGHTS_DIR / "singletask_default.pt"}
 MIN_SIDE = 16
+log = logging.getLogger(__name__)
+# What runs the network: torch (eager PyTorch, the reference) or onnx (its graphs on ONNX Runtime,
+# perception.onnx_runtime). DEFAULT_RUNTIME is what ``runtime=None`` gets — the service's setting
+# UAVSCAN_PERCEPTION_RUNTIME when unset: the fastest that holds the accuracy bars (`uavscan bench perception`).
+RUNTIMES = ("torch", "onnx")
+DEFAULT_RUNTIME = "onnx"
 
 
 @dataclass
@@ -98,6 +106,18 @@ def fold_batchnorm(module: torch.nn.Module) -> torch.nn.Module:
     return module
 
 
+def resolve_runtime(runtime: str | None) -> str:
+    """``runtime`` checked, or for None DEFAULT_RUNTIME — torch where that needs a package not installed."""
+    if runtime is None:
+        runtime = DEFAULT_RUNTIME
+        if runtime == "onnx" and importlib.util.find_spec("onnxruntime") is None:
+            log.warning("onnxruntime is not installed: perception runs in torch")
+            runtime = "torch"
+    if runtime not in RUNTIMES:
+        raise ValueError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+    return runtime
+
+
 def load_weights(path: Path, device: str = "cpu") -> DepthDetectNet:
     path = Path(path)
     if not path.is_file():
@@ -115,10 +135,20 @@ class Perceptor:
     def __init__(self, weights: str | Path | None = None, config: str = "default", threads: int = 2,
                  mc_samples: int = 0, device: str = "cpu", detection: bool = True,
                  model: DepthDetectNet | None = None, calibration: str = "structure",
-                 edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE):
+                 edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE, runtime: str | None = "torch",
+                 seed: int | None = None):
         """``calibration``: which of the weights' depth calibrations (perception.calibration) every prediction
         gets — ``structure`` (default), ``scene`` or ``none``; weights without one predict uncalibrated.
-        ``edge_refine``: the RGB-guided refinement of the depth at its discontinuities (None: off)."""
+        ``edge_refine``: the RGB-guided refinement of the depth at its discontinuities (None: off).
+        ``runtime``: what runs the network, one of RUNTIMES or None for DEFAULT_RUNTIME (what the service
+        runs; torch where onnxruntime is not installed). ``torch``, the default here, runs ``self.model`` as it
+        is at each call; ``onnx`` loads (at first use: exports) its graphs for this ``mc_samples`` in the
+        constructor, from the network as it is then (perception.onnx_runtime; cached under the weights file's
+        SHA-256). ``seed``: of the onnx runtime's MC-dropout masks (None: fresh entropy, as torch's unseeded
+        masks)."""
+        runtime = resolve_runtime(runtime)
+        if runtime == "onnx" and device != "cpu":
+            raise ValueError(f"the onnx runtime runs on the CPU only, not on {device!r}: use runtime='torch'")
         if calibration not in (*KINDS, "none"):
             raise ValueError(f"calibration must be one of {', '.join((*KINDS, 'none'))}, got {calibration!r}")
         if mc_samples < 0:
@@ -146,13 +176,28 @@ class Perceptor:
         self.calibration: DepthCalibration | None = None if calibration == "none" else cals.get(calibration)
         self.edge_refine = edge_refine
         self._lock = threading.Lock()
+        self.runtime = runtime
+        self._onnx = None
+        self._rng = np.random.default_rng(seed)
+        if runtime == "onnx":
+            from perception.onnx_runtime import OnnxNet, file_sha256, model_sha256
+
+            # a weights file is keyed by its bytes (the graphs are made from the weights as loaded, so the
+            # calibration= and edge_refine= choices, applied outside them, share one entry); a network handed
+            # over in memory by its tensors
+            key = file_sha256(Path(weights)) if weights is not None and Path(weights).is_file() else \
+                model_sha256(self.model)
+            self._onnx = OnnxNet(self.model, key, threads=threads)
+            for detect in (True, False) if self.model.detection else (False,):
+                self._onnx.session(mc_samples, detect)  # every graph this Perceptor runs, now: no I/O later
 
     @classmethod
     def from_model(cls, model: DepthDetectNet, threads: int = 2, mc_samples: int = 0,
-                   calibration: str = "structure", edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE
-                   ) -> Perceptor:
+                   calibration: str = "structure", edge_refine: EdgeRefine | None = DEFAULT_EDGE_REFINE,
+                   runtime: str | None = "torch", seed: int | None = None) -> Perceptor:
+        """A network held in memory (a training run's): its onnx graphs are cached under a hash of its tensors."""
         return cls(config=model.cfg.name, threads=threads, mc_samples=mc_samples, model=model,
-                   calibration=calibration, edge_refine=edge_refine)
+                   calibration=calibration, edge_refine=edge_refine, runtime=runtime, seed=seed)
 
     @property
     def config(self) -> NetConfig:
@@ -180,12 +225,16 @@ class Perceptor:
         pf_t = torch.from_numpy(np.stack(prefill))[:, None].to(dev) if prefill[0] is not None else None
         hw = sparses[0].shape
         with self._lock, torch.inference_mode():
-            mc = self.mc_samples > 1
-            # under MC dropout the depth is the samples' mean: the deterministic decoder pass is not needed
-            out = self.model(rgb_t, sp_t, pf_t, with_depth=not mc, with_detections=detect)
-            depth, var = out["depth"], None
-            if mc:
-                depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
+            if self._onnx is not None:
+                out = self._run_onnx(rgb_t, sp_t, pf_t, detect)
+                depth, var = out["depth"], out["var"]
+            else:
+                mc = self.mc_samples > 1
+                # under MC dropout the depth is the samples' mean: the deterministic decoder pass is not needed
+                out = self.model(rgb_t, sp_t, pf_t, with_depth=not mc, with_detections=detect)
+                depth, var = out["depth"], None
+                if mc:
+                    depth, var = mc_depth(self.model, out["feats"], hw, pf_t, self.mc_samples)
         raw = depth.clamp_min(0.0)[:, 0].cpu().numpy()
         depth = raw if self.calibration is None else self.calibration.apply(raw)  # 0 (no return) stays 0
         if self.edge_refine is not None:
@@ -206,3 +255,42 @@ class Perceptor:
                 ms=ms, raw_depth=d if empty else raw[i].astype(np.float32),
             ))
         return preds
+
+    def _run_onnx(self, rgb_t: torch.Tensor, sp_t: torch.Tensor, pf_t: torch.Tensor | None, detect: bool) -> dict:
+        hw = (rgb_t.shape[-2], rgb_t.shape[-1])
+        x, _ = self.model.prepare(rgb_t, sp_t, pf_t)
+        depth, var, dets = self._onnx.run(x, hw, self.mc_samples, detect and self.model.detection, self._rng)
+        if pf_t is not None:
+            depth = depth + pf_t  # the residual over the classical fill, as DepthDetectNet.depth_from
+        return {"depth": depth, "var": var, "detections": dets}
+
+
+def build_onnx_graphs(mc_samples: tuple[int, ...] = (4,), directory: Path | None = None) -> list[Path]:
+    """Builds the onnx runtime's graphs of the shipped weights (deterministic and MC dropout with each T, with
+    and without the detector) into its cache ahead of the first ``Perceptor(runtime="onnx")``; their paths."""
+    from perception.onnx_runtime import OnnxNet, file_sha256
+
+    paths = []
+    for pt in SHIPPED.values():
+        model = fold_batchnorm(load_weights(pt))
+        net = OnnxNet(model, file_sha256(pt), directory=directory)
+        for mc in (0, *mc_samples):
+            for detect in (False, True) if model.detection else (False,):
+                paths.append(net.ensure(mc, detect))
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:  # pragma: no cover - thin command
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Build the ONNX Runtime graphs of the shipped perception weights.")
+    ap.add_argument("--mc", type=int, nargs="*", default=[4], help="MC-dropout sample counts (default 4)")
+    ap.add_argument("--dir", type=Path, default=None, help="cache directory (default: perception.onnx_runtime."
+                    "cache_dir(): $UAVSCAN_ONNX_CACHE or ~/.cache/uavscan/onnx)")
+    a = ap.parse_args(argv)
+    for p in build_onnx_graphs(tuple(a.mc), a.dir):
+        print(f"{p}  {p.stat().st_size / 1e6:.1f} MB")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -40,7 +40,7 @@ class PhotoRefine:
         return asdict(self)
 
 
-# tried on the tavern and chalet, then checked on all six thesis families (docs/reconstruction.md, session 10)
+# tried on the tavern and chalet, then checked on all six thesis families (docs/reconstruction.md)
 DEFAULT_PHOTO_REFINE = PhotoRefine()
 
 

@@ -1,4 +1,5 @@
-"""TSDF fusion of depth frames into a mesh / point cloud of the target (Open3D).
+"""TSDF fusion of depth frames into a mesh / point cloud of the target (Open3D): the fusion step of
+perception.reconstruction.Reconstructor, which every reconstruction goes through.
 
 Defaults follow the target's size: voxel = bbox diagonal / 200, truncation = 4 voxels. Depth is cropped to the
 target before integration (pixels whose back-projected point lies outside the target's box grown by a margin
@@ -13,7 +14,6 @@ target) are skipped.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -206,25 +206,6 @@ def target_bbox_of(ds: Dataset) -> np.ndarray:
         m = o3d.io.read_triangle_mesh(str(ds.reference_path))
         return np.stack([m.get_min_bound(), m.get_max_bound()])
     raise ValueError(f"{ds.root}: meta.json has no target.bbox and there is no reference.ply")
-
-
-def fuse_dataset(ds: Dataset, indices: Sequence[int] | None = None, use: str = "depth",
-                 voxel_size: float | None = None, trunc: float | None = None, depth_max: float | None = None,
-                 progress=None, target_bbox: np.ndarray | None = None) -> TSDFFusion:
-    """Fuses the chosen frames of a dataset (``use``: 'depth' = dense depth, 'sparse' = sensor samples).
-    ``progress`` is an optional callable taking the number of frames done."""
-    if use not in ("depth", "sparse"):
-        raise ValueError(f"use must be 'depth' or 'sparse', got {use!r}")
-    bbox = target_bbox if target_bbox is not None else target_bbox_of(ds)
-    fusion = TSDFFusion(bbox, voxel_size=voxel_size, trunc=trunc, depth_max=depth_max)
-    idx = range(len(ds)) if indices is None else indices
-    for k, i in enumerate(idx):
-        f = ds[int(i)]
-        depth = f.depth if use == "depth" else f.sparse_depth
-        fusion.integrate(depth, f.pose, f.intrinsics, f.rgb)
-        if progress is not None:
-            progress(k + 1)
-    return fusion
 
 
 def default_voxel(target_bbox: np.ndarray) -> float:

@@ -10,7 +10,9 @@ A mission drives a planner like this::
 
 The budget (``ctx.budget_views``) counts every view a planner makes the vehicle fly, initial views included;
 ``next_view`` returns ``None`` once it is spent, when the planner's own termination holds (a full pass, a
-finished pattern), or when flying the next view would exceed ``ctx.max_path_m``.
+finished pattern), or when flying the next view would exceed ``ctx.max_path_m``. The context is the one
+referee of that budget (``PlanContext.leg_m`` / ``leg_fits`` / ``budget_spent``): the service's frame pipeline
+and safety gate count a mission's views and path with it too.
 """
 
 from __future__ import annotations
@@ -102,6 +104,28 @@ class PlanContext:
 
     def viewpoint_of(self, position: np.ndarray) -> Viewpoint:
         return position_to_viewpoint(self.center, position)
+
+    # ---- the budget: the one referee of views and path, for the planners and for the service behind them --
+    def leg_m(self, a: Viewpoint | None, b: Viewpoint) -> float:
+        """The path metric of every budget: from view ``a`` to view ``b`` around the target on the shell
+        (``travel_m``); the first leg (``a`` None) is straight from ``start_position`` (0 without one)."""
+        if a is not None:
+            return travel_m(self.center, a, b)
+        if self.start_position is not None:
+            return float(np.linalg.norm(self.position(b) - self.start_position))
+        return 0.0
+
+    def leg_fits(self, path_m: float, leg_m: float) -> bool:
+        """Whether a leg of ``leg_m`` after ``path_m`` flown stays within ``max_path_m``."""
+        return path_m + leg_m <= self.max_path_m
+
+    def budget_spent(self, views: int, path_m: float) -> str | None:
+        """Why the budget is spent after ``views`` views and ``path_m`` metres (``leg_m``), or None."""
+        if views >= self.budget_views:
+            return "budget: max_views reached"
+        if path_m >= self.max_path_m:
+            return "budget: max_path_m reached"
+        return None
 
     def to_dict(self) -> dict:
         return {
@@ -222,7 +246,7 @@ class Planner(ABC):
     def next_view(self) -> Viewpoint | None:
         if self._initial is None:
             self.initial_views()
-        if self.done or len(self.issued) >= self.budget:
+        if self.done or len(self.issued) >= self.budget:  # ctx.budget_views unless a reference planner
             self.done = True
             return None
         vp = self._propose()
@@ -230,19 +254,14 @@ class Planner(ABC):
             self.done = True
             return None
         vp = self.ctx.clamp(vp)
-        step = self._leg_m(vp)
-        if self.path_m + step > self.ctx.max_path_m:
+        if not self.ctx.leg_fits(self.path_m, self._leg_m(vp)):
             self.done = True
             return None
         self._issue(vp)
         return vp
 
     def _leg_m(self, vp: Viewpoint) -> float:
-        if self.issued:
-            return travel_m(self.ctx.center, self.issued[-1], vp)
-        if self.ctx.start_position is not None:
-            return float(np.linalg.norm(self.ctx.position(vp) - self.ctx.start_position))
-        return 0.0
+        return self.ctx.leg_m(self.issued[-1] if self.issued else None, vp)
 
     def _issue(self, vp: Viewpoint) -> None:
         self.path_m += self._leg_m(vp)
@@ -303,7 +322,7 @@ def _jsonable(d: dict) -> dict:
     return out
 
 
-PLANNER_NAMES: tuple[str, ...] = ("sac", "orbit", "structure_scan", "random", "ig", "full")
+PLANNER_NAMES: tuple[str, ...] = ("nbv", "sac", "orbit", "structure_scan", "random", "ig", "full")
 
 # name → "module:Class", imported on demand so the sac planner's torch import is paid only when used.
 _REGISTRY: dict[str, str] = {
@@ -313,6 +332,7 @@ _REGISTRY: dict[str, str] = {
     "random": "planner.planners.random_shell:RandomShellPlanner",
     "ig": "planner.planners.ig:IGPlanner",
     "full": "planner.planners.full:FullPlanner",
+    "nbv": "planner.planners.nbv:NBVPlanner",
     # the benchmark's ceiling: needs ground-truth visibility, so no mission can fly it (not in PLANNER_NAMES)
     "oracle": "planner.planners.oracle:OraclePlanner",
 }

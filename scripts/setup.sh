@@ -37,4 +37,8 @@ if .venv/bin/python -m pip show -q opencv-python >/dev/null 2>&1; then
   v=$(.venv/bin/python -m pip show opencv-python-headless | sed -n 's/^Version: //p')
   .venv/bin/python -m pip install -q --force-reinstall --no-deps "opencv-python-headless==$v"
 fi
+# the served network's ONNX graphs, exported once from the shipped weights (cached by their bytes), so the
+# first mission does not wait for the export
+echo "[setup] building the perception network's ONNX graphs"
+.venv/bin/python -m perception.infer --mc 4 >/dev/null
 echo "[setup] done: .venv/bin/uavscan --help"

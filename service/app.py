@@ -17,6 +17,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.api.deps import AppContext
+from service.api.errors import public, public_detail
 from service.config import Settings
 from service.db import Database
 from service.engines import limit_blas_threads
@@ -103,6 +104,10 @@ def json_safe(v, depth: int = 0):
     return str(v)[:200]  # exceptions in ctx, upload objects: their text, never their internals
 
 
+def _is_json(ctype: str) -> bool:
+    return ctype == "application/json" or (ctype.startswith("application/") and ctype.endswith("+json"))
+
+
 def _allowed_methods(app: FastAPI, scope: dict) -> list[str]:
     """The methods the OpenAPI document gives the request's path (the contract clients read)."""
     path = scope.get("path", "")
@@ -113,14 +118,93 @@ def _allowed_methods(app: FastAPI, scope: dict) -> list[str]:
     return sorted(matches[min(matches)]) if matches else []
 
 
-def _record(request: Request, status: int) -> None:
-    ctx = getattr(request.state, "ctx", None)
+def _record(scope: dict, status: int) -> None:
+    ctx = (scope.get("state") or {}).get("ctx")
     if ctx is None:
         return
-    ctx.metrics.requests.labels(method=request.method, status=str(status)).inc()
+    ctx.metrics.requests.labels(method=scope.get("method", ""), status=str(status)).inc()
     if status >= 500:
-        route = request.scope.get("route")
+        route = scope.get("route")
         ctx.metrics.server_errors.labels(route=getattr(route, "path", "unmatched"), status=str(status)).inc()
+
+
+class CountRequests:
+    """Requests by method and status, 5xx by route (service.metrics). Plain ASGI: a BaseHTTPMiddleware would put
+    every streamed body (the event stream) through one more task and memory stream."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        status: int | None = None
+
+        async def counting_send(msg):
+            nonlocal status
+            if msg["type"] == "http.response.start":
+                status = int(msg["status"])
+                _record(scope, status)
+            await send(msg)
+
+        try:
+            await self.app(scope, receive, counting_send)
+        except Exception:
+            if status is None:  # unhandled: Starlette's outermost middleware turns it into the 500
+                _record(scope, 500)
+            raise
+
+
+def _disconnect_errors() -> tuple[type[BaseException], ...]:
+    import anyio
+    from starlette.requests import ClientDisconnect
+
+    kinds: list[type[BaseException]] = [anyio.BrokenResourceError, anyio.ClosedResourceError, ClientDisconnect,
+                                        BrokenPipeError, ConnectionResetError, ConnectionAbortedError]
+    try:
+        from uvicorn.protocols.utils import ClientDisconnected
+
+        kinds.append(ClientDisconnected)
+    except ImportError:
+        pass
+    return tuple(kinds)
+
+
+def _only(exc: BaseException, kinds: tuple) -> bool:
+    """Whether ``exc`` (an exception group: every exception in it) is one of ``kinds``."""
+    if isinstance(exc, BaseExceptionGroup):
+        return all(_only(e, kinds) for e in exc.exceptions)
+    return isinstance(exc, kinds)
+
+
+class QuietDisconnect:
+    """A client that goes away mid-response (an event-stream follower closing its tab) is no server error: the
+    streaming machinery under this raises when its next write finds the client gone (anyio.BrokenResourceError
+    from FastAPI's SSE pump, a closed socket), which uvicorn would log as "Exception in ASGI application" with
+    a traceback. Such a failure, once the response has started, ends the request with a DEBUG line."""
+
+    def __init__(self, app):
+        self.app = app
+        self.kinds = _disconnect_errors()
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started = False
+
+        async def tracking_send(msg):
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception as e:
+            if not (started and _only(e, self.kinds)):
+                raise
+            log.debug("client left %s %s mid-response (%s)", scope.get("method"), scope.get("path"),
+                      type(e).__name__)
 
 
 class DataDirInUse(RuntimeError):
@@ -183,7 +267,7 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
 
             replica = ReplicaCoordinator(settings, db)
         manager = MissionManager(db, settings.data_dir, perception, settings.workers, factory, metrics,
-                                 settings.capture_tolerance_m, replica)
+                                 settings.capture_tolerance_m, replica, settings.link_lost_timeout_s)
         from service.recon import ReconService
         from service.references import ReferenceMeshes
 
@@ -220,33 +304,42 @@ def create_app(settings: Settings | None = None, link_factory=None) -> FastAPI:
     async def _http(req: Request, exc: StarletteHTTPException):
         if exc.status_code == 405:  # Starlette names only the first matching route's methods; a path has several
             exc.headers = {**(exc.headers or {}), "Allow": ", ".join(_allowed_methods(app, req.scope))}
+        if 400 <= exc.status_code < 500:
+            exc.detail = public_detail(exc.detail)
         return await http_exception_handler(req, exc)
 
     @app.exception_handler(RequestValidationError)
-    async def _invalid(_req: Request, exc: RequestValidationError):
+    async def _invalid(req: Request, exc: RequestValidationError):
+        errors = exc.errors()
+        if unparsed := [e for e in errors if e.get("type") == "json_invalid"]:
+            # a body that is not JSON at all is a 400, like a malformed multipart body (Starlette's answer)
+            # and as docs/service.md and the OpenAPI document say; a JSON body with a bad field is the 422
+            why = (unparsed[0].get("ctx") or {}).get("error")
+            msg = "body: not valid JSON" + (f" ({str(why)[:120]})" if isinstance(why, str) and why else "")
+            return JSONResponse({"detail": [{"loc": ["body"], "msg": msg, "type": "json_invalid"}]},
+                                status_code=400)
+        ctype = req.headers.get("content-type", "").split(";")[0].strip().lower()
+        if (req.method in ("POST", "PUT", "PATCH") and ctype and not _is_json(ctype)
+                and any(tuple(e.get("loc", ())) == ("body",) and e.get("type") == "model_attributes_type"
+                        for e in errors)):
+            return JSONResponse({"detail": [{"loc": ["body"], "msg": f"body: expected JSON (content-type "
+                                             f"application/json), got {ctype[:60]!r}", "type": "json_invalid"}]},
+                                status_code=400)
         # pydantic echoes the input: a NaN there would make the 422 itself unserialisable (a 500)
-        return JSONResponse({"detail": json_safe(exc.errors())}, status_code=422)
+        return JSONResponse({"detail": json_safe(errors)}, status_code=422)
 
     @app.exception_handler(MissionConflict)
     async def _conflict(_req: Request, exc: MissionConflict):
-        return JSONResponse({"detail": str(exc)}, status_code=409)
+        return JSONResponse({"detail": public(str(exc))}, status_code=409)
 
     @app.exception_handler(FrameRejected)
     async def _rejected(_req: Request, exc: FrameRejected):
-        return JSONResponse({"detail": [{"loc": ["body"], "msg": str(exc), "type": "value_error"}]}, 422)
+        return JSONResponse({"detail": [{"loc": ["body"], "msg": public(str(exc)), "type": "value_error"}]}, 422)
 
-    @app.middleware("http")
-    async def _count(request: Request, call_next):
-        try:
-            resp = await call_next(request)
-        except Exception:  # unhandled: Starlette's outermost middleware turns it into the 500
-            _record(request, 500)
-            raise
-        _record(request, resp.status_code)
-        return resp
-
+    app.add_middleware(CountRequests)
     from service import replica_http
 
     replica_http.install(app)  # inert unless the lifespan made this service a replica
     app.add_middleware(BodyLimit, limit=settings.max_upload_bytes)
+    app.add_middleware(QuietDisconnect)  # outermost of ours: whatever fails under it because the client left
     return app

@@ -4,7 +4,6 @@ database (planner state, BoV state, pending initial views) after a restart or a 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
 
 import numpy as np
 
@@ -26,32 +25,55 @@ class Brain:
         home = spec.home
         self.home = (geodetic_to_enu(home["lat_deg"], home["lon_deg"], home["alt_m"], self.origin)
                      if home else np.array([self.center[0], self.center[1], self.bbox[0][2]]))
-        self.gate = SafetyGate(self.bbox, self.home, spec.safety, spec.budget.max_path_m)
         if m.planner_state:
             self.planner = engines.planner_from_state(m.planner_state)
         else:
             start = np.asarray(m.last_position) if m.last_position else self.home
-            ctx = engines.make_context(m.target, self.intr, asdict(spec.budget), start)
-            self.planner = engines.new_planner(m.planner, ctx, spec.seed)
+            ctx = engines.make_context(target, self.intr, spec.budget, start, spec.envelope, spec.safety.standoff_m)
+            self.planner = engines.new_planner(m.planner, ctx, spec.seed, gsd_m=spec.gsd_m)
+        self.gate = SafetyGate(self.bbox, self.home, spec.safety, self.ctx)
         self.bov = engines.bov_from_bytes(m.bov_state) if m.bov_state else engines.new_bov(spec.seed)
         self.pending: list[list[float]] = list(m.pending_views or [])
         self.fresh = not m.planner_state
 
+    @property
+    def ctx(self):
+        """The planner's context (planner.base.PlanContext): the referee of the mission's views and path."""
+        return self.planner.ctx
+
+    def leg_m(self, last: np.ndarray | None, pos: np.ndarray) -> float:
+        """The budget's metric for the leg flown from ``last`` (None: from the start) to ``pos`` (ENU)."""
+        ctx = self.ctx
+        return ctx.leg_m(None if last is None else ctx.viewpoint_of(last), ctx.viewpoint_of(pos))
+
+    def budget_spent(self, views: int, path_m: float) -> str | None:
+        return self.ctx.budget_spent(views, path_m)
+
     def init_views(self) -> None:
         self.pending = [v.as_array().tolist() for v in self.planner.initial_views()]
+
+    @property
+    def coverage_estimate(self) -> float | None:
+        """A model-based planner's live estimate of the reachable surface covered (None for the others)."""
+        return float(self.planner.coverage_estimate) if hasattr(self.planner, "estimate_views") else None
 
     def view(self, seq: int, kind: str, pos: np.ndarray, verdict: SafetyVerdict) -> View:
         vp = position_to_viewpoint(self.center, pos)
         lat, lon, alt = enu_to_geodetic(pos, self.origin)
+        # the camera looks where the envelope points it: the centre (thesis) or level at the wall (inspection)
+        fwd = self.ctx.pose(vp)[:3, 2]
+        pitch = math.degrees(math.atan2(float(fwd[2]), float(math.hypot(fwd[0], fwd[1]))))
         return View(
             seq=seq, kind=kind, r_m=vp.r, azimuth_rad=vp.azimuth, elevation_rad=vp.elevation,
             enu=[float(x) for x in pos], lat_deg=lat, lon_deg=lon, alt_m=alt,
             rel_alt_m=float(pos[2] - self.home[2]), yaw_deg=yaw_to_heading_deg(yaw_towards(pos, self.center)),
-            gimbal_pitch_deg=-math.degrees(vp.elevation), via=[[float(x) for x in v] for v in verdict.via],
-            safety={"ok": True, "adjusted": verdict.adjusted, "reasons": verdict.reasons})
+            gimbal_pitch_deg=pitch, via=[[float(x) for x in v] for v in verdict.via],
+            safety={"ok": True, "adjusted": verdict.adjusted, "reasons": verdict.reasons},
+            coverage_estimate=self.coverage_estimate)
 
     def propose(self, seq: int, current: np.ndarray | None, path_m: float) -> tuple[View | None, list, str | None]:
-        """Next safe view, the rejected proposals on the way, and the end reason when there is none."""
+        """Next safe view from ``current`` (None: still at home) with ``path_m`` flown, the rejected proposals
+        on the way, and the end reason when there is none."""
         rejected = []
         for _ in range(MAX_PROPOSALS):
             if self.pending:
@@ -59,7 +81,7 @@ class Brain:
             else:
                 vp, kind = self.planner.next_view(), "planned"
                 if vp is None:
-                    return None, rejected, "planner finished (budget, path or full pass)"
+                    return None, rejected, "planner finished (budget, path, full pass or nothing left to cover)"
             pos = viewpoint_position(self.center, vp)
             verdict = self.gate.check(current, pos, path_m, self.center)
             if verdict.ok:

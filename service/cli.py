@@ -4,7 +4,6 @@ registers itself; heavy libraries are imported inside the commands so `--help` s
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import logging
 
 import typer
@@ -40,10 +39,7 @@ COMMAND_MODULES = [
 
 def _register_all() -> None:
     for name in COMMAND_MODULES:
-        mod_name = f"service.commands.{name}"
-        if importlib.util.find_spec(mod_name) is None:
-            continue  # that part of the product has not landed yet
-        importlib.import_module(mod_name).register(app, GROUPS)
+        importlib.import_module(f"service.commands.{name}").register(app, GROUPS)
 
 
 @app.callback()

@@ -44,6 +44,10 @@ class Settings(BaseSettings):
                                             "must hold: completion extrapolates into the sky.")
     link_connect_timeout_s: float = Field(20.0, gt=0)
     link_reconnect_s: float = Field(2.0, gt=0)
+    link_lost_timeout_s: float = Field(30.0, gt=0, le=86400, description="A mission whose vehicle link stays "
+                                       "lost this long fails with that reason (it is paused meanwhile). The "
+                                       "default is a little past the vehicle's own data-link failsafe (PX4 "
+                                       "COM_DL_LOSS_T, 20 s), which flies it home on its own.")
     takeover_s: float = Field(10.0, ge=1.0, le=3600, description="Replica mode (a database other than SQLite): "
                               "a dead replica's missions are taken over within this many seconds.")
     advertise_url: str | None = Field(None, max_length=300, description="Replica mode: the URL other replicas "

@@ -31,8 +31,7 @@ from sqlalchemy import (
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
-from service.models import MissionState
-from service.records import Spec, Target, View
+from service.records import MissionState, Spec, Target, View
 
 
 class Base(DeclarativeBase):
@@ -58,7 +57,7 @@ class Mission(Base):
         Enum(MissionState, native_enum=False, length=16, values_callable=lambda e: [x.value for x in e]),
         default=MissionState.CREATED, index=True)
     planner: Mapped[str] = mapped_column(String(32))
-    spec: Mapped[dict[str, Any]] = mapped_column(JSON)  # normalised creation request (see service.models)
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)  # normalised creation request (service.records.Spec)
     target: Mapped[dict[str, Any]] = mapped_column(JSON)  # origin, centre, bbox (ENU), source
     created_at: Mapped[float] = mapped_column(Float, default=time.time)
     updated_at: Mapped[float] = mapped_column(Float, default=time.time)
@@ -66,6 +65,7 @@ class Mission(Base):
     accepted: Mapped[int] = mapped_column(Integer, default=0)
     views_proposed: Mapped[int] = mapped_column(Integer, default=0)
     path_m: Mapped[float] = mapped_column(Float, default=0.0)
+    coverage_estimate: Mapped[float | None] = mapped_column(Float, nullable=True)  # the planner's, live
     last_position: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     next_view: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     pending_views: Mapped[list[Any]] = mapped_column(JSON, default=list)  # initial views not yet flown
@@ -202,6 +202,7 @@ class Database:
 
 # columns added after the first release: create_all does not alter existing tables
 _ADDED = {"frames": {"view_seq": "INTEGER", "capture_error_m": "FLOAT", "stale": "BOOLEAN DEFAULT FALSE"},
+          "missions": {"coverage_estimate": "FLOAT"},
           "recon_jobs": {"replica_id": "VARCHAR(32)"}}
 
 

@@ -1,5 +1,7 @@
-"""report.html of `uavscan demo`: trajectory plot, contact sheet, completed-depth samples, metrics of the
-mission against the full scan and the reference mesh, and the mesh preview (all images written beside it)."""
+"""report.html of `uavscan demo`: trajectory plot, both missions' coverage curves (the mission's planner and the
+baseline flown beside it, under the envelope's coverage rule: service.demo_compare), contact sheet,
+completed-depth samples, metrics of the mission against the full scan and the reference mesh, and the mesh
+preview (all images written beside it)."""
 
 from __future__ import annotations
 
@@ -17,15 +19,15 @@ def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray, summary: dic
     import matplotlib.pyplot as plt
 
     pts = np.array([f["position_enu"] for f in frames]) - shift if frames else np.zeros((0, 3))
-    orbit = summary.get("orbit") or {}
-    opts = np.array(orbit.get("positions_enu") or np.zeros((0, 3)))
+    base = summary.get("baseline") or {}
+    bpts = np.array(base.get("positions_enu") or np.zeros((0, 3)))
     lo, hi = scene.target_bbox
     fig, ax = plt.subplots(1, 2, figsize=(10, 4.5))
     for a, (i, j), name in ((ax[0], (0, 1), "top view (E, N)"), (ax[1], (0, 2), "side view (E, U)")):
         a.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], color="tab:gray", alpha=0.5))
-        if len(opts):
-            a.plot(opts[:, i], opts[:, j], "--s", ms=3, color="tab:orange", alpha=0.8,
-                   label=f"orbit ({orbit['path_m']:.0f} m)")
+        if len(bpts):
+            a.plot(bpts[:, i], bpts[:, j], "--s", ms=3, color="tab:orange", alpha=0.8,
+                   label=f"{base['planner']} ({base['path_m']:.0f} m)")
         if len(pts):
             a.plot(pts[:, i], pts[:, j], "-o", ms=4, color="tab:blue",
                    label=f"{summary['planner']} ({summary['path_m']:.0f} m)")
@@ -44,8 +46,13 @@ def _plots(out: Path, frames: list[dict], scene, shift: np.ndarray, summary: dic
         for name, ys in curves.items():
             a.plot(range(1, len(ys) + 1), ys, "-o" if name == summary["planner"] else "--s", ms=3,
                    color="tab:blue" if name == summary["planner"] else "tab:orange", label=name)
+        est = summary.get("coverage_estimate") or []
+        if any(e is not None for e in est):
+            a.plot([k + 1 for k, e in enumerate(est) if e is not None], [e for e in est if e is not None], ":",
+                   color="tab:blue", alpha=0.7, label=f"{summary['planner']}: its own estimate")
         a.set_xlabel("views")
-        a.set_ylabel("coverage (share of what the full scan sees)")
+        a.set_ylabel("coverage (share of what the\nfull scan has in sight)")
+        a.set_title(summary.get("coverage_rule") or "", fontsize=8)
         a.set_ylim(0, 1.02)
         a.grid(alpha=0.3)
         a.legend()
@@ -126,27 +133,32 @@ def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scen
     _sheet(out, c, mid, frames)
     rec = summary["reconstruction"].get("metrics", {})
     full = summary["full_scan"]
-    orbit = summary.get("orbit") or {}
-    orec = (orbit.get("reconstruction") or {}).get("metrics", {})
+    base = summary.get("baseline") or {}
+    orec = (base.get("reconstruction") or {}).get("metrics", {})
     curves = summary.get("coverage_curve") or {}
+    est = [e for e in summary.get("coverage_estimate") or [] if e is not None]
     keys = ("chamfer_m", "hausdorff_m", "coverage", "chamfer_rel", "fscore")
-    ocol = (lambda v: f"<td>{_fmt(v)}</td>") if orbit else (lambda v: "")
+    ocol = (lambda v: f"<td>{_fmt(v)}</td>") if base else (lambda v: "")
     rows = "".join(f"<tr><td>{k}</td><td>{_fmt(rec.get(k))}</td>{ocol(orec.get(k))}<td>{_fmt(full.get(k))}</td></tr>"
                    for k in keys)
-    rows += (f"<tr><td>views</td><td>{summary['frames']}</td>{ocol(orbit.get('frames'))}<td>{full['views']}</td></tr>"
-             f"<tr><td>path (m)</td><td>{summary['path_m']}</td>{ocol(orbit.get('path_m'))}<td>–</td></tr>"
-             f"<tr><td>view coverage after the last view</td>"
+    rows += (f"<tr><td>views</td><td>{summary['frames']}</td>{ocol(base.get('frames'))}<td>{full['views']}</td></tr>"
+             f"<tr><td>path (m)</td><td>{summary['path_m']}</td>{ocol(base.get('path_m'))}<td>–</td></tr>"
+             f"<tr><td>view coverage after the last view ({html.escape(summary.get('coverage_rule') or '')})</td>"
              f"<td>{_fmt((curves.get(summary['planner']) or [None])[-1])}</td>"
-             f"{ocol((curves.get('orbit') or [None])[-1])}<td>1.000</td></tr>"
-             f"<tr><td>coverage_estimate (no reference)</td><td>{_fmt(rec.get('coverage_estimate'))}</td>"
-             f"{ocol(orec.get('coverage_estimate'))}<td>–</td></tr>")
-    ohead = ("<th>orbit, same target and budget (ground-station mode)</th>" if orbit else "")
+             f"{ocol((curves.get(base.get('planner')) or [None])[-1])}<td>{_fmt(full.get('view_coverage'))}</td></tr>"
+             f"<tr><td>the planner's own coverage_estimate after the last view</td><td>{_fmt(est[-1] if est else None)}"
+             f"</td>{ocol(None)}<td>–</td></tr>"
+             f"<tr><td>azimuth coverage_estimate of the reconstruction (no reference)</td>"
+             f"<td>{_fmt(rec.get('coverage_estimate'))}</td>{ocol(orec.get('coverage_estimate'))}<td>–</td></tr>")
+    ohead = (f"<th>{html.escape(base['planner'])}, same target, envelope and budget (ground-station mode)</th>"
+             if base else "")
     t = summary["target"]
     det = t.get("detection") or {}
     img = "".join(f'<h2>{title}</h2><img src="{name}" style="max-width:100%">'
                   for title, name in (("Trajectory", "trajectory.png"),
-                                      ("Coverage after every view (ground truth, share of what the full scan sees)",
-                                       "coverage_curve.png"), ("Captured views", "contact_sheet.png"),
+                                      ("Coverage after every view (ground truth, share of what the full scan has "
+                                       "in line of sight; dotted: the planner's own estimate)", "coverage_curve.png"),
+                                      ("Captured views", "contact_sheet.png"),
                                       ("Completed depth (samples)", "completed_depth.png"),
                                       ("MC-dropout depth σ (same samples, 0 … p99)", "uncertainty.png"),
                                       ("Reconstructed mesh", "preview.png")) if (out / name).is_file())
@@ -154,7 +166,8 @@ def write_report(out: Path, summary: dict, c, mid: str, frames: list[dict], scen
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}td,th{{padding:2px 10px;border-bottom:1px
 solid #ddd}}</style></head><body>
 <h1>uavscan demo — {html.escape(summary['scene'])}</h1>
-<p>Mission <code>{html.escape(mid)}</code>, planner <b>{html.escape(summary['planner'])}</b>, vehicle:
+<p>Mission <code>{html.escape(mid)}</code>, planner <b>{html.escape(summary['planner'])}</b>, envelope
+{html.escape(str(summary.get('envelope', '–')))} (GSD {_fmt(summary.get('gsd_m'))} m), vehicle:
 {html.escape(summary['vehicle'])}, perception: {html.escape(summary['perception'])}.
 State <b>{html.escape(summary['state'])}</b> ({html.escape(str(summary['end_reason']))}):
 {summary['frames']} frames ({summary['accepted']} accepted by the BoV), path {summary['path_m']} m,

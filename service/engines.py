@@ -4,7 +4,6 @@ packages; imports are lazy so `uavscan --help` and the API stay light until a mi
 from __future__ import annotations
 
 import collections
-import importlib.util
 import json
 import logging
 import os
@@ -16,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from conventions.camera import Intrinsics, Viewpoint
+from service.records import Budget, Target
 
 log = logging.getLogger(__name__)
 
@@ -23,14 +23,15 @@ BOV_OPTIONS = {"n_ranges": 8, "words": 50, "extractor": "sift"}
 
 
 def available_planners() -> list[str]:
-    from planner.base import _REGISTRY, PLANNER_NAMES
+    """The planners a mission may fly (planner.base.PLANNER_NAMES)."""
+    from planner.base import PLANNER_NAMES
 
-    return [n for n in PLANNER_NAMES if importlib.util.find_spec(_REGISTRY[n].split(":")[0]) is not None]
+    return list(PLANNER_NAMES)
 
 
-# The measured winner goes first (docs/planner.md, session 3): on the inspection benchmark structure_scan's
-# AUC is 0.225 vs sac's 0.024 (paired interval excludes 0), and flown through the service it covers the most.
-DEFAULT_ORDER = ("structure_scan", "sac", "orbit")
+# The measured winner goes first (docs/planner.md, `uavscan bench planner`): the model-based nbv planner over
+# structure_scan (the paired AUC interval excludes 0), structure_scan over sac.
+DEFAULT_ORDER = ("nbv", "structure_scan", "sac", "orbit")
 
 
 def default_planner() -> str:
@@ -47,22 +48,29 @@ def check_planner(name: str) -> None:
         raise ValueError(f"unknown planner {name!r}; available: {', '.join(names)}")
 
 
-def make_context(target: dict, intr: Intrinsics, budget: dict, start: np.ndarray | None):
-    """The mission's planning context in the shared envelope (conventions.envelope.DEFAULT): the same radii
-    rule, elevation band and initial views the policy was trained in; the mission supplies only its budget."""
-    from conventions.envelope import DEFAULT
+def make_context(target: Target, intr: Intrinsics, budget: Budget, start: np.ndarray | None,
+                 envelope: str = "thesis", standoff_m: float | None = None):
+    """The mission's planning context in its envelope (conventions.envelope: ``inspection``, down to the
+    mission's standoff from the target's bounds, or ``thesis``, the shell the policy was trained in) and with its
+    budget, which the context then referees for the planner, the frame pipeline and the safety gate alike."""
+    import dataclasses
+
+    from conventions.envelope import envelope as envelope_of
     from planner.base import PlanContext
 
-    bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
-    return PlanContext.from_bbox(bbox, intr, center=np.asarray(target["center_enu"], dtype=np.float64),
-                                 envelope=DEFAULT, budget_views=int(budget["max_views"]),
-                                 max_path_m=float(budget["max_path_m"]), start_position=start)
+    env = envelope_of(envelope)
+    if env.mode == "inspection" and standoff_m is not None:
+        env = dataclasses.replace(env, standoff_m=float(standoff_m))
+    return PlanContext.from_bbox(target.bbox, intr, center=target.center, envelope=env,
+                                 budget_views=int(budget.max_views), max_path_m=float(budget.max_path_m),
+                                 start_position=start)
 
 
-def new_planner(name: str, ctx, seed: int):
+def new_planner(name: str, ctx, seed: int, gsd_m: float | None = None):
+    """The mission's planner; the model-based one covers at the mission's ground sampling distance."""
     from planner.base import make_planner
 
-    return make_planner(name, ctx, seed)
+    return make_planner(name, ctx, seed, **({"gsd_m": gsd_m} if name == "nbv" and gsd_m else {}))
 
 
 def planner_from_state(b: bytes):
@@ -167,7 +175,7 @@ class PerceptionEngine:
         self._worker: threading.Thread | None = None
         self.batches: collections.Counter = collections.Counter()  # batch size → count, for logs and tests
         self.method = "classical"
-        if mode in ("auto", "network") and importlib.util.find_spec("perception.infer") is not None:
+        if mode in ("auto", "network"):
             # the network is built on the thread that runs it: built on another, every frame was 30 % slower
             loaded: Future = Future()
             self._worker = threading.Thread(target=self._serve, args=(loaded,), name="perception", daemon=True)
@@ -184,7 +192,7 @@ class PerceptionEngine:
         try:
             from perception.infer import Perceptor
 
-            return Perceptor(self.weights, config=self.config, threads=self.threads, mc_samples=self.mc_samples)
+            return Perceptor(self.weights, config=self.config, threads=self.threads, mc_samples=self.mc_samples, runtime=os.environ.get("UAVSCAN_PERCEPTION_RUNTIME") or None)  # torch|onnx (None: perception.infer.DEFAULT_RUNTIME)
         except Exception as e:  # missing weights or torch trouble: classical completion still serves
             log.warning("network perception unavailable (%s); using classical completion", e)
             return None
@@ -197,7 +205,7 @@ class PerceptionEngine:
         if sparse is None:
             sparse = np.zeros((intr.height, intr.width), np.float32)
         if self._net is None:
-            return Perceived(_classical(rgb, sparse, intr), None, [], [], [], "classical")
+            return Perceived(_classical(sparse), None, [], [], [], "classical")
         if self._worker is None:
             raise RuntimeError("the perception engine is closed")
         fut: Future = Future()
@@ -247,21 +255,12 @@ class PerceptionEngine:
             it[3].set_result(p)
 
 
-_HAVE = {m: importlib.util.find_spec(m) is not None for m in ("perception.baselines", "perception.infer")}
+def _classical(sparse: np.ndarray) -> np.ndarray:
+    # perception.baselines, not perception.infer: that imports torch, seconds of start-up the classical path
+    # does not need (the wire decoder and decode_npy_depth already guarantee finite, non-negative metres)
+    from perception.baselines import complete
 
-
-def _classical(rgb: np.ndarray, sparse: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    # baselines first: perception.infer imports torch, seconds of start-up the classical path does not need
-    # (the wire decoder and decode_npy_depth already guarantee finite, non-negative metres)
-    if _HAVE["perception.baselines"]:
-        from perception.baselines import complete
-
-        return np.asarray(complete(sparse, method="ipbasic"), np.float32)
-    if _HAVE["perception.infer"]:
-        from perception.infer import complete_classical
-
-        return np.asarray(complete_classical(rgb, sparse, intr, method="ipbasic"), np.float32)
-    return np.asarray(sparse, np.float32)  # no completion installed: fuse and store the sensor samples as they are
+    return np.asarray(complete(sparse, method="ipbasic"), np.float32)
 
 
 def dumps(o) -> str:

@@ -24,7 +24,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.db import Database, Mission, MissionLease, ReconJob, ReplicaRecord
-from service.models import LIVE_STATES
+from service.records import LIVE_STATES
 from service.store import add_event
 
 

@@ -3,25 +3,12 @@
 from __future__ import annotations
 
 import re
-from enum import StrEnum
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from service.records import MissionState
 
-class MissionState(StrEnum):
-    """A mission's lifecycle state, in the database, the API and every module between."""
-
-    CREATED = "created"
-    RUNNING = "running"
-    PAUSED = "paused"
-    COMPLETED = "completed"
-    ABORTED = "aborted"
-    FAILED = "failed"
-
-
-FINISHED_STATES = frozenset({MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED})
-LIVE_STATES = frozenset({MissionState.RUNNING, MissionState.PAUSED})
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off")
 _ANY_CASE = "|".join("".join(f"[{c}{c.upper()}]" for c in x[1:]) for x in MESH_SUFFIXES)
 REFERENCE_NAME_PATTERN = rf"^(?!.*\.\.)[A-Za-z0-9][A-Za-z0-9._-]{{0,123}}\.({_ANY_CASE})$"
@@ -122,7 +109,9 @@ class ExplicitTarget(GeoPoint):
 
 class Budget(_Model):
     max_views: int = Field(15, ge=1, le=500, description="Views (frames) after which the mission ends.")
-    max_path_m: float = Field(2000.0, gt=0, le=100_000, description="Flight path length limit (m).")
+    max_path_m: float = Field(2000.0, gt=0, le=100_000, description=(
+        "Flight path length limit (m), counted as the planner counts it: straight from home to the first "
+        "view, then around the target between views."))
 
 
 class SafetyLimits(_Model):
@@ -153,6 +142,14 @@ class MissionOptions(_Model):
                                     "and reads GET next-view.")
     home: GeoPoint | None = Field(None, description="Launch point; default the vehicle's home or first frame.")
     reference_mesh: str | None = _reference_field("for reconstruction metrics")
+    envelope: Literal["inspection", "thesis"] = Field("inspection", description=(
+        "Where views may be: `inspection` flies down to `safety.standoff_m` from the target's bounds with the "
+        "camera level at the wall (views above the roof look down at it), and a view counts as covering a "
+        "surface within the `gsd_m` range and ≤ 60° off its normal; `thesis` is the thesis's full-frame shell "
+        "with every view looking at the target centre."))
+    gsd_m: float = Field(0.05, ge=0.002, le=1.0, description=(
+        "Ground sampling distance the inspection must reach (m per pixel at the mission camera): the nbv "
+        "planner covers surfaces from at most gsd_m × fx away."))
 
     @field_validator("reference_mesh")
     @classmethod
@@ -209,9 +206,13 @@ class ViewOut(_Model):
     alt_m: float = Field(..., description="AMSL.")
     rel_alt_m: float = Field(..., description="Above home (MAVLink mission item altitude).")
     yaw_deg: float = Field(..., description="Heading towards the target, compass degrees (0 = north, CW).")
-    gimbal_pitch_deg: float = Field(..., description="−elevation (negative looks down).")
+    gimbal_pitch_deg: float = Field(..., description="Camera pitch, degrees (negative looks down): at the "
+                                    "target centre in the thesis envelope, level at the wall in the inspection one.")
     via: list[list[float]] = Field(default_factory=list, description="Detour waypoints (ENU) flown first.")
     safety: SafetyOut
+    coverage_estimate: float | None = Field(None, description=(
+        "The planner's own estimate (nbv: from its surface model) of the share of the reachable surface covered "
+        "at the GSD before this view; null for planners that keep no model."))
 
 
 class LinkOut(_Model):
@@ -236,6 +237,11 @@ class MissionOut(_Model):
     intrinsics: IntrinsicsModel
     home: GeoOut | None
     vehicle_url: str | None
+    envelope: Literal["inspection", "thesis"]
+    gsd_m: float
+    coverage_estimate: float | None = Field(None, description=(
+        "Live: the planner's estimate of the reachable surface covered at the GSD, as of its latest view "
+        "(docs/planner.md says how it compares with the ground truth)."))
     frames: int
     accepted: int
     views_proposed: int
@@ -393,7 +399,3 @@ class Health(_Model):
     version: str
     missions_running: int
     perception: str
-
-
-class Problem(_Model):
-    detail: str | list

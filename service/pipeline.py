@@ -22,8 +22,7 @@ from conventions.geo import enu_to_geodetic, origin_offset
 from service import engines
 from service.brain import Brain
 from service.db import Database, FrameRecord, Mission, ViewRecord
-from service.models import FINISHED_STATES, MissionState
-from service.records import FrameIn, FrameRejected, MissionConflict, View
+from service.records import FINISHED_STATES, FrameIn, FrameRejected, MissionConflict, MissionState, View
 from service.store import MissionFiles, add_event, image_kinds
 
 CAPTURE_TOLERANCE_M = 2.0
@@ -93,7 +92,7 @@ class FramePipeline:
             brain = Brain(m)
             if brain.fresh:
                 brain.init_views()
-                view, rejected, end = brain.propose(0, brain.home, m.path_m)
+                view, rejected, end = brain.propose(0, None, m.path_m)
                 self._store_proposal(s, m, brain, view, rejected, end)
             core.brain = brain
         self.on_change(core.id)
@@ -199,8 +198,8 @@ class FramePipeline:
             brain.planner.observe(engines.observation(cap.frame.rgb, perceived.depth, cap.pose, cap.vp, upd))
             seq = self._next_seq(s, m.id)
             files = self._files(core, cap, seq, perceived)
-            leg = float(np.linalg.norm(pos - np.asarray(m.last_position))) if m.last_position else 0.0
-            m.path_m += leg
+            # the budget's metric, the planner context's (Brain.leg_m): what the planner and the gate count
+            m.path_m += brain.leg_m(np.asarray(m.last_position) if m.last_position else None, pos)
             m.frames += 1
             m.accepted += int(upd.accepted)
             m.last_position = pos.tolist()
@@ -208,8 +207,8 @@ class FramePipeline:
                 s.execute(ViewRecord.__table__.update()
                           .where(ViewRecord.mission_id == m.id, ViewRecord.seq == pending.seq)
                           .values(status="flown"))
-            if m.frames >= m.spec_rec.budget.max_views:
-                view, rejected, end = None, [], "budget: max_views reached"
+            if (spent := brain.budget_spent(m.frames, m.path_m)) is not None:
+                view, rejected, end = None, [], spent
             else:
                 view, rejected, end = brain.propose(m.views_proposed, pos, m.path_m)
             ms = (time.perf_counter() - cap.t0) * 1000.0
@@ -231,7 +230,7 @@ class FramePipeline:
                                                                    "range_id", "capture_error_m")},
                                          "viewpoint": cap.vp.as_array().tolist(), "position_enu": pos.tolist(),
                                          "files": image_kinds(files), "perception": perceived.method})
-            add_event(s, m.id, "progress", {"frames": m.frames, "max_views": m.spec_rec.budget.max_views,
+            add_event(s, m.id, "progress", {"frames": m.frames, "max_views": brain.ctx.budget_views,
                                             "accepted": m.accepted, "path_m": m.path_m})
             self._store_proposal(s, m, brain, view, rejected, end, bov_changed=bool(upd.accepted))
         return result, bool(upd.accepted)
@@ -265,6 +264,8 @@ class FramePipeline:
         for r in rejected:
             add_event(s, m.id, "view_rejected", r)
         m.next_view = view.to_dict() if view is not None else None
+        if brain.coverage_estimate is not None:  # also when the planner stops: its last word on coverage
+            m.coverage_estimate = brain.coverage_estimate
         m.pending_views = brain.pending
         m.planner_state = brain.planner.state_bytes()
         if bov_changed:  # a rejected view leaves the BoV as it was; its megabytes are not rewritten per frame

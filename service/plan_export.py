@@ -46,3 +46,42 @@ def build_plan(home: dict, views: list[dict], rtl: bool = True) -> dict:
 
 def dumps_plan(plan: dict) -> str:
     return json.dumps(plan, indent=2, allow_nan=False)
+
+
+MAV_CMD_NAV_TAKEOFF = 22
+WPL_TAKEOFF_ALT_M = 10.0  # line 0's climb when the plan has no waypoint to take its altitude from
+
+
+def _wpl_number(x, digits: int, unset: str = "nan") -> str:
+    """A NaN parameter of the .plan (null there) means "unchanged" to the autopilot: param1–4 stay NaN (float
+    fields); x, y, z go out as MISSION_ITEM_INT's integers, which have no NaN, so there it is 0 (``unset``)."""
+    if x is None or not math.isfinite(float(x)):
+        return unset
+    return f"{float(x):.{digits}f}"
+
+
+def dumps_wpl(plan: dict) -> str:
+    """The ``build_plan`` mission as a QGC WPL 110 waypoint file: what pymavlink's ``mavwp`` (and so MAVProxy's
+    ``wp load``), Mission Planner and QGroundControl read as plain text. Tab-separated: seq, current, frame,
+    command, param1–4, x (lat), y (lon), z (alt), autocontinue.
+
+    Line 0 is the home position. ArduPilot overwrites item 0 with its own home; MAVProxy sends it to a PX4 as an
+    ordinary item, so it must be safe to fly: a NAV_TAKEOFF at home, relative altitude, climbing to the first
+    waypoint's altitude (never a waypoint at the home's AMSL altitude, i.e. on the ground). Then one line per
+    .plan item, its numbers those of the .plan (waypoint altitudes relative to home, frame 3; x, y, z that the
+    .plan leaves unset are 0)."""
+    mission = plan["mission"]
+    home = mission["plannedHomePosition"]
+    items = mission["items"]
+    climb = next((it["params"][6] for it in items if it["command"] == MAV_CMD_NAV_WAYPOINT), WPL_TAKEOFF_ALT_M)
+    lines = ["QGC WPL 110",
+             "\t".join(["0", "1", str(MAV_FRAME_GLOBAL_RELATIVE_ALT), str(MAV_CMD_NAV_TAKEOFF), "0", "0", "0", "nan",
+                        _wpl_number(home[0], 8), _wpl_number(home[1], 8), _wpl_number(climb, 3), "1"])]
+    for seq, item in enumerate(items, start=1):
+        p = item["params"]
+        lines.append("\t".join([
+            str(seq), "0", str(int(item["frame"])), str(int(item["command"])),
+            *(_wpl_number(v, 6) for v in p[:4]), _wpl_number(p[4], 8, "0"), _wpl_number(p[5], 8, "0"),
+            _wpl_number(p[6], 3, "0"),
+            "1" if item.get("autoContinue", True) else "0"]))
+    return "\n".join(lines) + "\n"

@@ -1,5 +1,6 @@
-"""Reconstruction jobs: TSDF fusion (perception.tsdf) of a mission's completed depth maps, mesh export
-(perception.meshio), metrics (perception.metrics) when a reference mesh is known. One job at a time in its
+"""Reconstruction jobs: a mission's completed depth maps through the reconstruction pipeline
+(perception.reconstruction: gate, photometric refinement, weighted TSDF, mesh), mesh export
+(perception.meshio), metrics when a reference mesh is known. One job at a time in its
 own worker thread: fusion is memory-hungry and must not starve the frame pipeline's pool. Reference meshes are
 names, resolved by ReferenceMeshes in the owner's uploads and the operator's directory, never request paths."""
 
@@ -18,7 +19,6 @@ from sqlalchemy import select
 
 from conventions.camera import Intrinsics, Viewpoint
 from conventions.frames import png16_to_depth, read_png, write_png
-from perception.target import crop_to_range
 from service.db import Database, Mission, ReconJob
 from service.references import ReferenceMeshes
 from service.store import MissionFiles, add_event, frames_of
@@ -64,10 +64,8 @@ def _png_depth(files: MissionFiles, rel: str | None) -> np.ndarray | None:
 
 def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path,
                  references: ReferenceMeshes | None = None) -> dict:
-    from perception.gate import DEFAULT_GATE, gate_completed, weight_per_frame
     from perception.meshio import export_mesh, render_mesh
-    from perception.photo_refine import DEFAULT_PHOTO_REFINE, refine_views
-    from perception.tsdf import TSDFFusion
+    from perception.reconstruction import ReconFrame, Reconstructor
 
     with db.session() as s:
         m = s.get(Mission, mission_id)
@@ -76,44 +74,25 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     files = MissionFiles(data_dir, mission_id)
     bbox = np.asarray(target["bbox_enu"], dtype=np.float64)
     kind = "completed" if params.get("use", "completed") == "completed" else "sparse"
-    # a long mission's completed depth keeps only surfaces several views support (perception.gate)
-    fusion = TSDFFusion(bbox, voxel_size=params.get("voxel_size_m"),
-                        weight_per_frame=weight_per_frame(DEFAULT_GATE) if kind == "completed" else 0.0)
+    # completed depth: gated, refined against the neighbouring views' colour, weighted
+    # (perception.reconstruction)
+    rec = Reconstructor(bbox, voxel_size=params.get("voxel_size_m"))
     center = np.asarray(target["center_enu"], dtype=np.float64)
-    radius = 0.5 * float(np.linalg.norm(bbox[1] - bbox[0]))
     t0 = time.perf_counter()
-    views = []  # (depth, pose, intrinsics, rgb, confidence)
+    poses = []
     for f in frames:
         if kind not in f.files or f.stale:  # a stale frame answered no view: it is not the mission's data
             continue
-        depth = png16_to_depth(read_png(files.path(f.files[kind])))
-        rgb = read_png(files.path(f.files["rgb"]), rgb=True)
         pose = np.asarray(f.pose, dtype=np.float64)
-        intr = Intrinsics.from_dict(f.intrinsics)
-        conf = None
-        if kind == "completed":  # what completion filled beyond the target's far side (sky, far ground)
-            depth = crop_to_range(depth, pose, center, radius)
-            # and only what the network is sure of (perception.gate: support, depth edges, MC-dropout σ;
-            # docs/reconstruction.md measures each step): fused whole, completions pile up as floaters
-            sigma = _png_depth(files, f.files.get("uncertainty"))
-            sparse = _png_depth(files, f.files.get("sparse"))
-            depth, conf = gate_completed(depth, pose, intr, bbox, sigma, sparse, DEFAULT_GATE)
-        views.append((depth, pose, intr, rgb, conf))
-    photo = None
-    if kind == "completed" and len(views) > 1:
-        # what the network kept, re-estimated against the colour of the neighbouring views (multi-view stereo
-        # along each ray: perception.photo_refine); docs/reconstruction.md measures it
-        t_photo = time.perf_counter()
-        depths, moved = refine_views([v[0] for v in views], [v[3] for v in views], [v[1] for v in views],
-                                     [v[2] for v in views], DEFAULT_PHOTO_REFINE)
-        views = [(d, *v[1:]) for d, v in zip(depths, views, strict=True)]
-        photo = {**DEFAULT_PHOTO_REFINE.to_dict(), "moved": round(moved, 4), "s": round(time.perf_counter() - t_photo, 3)}
-    poses = []
-    for depth, pose, intr, rgb, conf in views:
-        fusion.integrate(depth, pose, intr, rgb, confidence=conf, levels=DEFAULT_GATE.weight_levels)
+        completed = kind == "completed"  # with its MC-dropout σ and the sparse returns the gate reads
+        sigma = _png_depth(files, f.files.get("uncertainty")) if completed else None
+        sparse = _png_depth(files, f.files.get("sparse")) if completed else None
+        rec.add(ReconFrame(png16_to_depth(read_png(files.path(f.files[kind]))), pose,
+                           Intrinsics.from_dict(f.intrinsics), read_png(files.path(f.files["rgb"]), rgb=True),
+                           completed=completed, sigma=sigma, sparse=sparse))
         poses.append(pose)
+    mesh = rec.mesh()
     fuse_s = time.perf_counter() - t0
-    mesh = fusion.mesh()
     if len(mesh.triangles) == 0:
         raise ValueError(f"the reconstruction is empty: none of the {len(frames)} frames' {kind} depth fell "
                          "inside the target box")
@@ -124,15 +103,14 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     write_png(out_dir / "preview.png", (np.clip(img, 0, 1) * 255).astype(np.uint8))
     verts = np.asarray(mesh.vertices)
     metrics: dict = {
-        "frames": len(frames), "frames_integrated": fusion.frames_integrated, "voxel_size_m": fusion.voxel_size,
+        "frames": len(frames), "frames_integrated": rec.frames_integrated, "voxel_size_m": rec.voxel_size,
         "vertices": int(len(verts)), "triangles": int(len(mesh.triangles)), "fuse_s": round(fuse_s, 3),
         "coverage_estimate": azimuth_coverage(verts, center, np.array([p[:3, 3] for p in poses]).reshape(-1, 3)),
-        "depth": kind, **({"gate": DEFAULT_GATE.to_dict(), "photo_refine": photo} if kind == "completed" else {}),
+        "depth": kind, **({"gate": rec.gate.to_dict(), "photo_refine": rec.photo_stats} if kind == "completed"
+                          else {}),
     }
     ref_name = params.get("reference_mesh") or spec.get("reference_mesh")
     if ref_name:
-        from perception.metrics import target_metrics
-
         ref = (references or ReferenceMeshes(data_dir / "references")).load(owner, ref_name)
         # the reference is in the scene's frame; the mission frame differs by the origin offset
         shift = np.asarray(params.get("reference_offset_enu") or [0.0, 0.0, 0.0], dtype=np.float64)
@@ -143,8 +121,9 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
         # target's shell can see; coverage_all / chamfer_all_m count all of it
         ab = ref.get_axis_aligned_bounding_box()
         ref_box = np.array([ab.get_min_bound(), ab.get_max_bound()])
-        rm = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=ref_box)
-        metrics.update({k: v for k, v in rm.items() if isinstance(v, int | float | str) or v is None})
+        rm = rec.metrics(ref, target_bbox=ref_box)
+        metrics.update({k: v for k, v in rm.items() if k not in metrics and (isinstance(v, int | float | str)
+                                                                             or v is None)})
     return metrics
 
 

@@ -15,6 +15,39 @@ import numpy as np
 from conventions.camera import Intrinsics
 
 
+class MissionState(StrEnum):
+    """A mission's lifecycle state, in the database, the API and every module between."""
+
+    CREATED = "created"
+    RUNNING = "running"
+    PAUSED = "paused"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+FINISHED_STATES = frozenset({MissionState.COMPLETED, MissionState.ABORTED, MissionState.FAILED})
+LIVE_STATES = frozenset({MissionState.RUNNING, MissionState.PAUSED})
+
+
+class JobState(StrEnum):
+    """A reconstruction job's state (ReconOut.state, `reconstruction` events). ``done`` is its success, where a
+    mission says ``completed``; ``none``: the mission has no job yet."""
+
+    NONE = "none"
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+JOB_ACTIVE_STATES = frozenset({JobState.QUEUED, JobState.RUNNING})
+
+
+def default_intrinsics() -> dict:
+    return Intrinsics.from_hfov().to_dict()
+
+
 class FrameRejected(ValueError):
     """Bad frame input: answered 422, naming the field."""
 
@@ -63,7 +96,9 @@ class Safety:
 
 @dataclass(frozen=True)
 class Spec:
-    """A mission's normalised creation request (service.models.MissionOptions, as stored)."""
+    """A mission's normalised creation request: the one record of it behind the HTTP edge (which builds it
+    from service.models.MissionOptions and answers with MissionOut), stored as ``to_dict()`` in
+    ``Mission.spec``."""
 
     planner: str
     seed: int
@@ -73,15 +108,25 @@ class Spec:
     home: dict | None  # geodetic {lat_deg, lon_deg, alt_m}
     vehicle_url: str | None
     reference_mesh: str | None
+    name: str = ""
+    envelope: str = "thesis"  # inspection | thesis (conventions.envelope); a record older than the field: thesis
+    gsd_m: float = 0.05
 
     @classmethod
     def from_dict(cls, d: dict) -> Spec:
-        from service.store import default_intrinsics
-
+        """Reads every stored spec, those persisted before a key existed included."""
         return cls(planner=d["planner"], seed=int(d.get("seed", 0)), budget=Budget(**d["budget"]),
                    safety=Safety(**d["safety"]), intrinsics=Intrinsics.from_dict(d.get("intrinsics")
                                                                                  or default_intrinsics()),
-                   home=d.get("home"), vehicle_url=d.get("vehicle_url"), reference_mesh=d.get("reference_mesh"))
+                   home=d.get("home"), vehicle_url=d.get("vehicle_url"),
+                   reference_mesh=d.get("reference_mesh"), name=str(d.get("name", "")),
+                   envelope=str(d.get("envelope", "thesis")), gsd_m=float(d.get("gsd_m", 0.05)))
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "planner": self.planner, "seed": self.seed, "budget": asdict(self.budget),
+                "safety": asdict(self.safety), "intrinsics": self.intrinsics.to_dict(), "home": self.home,
+                "vehicle_url": self.vehicle_url, "reference_mesh": self.reference_mesh, "envelope": self.envelope,
+                "gsd_m": self.gsd_m}
 
 
 @dataclass(frozen=True)
@@ -116,6 +161,7 @@ class View:
     gimbal_pitch_deg: float
     via: list[list[float]]
     safety: dict[str, Any]
+    coverage_estimate: float | None = None  # a model-based planner's own figure when it proposed the view
 
     @classmethod
     def from_dict(cls, d: dict | None) -> View | None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -17,15 +18,38 @@ from sqlalchemy import select
 from service import engines
 from service.db import Database, Mission
 from service.lease import LeaseMoved
-from service.models import FINISHED_STATES, LIVE_STATES, MissionState
 from service.pipeline import CAPTURE_TOLERANCE_M, FramePipeline, MissionCore
-from service.records import FrameIn, FrameRejected, LinkState, MissionConflict
+from service.records import (
+    FINISHED_STATES,
+    LIVE_STATES,
+    FrameIn,
+    FrameRejected,
+    LinkState,
+    MissionConflict,
+    MissionState,
+)
 from service.store import MissionFiles, add_event
 
 __all__ = ["FrameIn", "FrameRejected", "MissionConflict", "MissionManager", "Runtime"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+# a little past the vehicle's own data-link failsafe (PX4 COM_DL_LOSS_T, 20 s by default), which has flown it home
+LINK_LOST_TIMEOUT_S = 30.0
+
+
+def _m(mission_id: str) -> dict:
+    """``extra`` of a mission's log records: a JSON line (--log-format json) carries the id as a field."""
+    return {"extra": {"mission_id": mission_id}}
+
+
+def view_text(v: dict | None) -> str:
+    """One proposed view, as a person reads it in the log."""
+    if not v:
+        return "no view"
+    return (f"view {v['seq']} (r {v['r_m']:.1f} m, azimuth {math.degrees(v['azimuth_rad']):.0f}°, elevation "
+            f"{math.degrees(v['elevation_rad']):.0f}°; {v['lat_deg']:.6f}, {v['lon_deg']:.6f}, "
+            f"{v['rel_alt_m']:.1f} m above home)")
 
 
 class Runtime:
@@ -43,6 +67,7 @@ class Runtime:
         self.frames_in = 0  # submitted; frames_out: answered (either way). Equal: no frame is in the pipeline
         self.frames_out = 0
         self.last_answer = 0.0  # loop time of the last answer
+        self.pending_seq: int | None = None  # the proposed view the next frame answers (for the log)
 
     def quiet_for(self) -> float:
         """Seconds since the last frame was answered, 0 while one is in the pipeline: the vehicle link re-flies
@@ -55,7 +80,7 @@ class Runtime:
 class MissionManager:
     def __init__(self, db: Database, data_dir: Path, perception: engines.PerceptionEngine, threads: int = 2,
                  link_factory=None, metrics=None, capture_tolerance_m: float = CAPTURE_TOLERANCE_M,
-                 replica=None):
+                 replica=None, link_lost_timeout_s: float = LINK_LOST_TIMEOUT_S):
         self.db = db
         self.data_dir = Path(data_dir)
         self.perception = perception
@@ -67,6 +92,8 @@ class MissionManager:
         self.notify: dict[str, asyncio.Event] = {}
         self.pipeline = FramePipeline(db, self.data_dir, perception, metrics, capture_tolerance_m, self.wake)
         self.returning: set[asyncio.Task] = set()  # link tasks still following a vehicle home
+        self.link_lost_timeout_s = float(link_lost_timeout_s)
+        self.lost_timers: dict[str, asyncio.Task] = {}  # a mission whose link is lost fails when its timer fires
         # replica mode (service.replica): missions run here only under this replica's lease
         self.replica = replica
         if replica is not None:
@@ -108,7 +135,7 @@ class MissionManager:
             for mid in list(self.runtimes):
                 await self.drop(mid, LeaseMoved(mid, why="this replica is shutting down; retry"))
         tasks = [t for rt in self.runtimes.values() for t in (rt.task, rt.link_task) if t is not None]
-        tasks += list(self.returning)
+        tasks += list(self.returning) + list(self.lost_timers.values())
         for t in tasks:
             t.cancel()
         for t in tasks:
@@ -134,20 +161,29 @@ class MissionManager:
     def running_count(self) -> int:
         return len(self.runtimes)
 
+    def link_alive(self, mission_id: str) -> bool:
+        """Whether this service still follows the mission's vehicle (flying it, or following it home)."""
+        rt = self.runtimes.get(mission_id)
+        if rt is not None and rt.link_task is not None and not rt.link_task.done():
+            return True
+        return any(t.get_name() == f"link-{mission_id}" and not t.done() for t in list(self.returning))
+
     # ---- commands ---------------------------------------------------------------------------------------
     async def start(self, mission_id: str) -> None:
-        def mark() -> bool:
+        def mark() -> str | None:
             with self.db.session() as s:
                 m = s.get(Mission, mission_id)
                 if m.state in FINISHED_STATES:
                     raise MissionConflict(f"mission is {m.state}; it cannot be started again")
                 if m.state in LIVE_STATES:
-                    return False
+                    return None
                 m.state, m.updated_at = MissionState.RUNNING, time.time()
                 add_event(s, mission_id, "state", {"state": MissionState.RUNNING})
-                return True
+                return m.spec_rec.vehicle_url or ""
 
-        if await self._db(mark):
+        if (url := await self._db(mark)) is not None:
+            log.info("mission %s started: %s", mission_id, f"flying the vehicle at {url}" if url else
+                     "the client flies the drone (next view from the API)", **_m(mission_id))
             self.wake(mission_id)
         rt = await self._spawn(mission_id)
         m = await self.mission(mission_id)
@@ -161,6 +197,7 @@ class MissionManager:
         await self.finish(mission_id, MissionState.ABORTED, reason)
 
     async def delete(self, mission_id: str) -> None:
+        self._cancel_lost_timer(mission_id)
         rt = self.runtimes.pop(mission_id, None)
         if rt is not None:
             self._stop_runtime(rt)
@@ -218,6 +255,10 @@ class MissionManager:
             return
         rt.ready.set()
         rt.view_changed.set()
+        first = await self.mission(rt.id)
+        if first is not None and first.next_view:
+            rt.pending_seq = first.next_view.get("seq")
+            log.info("mission %s: proposed %s", rt.id, view_text(first.next_view), **_m(rt.id))
         while True:
             frame, fut = await rt.queue.get()
             if fut.cancelled():
@@ -233,6 +274,7 @@ class MissionManager:
             if not fut.done():
                 fut.set_result(res)
             rt.frames_out, rt.last_answer = rt.frames_out + 1, loop.time()
+            self._log_frame(rt, res)
             if res["done"] and not res.get("duplicate"):
                 self.runtimes.pop(rt.id, None)
                 self._stop_runtime(rt, cancel_self=False)
@@ -250,6 +292,7 @@ class MissionManager:
         its tasks are cancelled until they are gone, so the vehicle link cannot command the return to launch
         a normal cancellation runs; queued frames are answered with ``exc``, the one in the pipeline is let
         finish (its poster gets its answer; the fence refuses its commit if the lease has moved)."""
+        self._cancel_lost_timer(mission_id)  # the replica that drives it now keeps its own
         rt = self.runtimes.pop(mission_id, None)
         if rt is None:
             return
@@ -262,6 +305,26 @@ class MissionManager:
             await asyncio.sleep(0.05)
         await _cancel_hard(rt.task)
 
+    def _log_frame(self, rt: Runtime, res: dict) -> None:
+        """The story of one answered frame: the view it flew (and how close it came), the next one or the end."""
+        if res.get("duplicate"):
+            log.debug("mission %s: frame %s repeated (answered from the stored result)", rt.id, res["seq"],
+                      **_m(rt.id))
+            return
+        err = res.get("capture_error_m")
+        err_s = f"capture error {err:.2f} m" if err is not None else "no view was pending"
+        if res.get("stale"):
+            log.info("mission %s: frame %d stale: %s from view %s (over the capture tolerance); the view stays "
+                     "pending", rt.id, res["seq"], err_s, rt.pending_seq, **_m(rt.id))
+            return
+        log.info("mission %s: view %s flown, frame %d, %s, utility %.4g, %s", rt.id, rt.pending_seq, res["seq"],
+                 err_s, res["utility"], "accepted" if res["accepted"] else "not accepted", **_m(rt.id))
+        if res.get("next_view"):
+            rt.pending_seq = res["next_view"].get("seq")
+            log.info("mission %s: proposed %s", rt.id, view_text(res["next_view"]), **_m(rt.id))
+        if res.get("done"):
+            log.info("mission %s completed: %s", rt.id, res.get("end_reason") or "done", **_m(rt.id))
+
     @staticmethod
     def _drain(rt: Runtime, exc: Exception) -> None:
         while not rt.queue.empty():
@@ -273,14 +336,19 @@ class MissionManager:
     async def finish(self, mission_id: str, state: MissionState, reason: str) -> None:
         """Ends a live mission (aborted, failed…); its vehicle, if any, returns to launch."""
 
-        def mark() -> None:
+        def mark() -> bool:
             with self.db.session() as s:
                 m = s.get(Mission, mission_id)
                 if m is not None and m.state not in FINISHED_STATES:
                     m.state, m.end_reason, m.next_view, m.updated_at = state, reason, None, time.time()
                     add_event(s, mission_id, "state", {"state": state, "reason": reason})
+                    return True
+                return False
 
-        await self._db(mark)
+        if await self._db(mark):
+            log.log(logging.WARNING if state == MissionState.FAILED else logging.INFO, "mission %s %s: %s",
+                    mission_id, state, reason, **_m(mission_id))
+        self._cancel_lost_timer(mission_id)
         self.wake(mission_id)
         rt = self.runtimes.pop(mission_id, None)
         if rt is not None:
@@ -302,22 +370,76 @@ class MissionManager:
         """Link status from the vehicle task; the mission pauses on link loss and runs again on reconnect."""
         link = {**link, "state": LinkState(link["state"])}
 
-        def write() -> None:
+        def write() -> tuple[dict, MissionState | None] | None:
             with self.db.session() as s:
                 m = s.get(Mission, mission_id)
                 if m is None:
-                    return
+                    return None
+                before = dict(m.link or {})
                 m.link = link
                 if state and m.state not in FINISHED_STATES and m.state != state:
                     m.state = state
                     add_event(s, mission_id, "state", {"state": state, "reason": link.get("detail", "")})
                 if event:
                     add_event(s, mission_id, "link", link)
+                return before, MissionState(m.state)
 
-        await self._db(write)
+        got = await self._db(write)
         ev = self.notify.get(mission_id)
         if ev is not None:
             ev.set()
+        if got is None:
+            return
+        before, now = got
+        if event:
+            self._log_link(mission_id, before, link, now)
+        if link["state"] == LinkState.LOST and now in LIVE_STATES:
+            self._start_lost_timer(mission_id)
+        elif link["state"] != LinkState.LOST:
+            self._cancel_lost_timer(mission_id)
+
+    @staticmethod
+    def _log_link(mission_id: str, before: dict, link: dict, mission_state: MissionState) -> None:
+        new, old = link["state"], before.get("state")
+        detail = link.get("detail") or ""
+        if new == old and (new != LinkState.FLYING or detail == (before.get("detail") or "") or not detail):
+            return
+        quiet = detail in ("", "return to launch")
+        text = {LinkState.LOST: f"vehicle link lost ({detail}); mission {mission_state}",
+                LinkState.RETURNING: "vehicle returning to launch" + ("" if quiet else f" ({detail})"),
+                LinkState.LANDED: f"vehicle {detail}" if detail.startswith("landed") else
+                "vehicle landed" + (f" ({detail})" if detail else ""),
+                LinkState.FAILED: f"vehicle link failed: {detail}"}.get(new)
+        if text is None and old == LinkState.LOST:
+            text = f"vehicle link back ({detail}); mission {mission_state}"
+        if text is None:
+            text = (f"vehicle {detail}" if new == LinkState.FLYING and detail else
+                    f"vehicle link {new}" + (f": {detail}" if detail else ""))
+        level = logging.WARNING if new in (LinkState.LOST, LinkState.FAILED) else logging.INFO
+        log.log(level, "mission %s: %s", mission_id, text, **_m(mission_id))
+
+    def _start_lost_timer(self, mission_id: str) -> None:
+        t = self.lost_timers.get(mission_id)
+        if t is None or t.done():
+            self.lost_timers[mission_id] = asyncio.create_task(self._lost_timeout(mission_id),
+                                                               name=f"link-lost-{mission_id}")
+
+    def _cancel_lost_timer(self, mission_id: str) -> None:
+        t = self.lost_timers.pop(mission_id, None)
+        if t is not None and t is not asyncio.current_task():
+            t.cancel()
+
+    async def _lost_timeout(self, mission_id: str) -> None:
+        """A vehicle heard from no more: after ``link_lost_timeout_s`` the mission fails (the vehicle's own
+        failsafe has flown it home by then); the link keeps listening, to see it land if it comes back."""
+        timeout = self.link_lost_timeout_s
+        await asyncio.sleep(timeout)
+        m = await self.mission(mission_id)
+        if m is None or m.state not in LIVE_STATES or (m.link or {}).get("state") != LinkState.LOST:
+            return
+        self.lost_timers.pop(mission_id, None)
+        await self.finish(mission_id, MissionState.FAILED, f"vehicle link lost for {timeout:g} s "
+                          "(link_lost_timeout_s): the vehicle's own link-loss failsafe returns it to launch")
 
     async def set_home_if_unset(self, mission_id: str, home: dict) -> None:
         def write() -> None:

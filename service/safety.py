@@ -1,15 +1,29 @@
 """The safety gate every proposed view passes before it reaches a vehicle or a client: standoff from the
 target's bounds (for the waypoint and for the straight leg flown to it), altitude limits above home, a
 geofence radius about home and the path budget. A planner cannot command a collision: an unsafe leg gets a
-detour over the target, an unsafe waypoint is pushed outwards or rejected."""
+detour over the target, an unsafe waypoint is pushed outwards or rejected. The path budget is not the gate's
+own count: it asks the mission's planning context (planner.base.PlanContext), the one referee of views and
+path for the planner and the frame pipeline too."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
+from conventions.camera import Viewpoint
 from service.records import Safety
+
+
+class PathBudget(Protocol):
+    """What the gate asks of the budget's referee (planner.base.PlanContext)."""
+
+    def viewpoint_of(self, position: np.ndarray) -> Viewpoint: ...
+
+    def leg_m(self, a: Viewpoint | None, b: Viewpoint) -> float: ...
+
+    def leg_fits(self, path_m: float, leg_m: float) -> bool: ...
 
 
 @dataclass
@@ -19,7 +33,7 @@ class SafetyVerdict:
     via: list[np.ndarray] = field(default_factory=list)  # detour waypoints flown before it
     adjusted: bool = False
     reasons: list[str] = field(default_factory=list)
-    leg_m: float = 0.0
+    leg_m: float = 0.0  # the leg in the budget's metric (PathBudget.leg_m)
 
 
 def point_box_distance(p: np.ndarray, bbox: np.ndarray) -> float:
@@ -46,11 +60,11 @@ def segment_hits_box(a: np.ndarray, b: np.ndarray, bbox: np.ndarray) -> bool:
 
 
 class SafetyGate:
-    def __init__(self, bbox: np.ndarray, home: np.ndarray, limits: Safety | dict, max_path_m: float):
+    def __init__(self, bbox: np.ndarray, home: np.ndarray, limits: Safety | dict, budget: PathBudget):
         self.bbox = np.asarray(bbox, dtype=np.float64)
         self.home = np.asarray(home, dtype=np.float64)
         self.limits = limits if isinstance(limits, Safety) else Safety(**limits)
-        self.max_path_m = float(max_path_m)
+        self.budget = budget
         s = float(self.limits.standoff_m)
         self.keepout = np.stack([self.bbox[0] - s, self.bbox[1] + s])  # target bounds grown by the standoff
 
@@ -73,6 +87,8 @@ class SafetyGate:
 
     def check(self, current: np.ndarray | None, proposed: np.ndarray, path_so_far: float,
               look_at: np.ndarray) -> SafetyVerdict:
+        """The verdict on flying from ``current`` (None: still at home, the mission's start) to ``proposed``
+        with ``path_so_far`` metres (the budget's metric) flown."""
         p = np.asarray(proposed, dtype=np.float64).copy()
         reasons: list[str] = []
         adjusted = False
@@ -98,16 +114,17 @@ class SafetyGate:
         if bad:
             return SafetyVerdict(False, p, adjusted=adjusted, reasons=reasons + [f"unsafe: {', '.join(bad)}"])
         via: list[np.ndarray] = []
-        if current is not None and segment_hits_box(np.asarray(current, float), p, self.keepout):
+        start = self.home if current is None else np.asarray(current, float)
+        if segment_hits_box(start, p, self.keepout):
             # detour over the top of the keep-out box: climb, cross, then descend onto the waypoint
-            z = max(self.keepout[1][2] + 1.0, current[2], p[2])
-            via = [np.array([current[0], current[1], z]), np.array([p[0], p[1], z])]
+            z = max(self.keepout[1][2] + 1.0, start[2], p[2])
+            via = [np.array([start[0], start[1], z]), np.array([p[0], p[1], z])]
             if any(self.point_ok(v) for v in via):
                 return SafetyVerdict(False, p, adjusted=adjusted,
                                      reasons=reasons + ["no safe detour around the target"])
             reasons.append("detour over the target")
-        pts = ([np.asarray(current, float)] if current is not None else []) + via + [p]
-        leg = float(sum(np.linalg.norm(b - a) for a, b in zip(pts[:-1], pts[1:], strict=False)))
-        if path_so_far + leg > self.max_path_m + 1e-6:
+        b = self.budget
+        leg = b.leg_m(None if current is None else b.viewpoint_of(start), b.viewpoint_of(p))
+        if not b.leg_fits(path_so_far, leg):
             return SafetyVerdict(False, p, via, adjusted, reasons + ["path budget exceeded"], leg)
         return SafetyVerdict(True, p, via, adjusted, reasons, leg)

@@ -10,22 +10,19 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from conventions.camera import Intrinsics
 from conventions.frames import atomic_write, depth_to_png16, write_png
 from service.db import EventRecord, FrameRecord, Mission, ReconJob, ViewRecord
 
 
-def default_intrinsics() -> dict:
-    return Intrinsics.from_hfov().to_dict()
-
-
 def mission_out(m: Mission) -> dict:
-    spec = m.spec
+    """The row as service.models.MissionOut reads it (the API answers with that model)."""
+    spec = m.spec_rec.to_dict()
     return {
-        "id": m.id, "name": m.name, "state": m.state, "planner": m.planner, "seed": spec.get("seed", 0),
+        "id": m.id, "name": m.name, "state": m.state, "planner": m.planner, "seed": spec["seed"],
         "target": m.target, "budget": spec["budget"], "safety": spec["safety"],
-        "intrinsics": spec.get("intrinsics") or default_intrinsics(), "home": spec.get("home"),
-        "vehicle_url": spec.get("vehicle_url"), "frames": m.frames, "accepted": m.accepted,
+        "intrinsics": spec["intrinsics"], "home": spec["home"], "envelope": spec["envelope"],
+        "gsd_m": spec["gsd_m"], "coverage_estimate": m.coverage_estimate,
+        "vehicle_url": spec["vehicle_url"], "frames": m.frames, "accepted": m.accepted,
         "views_proposed": m.views_proposed, "path_m": m.path_m, "next_view": m.next_view,
         "end_reason": m.end_reason, "link": m.link or {}, "created_at": m.created_at, "updated_at": m.updated_at,
     }

@@ -16,8 +16,7 @@ import math
 import numpy as np
 
 from conventions.geo import enu_to_geodetic, geodetic_to_enu
-from service.models import FINISHED_STATES, MissionState
-from service.records import LinkState, View
+from service.records import FINISHED_STATES, LinkState, MissionState, View
 
 log = logging.getLogger(__name__)
 
@@ -225,11 +224,27 @@ async def _flown_before(manager, mission, tel, m) -> int | None:
     return view.seq if at_view and at_rest else None
 
 
+def rtl_altitude_m(m) -> float:
+    """Return-to-launch altitude above home: the target's top plus the standoff, within the altitude limits."""
+    spec, target = m.spec_rec, m.target_rec
+    home_z = (geodetic_to_enu(spec.home["lat_deg"], spec.home["lon_deg"], spec.home["alt_m"], target.origin)[2]
+              if spec.home else float(target.bbox[0][2]))
+    top = float(target.bbox[1][2]) - float(home_z) + float(spec.safety.standoff_m)
+    return float(min(max(top, spec.safety.min_alt_m + 3.0, 8.0), spec.safety.max_alt_m))
+
+
 async def _launch_or_take_over(action, mission, tel, m) -> str:
     """Arms and takes off a vehicle on the ground; an airborne one (a restart of the service mid-mission, a
     reconnect) is taken over as it is: arming an airborne vehicle is denied and would fail the mission."""
     with contextlib.suppress(Exception):
         await mission.set_return_to_launch_after_mission(False)
+    # the way home is a straight line at the return altitude: above the target's top by the standoff, or it
+    # can cut through the structure from a low view on the far side (the autopilot's default is its take-off
+    # height)
+    try:
+        await action.set_return_to_launch_altitude(rtl_altitude_m(m))
+    except Exception as e:  # noqa: BLE001 - a vehicle without the parameter still flies; say so
+        log.warning("mission %s: could not set the return altitude (%s)", m.id, e)
     armed, in_air = await vehicle_airborne(tel)
     if armed and in_air:
         return "took over the airborne vehicle"

@@ -51,13 +51,16 @@ def test_demo_quick_flies_a_mission_and_writes_the_report(tmp_path):
         assert (out / src).is_file() or src.startswith("data:"), src
     for name in ("mesh.ply", "mesh.glb", "preview.png", "mission.plan", "coverage_curve.png"):
         assert (out / name).stat().st_size > 100, name
-    # the default planner beside the orbit (issue 14): same target, same budget, one coverage curve each
-    orbit, curves = summary["orbit"], summary["coverage_curve"]
-    assert summary["planner"] != "orbit" and orbit["state"] == "completed" and orbit["reconstruction"]["state"] == "done"
-    assert set(curves) == {summary["planner"], "orbit"} and len(curves["orbit"]) == orbit["frames"]
+    # the default planner (nbv) beside structure_scan, what people fly today: same target, same budget, one
+    # coverage curve each under the inspection criterion
+    base, curves = summary["baseline"], summary["coverage_curve"]
+    assert summary["planner"] == "nbv" and base["planner"] == "structure_scan"
+    assert base["state"] == "completed" and base["reconstruction"]["state"] == "done"
+    assert set(curves) == {"nbv", "structure_scan"} and len(curves["structure_scan"]) == base["frames"]
     for ys in curves.values():  # a running union: never falls, a share of what the full scan sees
-        assert all(0 <= a <= b <= 1 for a, b in zip(ys, ys[1:], strict=False)) and ys[-1] > 0.3, ys
-    assert "orbit" in html and "coverage_curve.png" in html
+        assert all(0 <= a <= b <= 1 for a, b in zip(ys, ys[1:], strict=False)), ys
+    assert curves["nbv"][-1] > 0.2 and curves["nbv"][-1] > curves["structure_scan"][-1], curves
+    assert "structure_scan" in html and "coverage_curve.png" in html
 
 
 def test_bench_flight_quick_contract(tmp_path):

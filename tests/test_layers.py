@@ -1,5 +1,6 @@
-"""The one-way layers of docs/design.md, checked by import-linter's contracts in pyproject.toml (every import,
-those inside functions included): they hold on this tree, and a forbidden import makes them fail."""
+"""The one-way layers of docs/design.md and the import order inside the packages, checked by import-linter's
+contracts in pyproject.toml (every import, those inside functions included): they hold on this tree, and a
+forbidden import makes them fail."""
 
 from __future__ import annotations
 
@@ -53,3 +54,23 @@ def test_flightsim_may_not_reach_up_to_the_planner(tmp_path):
     render.write_text("import planner.bov  # noqa\n" + render.read_text())
     r = _lint(tree)
     assert r.returncode != 0 and "flightsim.render -> planner.bov" in r.stdout
+
+
+def test_a_circle_inside_a_package_or_an_import_up_the_service_stack_breaks_the_contracts(tmp_path):
+    tree = _copy(tmp_path)
+
+    def add_lazy(rel: str, line: str) -> None:
+        f = tree / rel
+        f.write_text(f.read_text() + f"\n\ndef _sneaky():\n    {line}\n")
+
+    add_lazy("service/exports/base.py", "from service.exports import colmap  # noqa")  # base <-> colmap
+    add_lazy("service/records.py", "from service.store import add_event  # noqa")  # the bottom reaches up
+    add_lazy("planner/planners/sac.py", "from planner.env import ViewPlanningEnv  # noqa")
+    r = _lint(tree)
+    assert r.returncode != 0
+    out = " ".join(r.stdout.split())  # the report wraps long contract names
+    assert "No cycles are allowed in service.exports" in out
+    assert ("a mission's stack inside service is layered: the HTTP edge over the runner over the frame "
+            "pipeline BROKEN") in out and "service.records -> service.store" in out
+    assert "the flown planners never import the training environment BROKEN" in out
+    assert "planner.planners.sac -> planner.env" in out

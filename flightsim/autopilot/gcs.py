@@ -9,7 +9,7 @@ import asyncio
 import logging
 import math
 import struct
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -24,7 +24,14 @@ from flightsim.autopilot.link import mavlink2
 from flightsim.autopilot.params import ParamTable, defs
 
 if TYPE_CHECKING:
-    from flightsim.autopilot.core import Autopilot
+    from conventions.geo import LocalFrame
+    from flightsim.autopilot.battery import Battery
+    from flightsim.autopilot.executor import ItemExecutor
+    from flightsim.autopilot.failsafe import BatteryFailsafe, Geofence, LinkLossFailsafe
+    from flightsim.autopilot.items import MissionValidator, RawItem
+    from flightsim.autopilot.modes import ModeMachine
+    from flightsim.autopilot.rtl import ReturnToLaunch
+    from flightsim.vehicle import F450
 
 log = logging.getLogger("flightsim.autopilot")
 
@@ -45,8 +52,39 @@ def _ours(m) -> bool:
     return int(getattr(m, "target_system", 0)) in (0, SYSID) and int(getattr(m, "target_component", 0)) in (0, COMPID)
 
 
+class Vehicle(Protocol):
+    """What the ground-station side reads and drives of the autopilot (flightsim.autopilot.core.Autopilot,
+    which owns a GroundStation: the autopilot depends on this module, never the other way)."""
+
+    vehicle: F450
+    battery: Battery
+    battery_failsafe: BatteryFailsafe
+    failsafe: LinkLossFailsafe
+    geofence: Geofence
+    validator: MissionValidator
+    modes: ModeMachine
+    rtl: ReturnToLaunch
+    executor: ItemExecutor
+    local: LocalFrame
+    home_enu: np.ndarray
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
+    def mission(self) -> list[RawItem]: ...
+
+    def _event(self, text: str, level: int = logging.INFO) -> None: ...
+
+    async def _send(self, name: str, fields: dict, target: tuple[int, int] | None = None) -> None: ...
+
+    async def statustext(self, text: str, severity: int = ...) -> None: ...
+
+    async def _armed_soon(self, grace_s: float = 0.5) -> bool: ...
+
+
 class GroundStation:
-    def __init__(self, ap: Autopilot, takeoff_alt_m: float, cruise_speed: float, link_loss_s: float):
+    def __init__(self, ap: Vehicle, takeoff_alt_m: float, cruise_speed: float, link_loss_s: float):
         self.ap = ap
         self.params = ParamTable(defs(takeoff_alt_m, cruise_speed, link_loss_s), ap._send, self._apply, ap._event)
         self.loop: asyncio.AbstractEventLoop | None = None

@@ -17,7 +17,7 @@ from flightsim.benchmarks.gcs_clients import (
     VehicleThread,
     wpl_file,
 )
-from flightsim.benchmarks.link import free_udp_ports
+from flightsim.benchmarks.ports import free_udp_ports
 
 CMD_ARM = 400
 MAV_RESULT_ACCEPTED, MAV_RESULT_UNSUPPORTED = 0, 3

@@ -8,27 +8,13 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 
 from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct free UDP ports (bound together so they differ), so benchmarks and tests run in parallel."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+from flightsim.benchmarks.ports import free_udp_ports
 
 
 def synthetic_render(pose: np.ndarray):

@@ -1,4 +1,4 @@
-"""Scene families that break an orbit, for the planner benchmark's inspection mode (issue 14): a courtyard
+"""Scene families that break an orbit, for the planner benchmark's inspection mode: a courtyard
 building, a cluster of buildings that hide each other, an arcade whose back wall and ceiling sit under a roof,
 a tall tower on a low annex, a house among tall trees. Each hides surfaces that one circle at one elevation
 cannot see closely enough; every dimension is drawn from the seed, so seeds 0..k train and unseen seeds test.

@@ -1,4 +1,4 @@
-"""Benchmarks of the perception package; helpers for benches that fuse a dataset held in memory."""
+"""Benchmarks of the perception package; frames held in memory for benches that fuse a dataset many ways."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ class LoadedFrames:
     """Depth, poses and RGB of a dataset held in memory, so timings measure fusion, not PNG decoding.
     ``use``: ``depth`` (rendered ground truth), ``sparse`` (the sensor's returns) or ``completed`` (the
     perception network's completion of the sparse returns with MC-dropout σ, as the service runs it:
-    ``perceptor`` is a perception.infer.Perceptor with ``mc_samples`` > 1)."""
+    ``perceptor`` is a perception.infer.Perceptor with ``mc_samples`` > 1). They are fused through
+    perception.reconstruction.Reconstructor, as everywhere."""
 
     def __init__(self, ds, use: str = "depth", perceptor=None):
         if use not in ("depth", "sparse", "completed"):
@@ -33,28 +34,28 @@ class LoadedFrames:
     def __len__(self) -> int:
         return len(self.poses)
 
-    def weight_per_frame(self, gate=None) -> float:
-        """The TSDFFusion ``weight_per_frame`` for these frames fused through ``gate``."""
-        from perception.gate import weight_per_frame
+    def frame(self, i: int):
+        """Frame ``i`` as a perception.reconstruction.ReconFrame."""
+        from perception.reconstruction import ReconFrame
 
-        return weight_per_frame(gate) if self.use == "completed" else 0.0
+        completed = self.use == "completed"
+        return ReconFrame(self.depth[i], self.poses[i], self.ds.intrinsics, self.rgb[i], completed=completed,
+                          sigma=self.sigma[i] if completed else None,
+                          sparse=self.sparse[i] if completed else None)
 
-    def integrate(self, fusion, i: int, gate=None) -> bool:
-        """Fuses frame ``i``; completed depth goes through ``gate`` (perception.gate.CompletionGate) first."""
-        if self.use != "completed" or gate is None:
-            return fusion.integrate(self.depth[i], self.poses[i], self.ds.intrinsics, self.rgb[i])
-        from perception.gate import gate_completed
+    def reconstructor(self, bbox: np.ndarray, voxel_size: float | None = None, gate=None, photo=None):
+        """A Reconstructor for these frames: completions through ``gate`` (perception.gate.CompletionGate;
+        None: ungated), and no photometric refinement unless ``photo`` (perception.photo_refine.PhotoRefine)
+        is given: the fusion benchmark measures the gate's own steps."""
+        from perception.reconstruction import Reconstructor
 
-        d, conf = gate_completed(self.depth[i], self.poses[i], self.ds.intrinsics, fusion.bbox, self.sigma[i],
-                                 self.sparse[i], gate)
-        return fusion.integrate(d, self.poses[i], self.ds.intrinsics, self.rgb[i],
-                                confidence=conf if gate.weight_levels > 1 else None, levels=gate.weight_levels)
+        return Reconstructor(bbox, voxel_size=voxel_size, gate=gate, photo=photo)
 
 
-def fuse_loaded(frames: LoadedFrames, bbox: np.ndarray, indices=None, voxel_size: float | None = None, gate=None):
-    from perception.tsdf import TSDFFusion
-
-    fusion = TSDFFusion(bbox, voxel_size=voxel_size, weight_per_frame=frames.weight_per_frame(gate))
+def fuse_loaded(frames: LoadedFrames, bbox: np.ndarray, indices=None, voxel_size: float | None = None,
+                gate=None, photo=None):
+    """A Reconstructor holding the chosen frames (default all); see LoadedFrames.reconstructor."""
+    rec = frames.reconstructor(bbox, voxel_size=voxel_size, gate=gate, photo=photo)
     for i in range(len(frames)) if indices is None else indices:
-        frames.integrate(fusion, i, gate)
-    return fusion
+        rec.add(frames.frame(int(i)))
+    return rec

@@ -34,8 +34,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
 
     from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
-    from perception.metrics import scan_reference_points, target_metrics
-    from perception.tsdf import TSDFFusion, target_bbox_of
+    from perception.metrics import scan_reference_points
+    from perception.tsdf import target_bbox_of
 
     views = int(options.get("views", 24 if quick else 288))
     use = options.get("use", "depth")
@@ -61,11 +61,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
                 bar.update(task, description=f"{tag}: completing depth")
             frames = LoadedFrames(ds, use=use, perceptor=perceptor)
             bbox = target_bbox_of(ds)
-            fusion = TSDFFusion(bbox, voxel_size=voxel, weight_per_frame=frames.weight_per_frame(gate))
+            fusion = frames.reconstructor(bbox, voxel_size=voxel, gate=gate)
             bar.update(task, description=f"{tag}: fusing", total=len(frames), completed=0)
             t0, c0 = time.perf_counter(), time.process_time()
             for i in range(len(frames)):
-                frames.integrate(fusion, i, gate)
+                fusion.add(frames.frame(i))
                 bar.update(task, completed=i + 1)
             integrate_s = time.perf_counter() - t0
             # CPU seconds of all threads: the machine is shared, so wall time alone overstates the cost
@@ -76,12 +76,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
             bar.update(task, description=f"{tag}: metrics")
             ref = o3d.io.read_triangle_mesh(str(ds.reference_path))
             ref_pts = scan_reference_points(ref, fusion.voxel_size, bbox)
-            m = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox, reference_pts=ref_pts)
+            m = fusion.metrics(ref, target_bbox=bbox, reference_pts=ref_pts)
             sub = None
             if 0 < subset < len(frames):
                 idx = np.linspace(0, len(frames) - 1, subset).round().astype(int)
-                sm = target_metrics(fuse_loaded(frames, bbox, idx, voxel, gate).mesh(), ref, fusion.voxel_size,
-                                    target_bbox=bbox, reference_pts=ref_pts)
+                sm = fuse_loaded(frames, bbox, idx, voxel, gate).metrics(ref, target_bbox=bbox,
+                                                                         reference_pts=ref_pts)
                 sub = {"views": subset, **{k: finite(sm[k]) for k in KEYS}}
             export_mesh(mesh, out_dir / f"{tag}_full.ply")
             save_distance_png(mesh, ref, out_dir / f"{tag}_full_distance.png",

@@ -6,7 +6,7 @@ other pixels.
 Options (--set K=V): data=DIR (variant cache, default data/perception), variants=N per scene,
 frames_per_variant=N, robustness=0|1 (default 1 for the full run, 0 for --quick), robust_frames=N, mc=T
 (MC-dropout passes of the uncertainty study, default 8), multi=PATH / single=PATH (weights), threads=N
-(default 2).
+(default 2), runtimes=torch,onnx (what runs the networks, perception.infer.RUNTIMES; default all of them).
 
 Speed: ``ms_per_frame`` is the median deterministic multi-task pass (detector included) and
 ``ms_per_frame_mc4`` the median of what the service runs on every mission frame — MC dropout with T = 4 (its
@@ -17,6 +17,15 @@ process — so a CPU whose speed drifts weighs on both alike. ``ms_per_frame_in_
 inside the accuracy loop, between the single-task twin and the classical fills (each call there finds the
 caches full of the other models; on this CPU it came out 22 % slower in one run and 16 % faster in another,
 so the two differ by the machine's drift more than by the method).
+
+Runtimes: every figure above is PyTorch's (``runtime="torch"``, the reference). ``runtimes`` holds, for each
+runtime side by side, the same figures from the same frames in the same run — ``ms_per_frame`` and
+``ms_per_frame_mc4`` from one timing pass that runs every runtime on each frame in turn (so drift weighs on
+all alike), ``rmse_m``, ``map50``, ``ap50``, the single-task twin's ``rmse_single_task_m`` — and
+``rmse_mc4_m`` of the T = 4 mean over the timed frames, ``setup_s`` (loading, and exporting where the graph
+cache lacks them, the graphs), and against torch on every frame the median / max absolute depth difference
+and the largest box-corner and score difference where both give the same boxes. ``runtime_default`` is
+what the service runs (perception.infer.DEFAULT_RUNTIME), held to the issue-32 bars in ``bars``.
 """
 
 from __future__ import annotations
@@ -79,19 +88,87 @@ def service_frame_ms(model, frame, threads: int, n: int, detect: bool = False) -
     return _time_model(service_perceptor(model, threads), frame, n, detect=detect)
 
 
-def _timing_pass(multi, frames: list, threads: int, n: int = 100) -> dict:
-    """The deterministic pass and the service's T = 4 pass in turn on ≈ ``n`` frames spread through the split."""
-    service = service_perceptor(multi.model, threads)
+def _timing_pass(multi, frames: list, threads: int, n: int = 100, others: dict | None = None) -> dict:
+    """The deterministic pass and the service's T = 4 pass in turn on ≈ ``n`` frames spread through the split.
+    ``others``: runtime → (deterministic, T = 4) Perceptors, run after torch's two on each frame; their figures
+    (and every runtime's ``rmse_mc4_m`` over the timed frames) come back under ``"runtimes"``."""
+    pairs = {"torch": (multi, service_perceptor(multi.model, threads)), **(others or {})}
     sub = frames[:: max(1, len(frames) // n)]
     f0 = sub[0]  # warm-up: the allocator and oneDNN's kernel choice
-    multi.predict(f0.rgb, f0.sparse_depth, f0.intrinsics)
-    service.predict(f0.rgb, f0.sparse_depth, f0.intrinsics, detect=False)
-    det, mc = [], []
+    for det_p, mc_p in pairs.values():
+        det_p.predict(f0.rgb, f0.sparse_depth, f0.intrinsics)
+        mc_p.predict(f0.rgb, f0.sparse_depth, f0.intrinsics, detect=False)
+    det = {r: [] for r in pairs}
+    mc = {r: [] for r in pairs}
+    acc = {r: DepthAccumulator() for r in pairs}
     for f in sub:
-        det.append(multi.predict(f.rgb, f.sparse_depth, f.intrinsics).ms)
-        mc.append(service.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False).ms)
-    return {"ms_per_frame": float(np.median(det)), "ms_per_frame_mc4": float(np.median(mc)),
-            "timed_frames": len(sub)}
+        for r, (det_p, mc_p) in pairs.items():
+            det[r].append(det_p.predict(f.rgb, f.sparse_depth, f.intrinsics).ms)
+            p = mc_p.predict(f.rgb, f.sparse_depth, f.intrinsics, detect=False)
+            mc[r].append(p.ms)
+            acc[r].add(p.depth, f.depth)
+    runtimes = {r: {"ms_per_frame": float(np.median(det[r])), "ms_per_frame_mc4": float(np.median(mc[r])),
+                    "rmse_mc4_m": acc[r].rmse} for r in pairs}
+    return {**{k: runtimes["torch"][k] for k in ("ms_per_frame", "ms_per_frame_mc4")}, "timed_frames": len(sub),
+            "runtimes": runtimes}
+
+
+def _runtime_list(options: dict[str, str]) -> list[str]:
+    from perception.infer import RUNTIMES
+
+    names = [r.strip() for r in options.get("runtimes", ",".join(RUNTIMES)).split(",") if r.strip()]
+    bad = [r for r in names if r not in RUNTIMES]
+    if bad:
+        raise ValueError(f"runtimes: unknown {', '.join(bad)} (known: {', '.join(RUNTIMES)})")
+    return ["torch", *dict.fromkeys(r for r in names if r != "torch")]  # torch: the reference, always
+
+
+def _runtime_accuracy(frames: list, ref: list, multi, single) -> dict:
+    """One runtime's accuracy figures on ``frames``, and how far its outputs lie from torch's (``ref``: per
+    frame torch's multi-task (depth, boxes, labels, scores))."""
+    from conventions.frames import CLASS_NAMES
+    from perception.data import frame_targets, object_mask
+
+    a, a_single, a_obj, det = DepthAccumulator(), DepthAccumulator(), DepthAccumulator(), DetectionAccumulator()
+    dmed, dmax, box_px, score = [], 0.0, 0.0, 0.0
+    same_boxes = 0
+    for f, (d0, b0, l0, s0) in zip(frames, ref, strict=True):
+        pm = multi.predict(f.rgb, f.sparse_depth, f.intrinsics)
+        ps = single.predict(f.rgb, f.sparse_depth, f.intrinsics)
+        a.add(pm.depth, f.depth)
+        a_obj.add(pm.depth, f.depth, object_mask(f))
+        a_single.add(ps.depth, f.depth)
+        gb, gl = frame_targets(f)
+        det.add(pm.boxes, pm.labels, pm.scores, gb, gl)
+        diff = np.abs(pm.depth - d0)
+        dmed.append(float(np.median(diff)))
+        dmax = max(dmax, float(diff.max()))
+        if len(pm.boxes) == len(b0) and (pm.labels == l0).all():
+            same_boxes += 1
+            if len(b0):
+                box_px = max(box_px, float(np.abs(pm.boxes - b0).max()))
+                score = max(score, float(np.abs(pm.scores - s0).max()))
+    map50, per_class = det.map(0.5)
+    return {"rmse_m": a.rmse, "mae_m": a.mae, "rmse_object_multi_m": a_obj.rmse, "rmse_single_task_m": a_single.rmse,
+            "map50": map50, "ap50": {CLASS_NAMES[c]: v for c, v in per_class.items()},
+            "vs_torch": {"depth_median_abs_diff_m": float(np.median(dmed)), "depth_max_abs_diff_m": dmax,
+                         "frames_same_boxes": same_boxes, "box_max_diff_px": box_px, "score_max_diff": score}}
+
+
+def _runtime_bars(res: dict) -> dict:
+    """Issue 32's bars for the runtime the service runs, against torch in the same run."""
+    from perception.infer import DEFAULT_RUNTIME
+
+    res["runtime_default"] = DEFAULT_RUNTIME
+    t, d = res["runtimes"]["torch"], res["runtimes"].get(DEFAULT_RUNTIME)
+    if d is None:  # not run (runtimes=...): no figure to hold it to
+        return {}
+    return {
+        "default_runtime_mc4_le_30ms_or_0.35_torch": d["ms_per_frame_mc4"] <= 30.0
+        or d["ms_per_frame_mc4"] <= 0.35 * t["ms_per_frame_mc4"],
+        "default_runtime_map50_within_0.005": abs(d["map50"] - t["map50"]) <= 0.005,
+        "default_runtime_rmse_within_1pct": d["rmse_m"] <= 1.01 * t["rmse_m"],
+    }
 
 
 def _calibrated(perceptor, raw: np.ndarray) -> np.ndarray:
@@ -136,13 +213,14 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     robust_frames = int(options.get("robust_frames", 12 if quick else 48))
     mc = int(options.get("mc", 4 if quick else 8))
     threads = int(options.get("threads", 2))
+    runtimes = _runtime_list(options)
 
     t0 = time.perf_counter()
     stage_s: dict[str, float] = {}
     dirs = test_split(root, variants, fpv)
     frames = [f for d in dirs for f in Dataset(d)]
-    multi = Perceptor(options.get("multi"), threads=threads)
-    single = Perceptor(options.get("single"), threads=threads, detection=False)
+    multi = Perceptor(options.get("multi"), threads=threads, runtime="torch")
+    single = Perceptor(options.get("single"), threads=threads, detection=False, runtime="torch")
 
     acc = {k: DepthAccumulator() for k in ("multi", "single", "ipbasic", "nearest", "multi_raw", "single_raw",
                                            "multi_unrefined", "single_unrefined")}
@@ -150,6 +228,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     det = DetectionAccumulator()
     bias: dict[str, list[np.ndarray]] = {"multi": [], "multi_raw": []}  # signed errors on object pixels
     ms = []
+    ref = []  # torch's multi-task outputs, for the other runtimes' comparison
     with Progress(transient=True) as bar:
         task = bar.add_task("perception: unseen variants", total=len(frames))
         for f in frames:
@@ -168,8 +247,23 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
             bias["multi_raw"].append((pm.raw_depth - f.depth)[v][::7])
             gb, gl = frame_targets(f)
             det.add(pm.boxes, pm.labels, pm.scores, gb, gl)
+            if len(runtimes) > 1:
+                ref.append((pm.depth, pm.boxes, pm.labels, pm.scores))
             bar.advance(task)
     stage_s["main"] = time.perf_counter() - t0
+    others, per_runtime = {}, {}
+    for r in runtimes[1:]:
+        t1 = time.perf_counter()
+        rm = Perceptor(options.get("multi"), threads=threads, runtime=r, seed=0)
+        rs = Perceptor(options.get("single"), threads=threads, detection=False, runtime=r, seed=0)
+        rmc = Perceptor(options.get("multi"), threads=threads, mc_samples=SERVICE_MC_SAMPLES, runtime=r, seed=0)
+        per_runtime[r] = {"setup_s": time.perf_counter() - t1}
+        with Progress(transient=True) as bar:
+            bar.add_task(f"perception: {r} runtime", total=None)
+            per_runtime[r].update(_runtime_accuracy(frames, ref, rm, rs))
+        others[r] = (rm, rmc)
+        del rs
+    stage_s["runtimes"] = time.perf_counter() - t0 - stage_s["main"]
     map50, per_class = det.map(0.5)
     from conventions.frames import CLASS_NAMES
 
@@ -196,7 +290,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
         "map50": map50, "ap50": {CLASS_NAMES[c]: v for c, v in per_class.items()},
         "ms_per_frame_in_loop": float(np.median(ms)), "threads": threads,
     }
-    res.update(_timing_pass(multi, frames, threads))
+    res.update(_timing_pass(multi, frames, threads, others=others))
+    res["runtimes"]["torch"].update(
+        rmse_m=res["rmse_m"], mae_m=res["mae_m"], rmse_object_multi_m=res["rmse_object_multi_m"],
+        rmse_single_task_m=res["rmse_single_task_m"], map50=res["map50"], ap50=res["ap50"], setup_s=0.0)
+    for r, v in per_runtime.items():
+        res["runtimes"][r].update(v)
+    del others
     r34 = Perceptor.from_model(build_model("resnet34").eval(), threads=threads)  # untrained: speed only
     res["ms_per_frame_resnet34"] = _time_model(r34, frames[0], 1 if quick else 3, warmup=not quick)
     res["ms_per_frame_default_timed"] = _time_model(multi, frames[0], 5 if quick else 20)
@@ -204,7 +304,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     res["ms_per_frame_mc4_detect"] = service_frame_ms(multi.model, frames[0], threads, 3 if quick else 10,
                                                       detect=True)
     del r34
-    stage_s["timing"] = time.perf_counter() - t0 - stage_s["main"]
+    stage_s["timing"] = time.perf_counter() - t0 - stage_s["main"] - stage_s["runtimes"]
 
     if robustness:
         sub = frames[:: max(1, len(frames) // robust_frames)][:robust_frames]
@@ -245,7 +345,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
         (out_dir / "robustness.md").write_text(_robust_table(res))
         res["robustness_table"] = str(out_dir / "robustness.md")
 
-        stage_s["robustness"] = time.perf_counter() - t0 - stage_s["main"] - stage_s["timing"]
+        stage_s["robustness"] = time.perf_counter() - t0 - sum(stage_s.values())
     res["stage_s"] = stage_s
     mcp = Perceptor.from_model(multi.model, threads=threads, mc_samples=mc)
     f0 = frames[0]
@@ -254,7 +354,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
     res["panel"] = str(panel)
     res["bars"] = {
         "rmse_le_0.7_ipbasic": res["rmse_m"] <= 0.7 * res["rmse_ipbasic_m"],
-        # issue 15's bars for the networks trained on the frames missions fly
+        # the bars for the networks trained on the frames missions fly
         "rmse_le_0.25_ipbasic": res["rmse_m"] <= 0.25 * res["rmse_ipbasic_m"],
         "map50_ge_0.9": res["map50"] >= 0.9,
         "every_ap50_ge_0.8": bool(res["ap50"]) and min(res["ap50"].values()) >= 0.8,
@@ -264,6 +364,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str],
         "ms_le_150": res["ms_per_frame"] <= 150.0,
         "ms_mc4_le_150": res["ms_per_frame_mc4"] <= 150.0,
     }
+    res["bars"].update(_runtime_bars(res))
     (out_dir / "result.json").write_text(json.dumps(res, indent=2, default=float))
     return res
 

@@ -14,32 +14,20 @@ greedy set cover is a few numpy reductions. Rays are cast only for samples that 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-from conventions.camera import Intrinsics, Viewpoint
+from conventions.camera import Intrinsics
 
-GSD_MAX_M = 0.05
-INCIDENCE_MAX_DEG = 60.0
-MISSION_CAMERA = Intrinsics.from_hfov()  # the criterion is stated at the mission camera, whatever is rendered
-
-
-@dataclass
-class CoverageCriterion:
-    mode: str = "inspection"  # inspection | thesis
-    gsd_max_m: float = GSD_MAX_M
-    incidence_max_deg: float = INCIDENCE_MAX_DEG
-
-    @property
-    def max_range_m(self) -> float:
-        return math.inf if self.mode == "thesis" else self.gsd_max_m * MISSION_CAMERA.fx
-
-    @property
-    def min_cos(self) -> float:
-        return -1.0 if self.mode == "thesis" else math.cos(math.radians(self.incidence_max_deg))
+# the criterion and the candidate set are the planners' too: defined in planner.inspection, re-exported here
+from planner.inspection import (  # noqa: F401
+    GSD_MAX_M,
+    INCIDENCE_MAX_DEG,
+    MISSION_CAMERA,
+    CoverageCriterion,
+    candidate_views,
+)
 
 
 class SceneCoverage:
@@ -147,24 +135,6 @@ class SceneCoverage:
         t = self.rs.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
         t[~np.isfinite(t)] = 0.0
         return t.reshape(intr.height, intr.width).astype(np.float32)
-
-
-def candidate_views(ctx, n_az: int = 36, elevations_deg: Sequence[float] = (5, 20, 35, 50, 65, 80),
-                    offsets_m: Sequence[float] = (0.0, 3.0, 7.0)) -> list[Viewpoint]:
-    """A dense set of viewpoints in the mission envelope: azimuths × elevations × radii from the closest allowed
-    (the standoff in inspection mode) outward by ``offsets_m``; in thesis mode the radii span the shell."""
-    out: list[Viewpoint] = []
-    els = [math.radians(e) for e in elevations_deg if ctx.el_min - 1e-9 <= math.radians(e) <= ctx.el_max + 1e-9]
-    for el in els or [0.5 * (ctx.el_min + ctx.el_max)]:
-        for a in np.arange(n_az) * 2 * math.pi / n_az:
-            r0 = min(ctx.r_inner(float(a), el), ctx.r_max)
-            if ctx.envelope.mode == "thesis":
-                radii = np.linspace(ctx.r_min, ctx.r_max, len(offsets_m))
-            else:
-                radii = [min(r0 + o, ctx.r_max) for o in offsets_m]
-            for r in sorted(set(float(x) for x in radii)):
-                out.append(ctx.clamp(Viewpoint(r, float(a), el)))
-    return out
 
 
 def coverage_curve(cov: np.ndarray, n_reference: int) -> np.ndarray:

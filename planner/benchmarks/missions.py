@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from perception.gate import CompletionGate
 
 RGB_PLANNERS = ("sac",)
-DEPTH_PLANNERS = ("ig",)  # the only planner that reads a frame's depth (its occupancy map)
+DEPTH_PLANNERS = ("ig", "nbv")  # the planners that read a frame's depth (their occupancy / surface model)
 
 
 class Sensor:
@@ -67,14 +67,17 @@ class Sensor:
             f = self.renderer.render(pose)
             rgb = f.rgb
             if self.depth_mode == "completed":
-                from perception.gate import gate_completed
+                from perception.reconstruction import ReconFrame, gate_frame
 
                 sparse = self.sparse.sample(f.depth)
                 pred = self.perceptor.predict(f.rgb, sparse, self.intr)
                 depth = pred.depth
-                # fused as the service fuses it: only what the network is sure of, weighted (perception.gate)
+                # fused as the service fuses it: only what the network is sure of, weighted (gated here, at
+                # capture, so only the gated depth is kept: perception.reconstruction.gate_frame)
                 sigma = None if pred.variance is None else np.sqrt(np.maximum(pred.variance, 0.0))
-                fused, conf = gate_completed(depth, pose, self.intr, self.bbox, sigma, sparse, self.gate)
+                g = gate_frame(ReconFrame(depth, pose, self.intr, f.rgb, completed=True, sigma=sigma,
+                                          sparse=sparse), self.bbox, self.gate)
+                fused, conf = g.depth, g.confidence
         if need_depth and depth is None:
             depth = self.coverage.depth(pose, self.intr)
         if fused is None:
@@ -114,16 +117,20 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, s
 
     for vp in init:
         dec_init += take(vp)
+    estimates: list[tuple[int, float]] = []  # (views flown, the planner's own coverage estimate then)
     while True:
         t = time.perf_counter()
         vp = p.next_view()
         dt = time.perf_counter() - t
+        at = getattr(p, "estimate_views", 0)  # how many views the estimate has seen (a model-based planner's)
+        if at and (not estimates or estimates[-1][0] != at):
+            estimates.append((at, float(p.coverage_estimate)))
         if vp is None:
             break
         dec.append(dt + take(vp))
     legs = [0.0] + [travel_m(ctx.center, a, b) for a, b in zip(views[:-1], views[1:], strict=True)]
     return {"views": views, "frames": frames, "decision_ms": 1e3 * float(np.mean(dec)) if dec else 0.0,
-            "init_ms": 1e3 * dec_init, "legs_m": legs, "path_m": float(sum(legs))}
+            "init_ms": 1e3 * dec_init, "legs_m": legs, "path_m": float(sum(legs)), "estimates": estimates}
 
 
 def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant image for planners that ignore RGB
@@ -132,32 +139,18 @@ def _GREY(shape: tuple[int, int]) -> np.ndarray:  # noqa: N802 - a constant imag
 
 def fused_metrics(frames: list, bbox: np.ndarray, reference_pts: np.ndarray, intr: Intrinsics,
                   voxel: float, gate: CompletionGate | None = None, photo: bool = True) -> dict:
-    """TSDF-fuses a mission's depth and measures it against the scene's reference points. A frame is
-    (depth, pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence
-    (perception.gate), which becomes TSDF weights as in the service, and the extraction asks for the gate's
-    support across views (``gate``: the one that made the confidences, default the service's). Gated
-    completions are refined against each other's colour first (``photo``; perception.photo_refine's defaults),
-    as the reconstruction endpoint does. The fused *mesh* is scored
-    (docs/design.md metrics), as everywhere else."""
-    from perception.gate import DEFAULT_GATE, weight_per_frame
-    from perception.metrics import reconstruction_metrics
-    from perception.photo_refine import DEFAULT_PHOTO_REFINE, refine_views
-    from perception.tsdf import TSDFFusion
+    """A mission's depth reconstructed and measured against the scene's reference points, by
+    perception.reconstruction.Reconstructor as the reconstruction endpoint reconstructs it. A frame is (depth,
+    pose, rgb, commanded pose[, confidence]): a gated completion carries its per-pixel confidence (gated at
+    capture through ``gate``, default the service's), refined against the other gated views' colour unless
+    ``photo`` is False. The fused *mesh* is scored (docs/design.md metrics), as everywhere else."""
+    from perception.gate import DEFAULT_GATE
+    from perception.photo_refine import DEFAULT_PHOTO_REFINE
+    from perception.reconstruction import ReconFrame, Reconstructor
 
-    gate = DEFAULT_GATE if gate is None else gate
-    gated = any(len(fr) > 4 and fr[4] is not None for fr in frames)
-    depths = [fr[0] for fr in frames]
-    if gated and photo:
-        depths, _ = refine_views([fr[0] if len(fr) > 4 and fr[4] is not None else None for fr in frames],
-                                 [fr[2] for fr in frames], [fr[1] for fr in frames], intr, DEFAULT_PHOTO_REFINE)
-        depths = [d if d is not None else fr[0] for d, fr in zip(depths, frames, strict=True)]
-    fusion = TSDFFusion(bbox, voxel_size=voxel, weight_per_frame=weight_per_frame(gate) if gated else 0.0)
-    for fr, depth in zip(frames, depths, strict=True):
-        pose, rgb = fr[1], fr[2]
+    rec = Reconstructor(bbox, voxel_size=voxel, gate=DEFAULT_GATE if gate is None else gate,
+                        photo=DEFAULT_PHOTO_REFINE if photo else None)
+    for fr in frames:
         conf = fr[4] if len(fr) > 4 else None
-        # colour only where it matches the fused depth's size (it does not enter the metrics)
-        fusion.integrate(depth, pose, intr, rgb if rgb is not None and rgb.shape[:2] == depth.shape else None,
-                         confidence=conf, levels=gate.weight_levels if conf is not None else 1)
-    # the mesh, as the reconstruction endpoint, the demo and `uavscan reconstruct` score it: what the user gets
-    return reconstruction_metrics(fusion.mesh(), None, voxel, n_points=len(reference_pts),
-                                  target_bbox=bbox, reference_pts=reference_pts)
+        rec.add(ReconFrame(fr[0], fr[1], intr, fr[2], completed=conf is not None, confidence=conf))
+    return rec.metrics(reference_pts=reference_pts, target_bbox=bbox)

@@ -41,7 +41,7 @@ import numpy as np
 from planner.benchmarks.report import bars, summarise
 
 KEYS = ("coverage", "chamfer_m", "hausdorff_m", "chamfer_rel", "hausdorff_rel", "path_m", "views", "decision_ms")
-DEFAULT_PLANNERS = ("sac", "orbit", "structure_scan", "random", "ig", "oracle", "full")
+DEFAULT_PLANNERS = ("nbv", "sac", "orbit", "structure_scan", "random", "ig", "oracle", "full")
 THESIS_PLANNERS = DEFAULT_PLANNERS + ("sac_mixed",)
 # a 3D trajectory figure costs ~8 s of CPU; the inspection default draws the families an orbit cannot inspect and
 # the thesis's tavern (``--set figures=all``: one per family)
@@ -95,7 +95,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
         # gate=off fuses the completion as it comes; gate.FIELD=V tries another gate than the service's
         gate = gate_from_options(options) or NO_GATE
-    photo = options.get("photo", "on") != "off"
+    photo = options.get("photo", "on") not in ("off", "0")
     first_of_family: set[str] = set()
     specs = []
     for i, (scene_name, variant) in enumerate(scenes):

@@ -169,6 +169,8 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
             opts = {"candidates": cands, "covers": covers}
         elif name == "ig":
             opts = dict(spec.ig_options)
+        elif name == "nbv":  # the benchmark's own criterion, stated at the mission camera whatever is rendered
+            opts = {"range_m": cov.criterion.max_range_m, "incidence_deg": cov.criterion.incidence_max_deg}
         elif name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
             pname, opts = "sac", {"weights": name[4:]}
         fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
@@ -186,6 +188,12 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
         row.update(path_m=r["path_m"], views=n, decision_ms=r["decision_ms"], full_coverage=full_cov,
                    curve=[round(float(x), 4) for x in curve[:max(budget, 1)]])
         row.update(curve_figures(curve, r["legs_m"], budget, full_cov))
+        if r["estimates"] and full_cov > 0:
+            # the planner's live estimate (share of what it can reach that it has covered) against the truth
+            # (share of what the full scan covers), after the same views
+            err = [abs(e - curve[k - 1] / full_cov) for k, e in r["estimates"] if 0 < k <= len(curve)]
+            row["estimate_mae"] = float(np.mean(err)) if err else None
+            row["estimate_final"] = float(r["estimates"][-1][1])
         res[name] = row
         if name != "full":
             curves[name] = [float(x) for x in curve]

@@ -1,5 +1,5 @@
-"""The planner benchmark's summary: per-planner means, paired differences to sac, headroom to the oracle, the
-coverage figure, and the issue's bars evaluated (never tuned)."""
+"""The planner benchmark's summary: per-planner means, paired differences to sac and to nbv, headroom to the
+oracle, the coverage figure, and the bars evaluated (never tuned)."""
 
 from __future__ import annotations
 
@@ -31,6 +31,9 @@ def summarise(per_scene: dict, planners: Sequence[str], curves: dict, budget: in
         vals = [r[extra] for r in rows if r.get(extra) is not None]
         m[extra] = float(np.mean(vals)) if vals else None
         m.update(mean_figures(rows))
+        est = [r["estimate_mae"] for r in rows if r.get("estimate_mae") is not None]
+        if est:  # a model-based planner's live coverage estimate against the ground truth, per view
+            m["estimate_mae"] = float(np.mean(est))
         means[name] = m
         aucs[name] = {s: per_scene[s][name]["auc"] for s in per_scene if name in per_scene[s]}
     headroom = {n: means["oracle"]["auc"] - m["auc"] for n, m in means.items()
@@ -42,14 +45,53 @@ def summarise(per_scene: dict, planners: Sequence[str], curves: dict, budget: in
                               ) if any(mean_curves.values()) else None  # `planners=full` alone has no curve
     families = sorted({s.split("#")[0] for s in per_scene})
     return {"budget": budget, "mode": mode, "scenes": list(per_scene), "families": families, "depth": depth_mode,
-            "planners": means, "paired": paired_vs(aucs), "headroom_auc_to_oracle": headroom,
+            "planners": means, "paired": paired_vs(aucs), "paired_nbv": paired_vs(aucs, ref="nbv"),
+            "headroom_auc_to_oracle": headroom,
             "per_scene": per_scene, "pngs": {"coverage_vs_views": str(png) if png else None}}
+
+
+def nbv_bars(result: dict, per_scene: dict) -> dict:
+    """The model-based planner's bars, over every scene and over the orbit-breaking families alone: AUC ≥ 0.8×
+    the oracle's, the paired AUC difference to structure_scan above 0 at the low end of its 95 % interval,
+    0.95× the full scan reached on at least half the scenes, its path there no longer than the oracle's, and a
+    decision within 200 ms."""
+    from planner.benchmarks.stats import mean_figures, paired_vs
+
+    def on(labels: list[str]) -> dict:
+        rows = {n: [per_scene[s][n] for s in labels if n in per_scene[s]] for n in ("nbv", "oracle", "structure_scan")}
+        if not rows["nbv"] or not rows["oracle"]:
+            return {}
+        nbv, oracle = mean_figures(rows["nbv"]), mean_figures(rows["oracle"])
+        out: dict[str, Any] = {"scenes": len(rows["nbv"]), "auc": nbv["auc"], "oracle_auc": oracle["auc"],
+                               "auc_ratio_vs_oracle": nbv["auc"] / oracle["auc"] if oracle["auc"] else None}
+        out["auc_ok"] = out["auc_ratio_vs_oracle"] is not None and out["auc_ratio_vs_oracle"] >= 0.8
+        if rows["structure_scan"]:
+            p = paired_vs({n: {s: per_scene[s][n]["auc"] for s in labels if n in per_scene[s]}
+                           for n in ("nbv", "structure_scan")}, ref="nbv")["structure_scan"]
+            out["paired_vs_structure_scan"] = p
+            out["paired_ok"] = p["ci95"][0] is not None and p["ci95"][0] > 0
+        out["reached_95"] = f"{nbv['reached_95']}/{len(rows['nbv'])}"
+        out["reached_ok"] = 2 * nbv["reached_95"] >= len(rows["nbv"])
+        out["path_to_95_m"] = {"nbv": nbv["path_to_95_m"], "oracle": oracle["path_to_95_m"]}
+        out["path_ok"] = nbv["path_to_95_m"] is not None and (
+            oracle["path_to_95_m"] is None or nbv["path_to_95_m"] <= oracle["path_to_95_m"])
+        return out
+
+    labels = list(per_scene)
+    out = {"all": on(labels), "orbit_breaking": on([s for s in labels if s.split("#")[0] in ORBIT_BREAKING])}
+    d = result["planners"].get("nbv", {}).get("decision_ms")
+    out["decision_ms"] = d
+    out["decision_ok"] = d is not None and d <= 200.0
+    out["estimate_mae"] = result["planners"].get("nbv", {}).get("estimate_mae")
+    return out
 
 
 def bars(result: dict, per_scene: dict, mode: str) -> dict:
     means = result["planners"]
     s = means.get("sac")
     out: dict[str, Any] = {}
+    if mode == "inspection" and "nbv" in means:
+        out["nbv"] = nbv_bars(result, per_scene)
     if mode == "inspection":
         paired = result.get("paired", {})
         lows = {b: paired[b]["ci95"][0] for b in BASELINES if b in paired and paired[b]["ci95"][0] is not None}

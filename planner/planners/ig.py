@@ -118,9 +118,6 @@ class OccupancyGrid:
         vis = np.exp(cs - lf - base)
         return np.bincount(group[ray_idx], weights=vis * ent, minlength=n_groups)
 
-    def known_fraction(self) -> float:
-        return float(np.mean(self.logodds != 0))
-
 
 class IGPlanner(Planner):
     """Options: ``candidates`` (views sampled per decision, 48), ``rays`` ((w, h) of the scoring image,

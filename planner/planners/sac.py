@@ -14,6 +14,13 @@ Options: ``weights`` ("auto" (default): the first shipped policy trained in the 
 saved before envelopes existed were trained in the thesis envelope). "refuse" raises ValueError naming the
 differing fields; "adapt" logs them and lets the policy observe and act in its training frame (elevation band,
 radius rule, look-at) over this mission's target, clamping each proposed view into the mission's envelope.
+
+A policy trained in the set-cover env (``uavscan train policy --env setcover``: policy.json's ``env.kind`` is
+"setcover") flies on the model-based planner's eyes instead of frames: the planner keeps an ``nbv`` planner's
+surface model of the mission's depth (its options pass through: ``range_m``, ``incidence_deg``, ``voxel``,
+…; ``range_m`` defaults to the criterion's range at the mission camera), observes its ``scores()`` as gain
+maps (``planner.setcover_env.nbv_observation``) and flies the grid candidate its action selects, from nbv's
+initial view, for the whole budget.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ import numpy as np
 from conventions.camera import Viewpoint
 from conventions.envelope import Envelope
 from planner.base import Observation, PlanContext, Planner, bov_initial_views, travel_m
-from planner.env import N_FRAMES, ObservationBuilder, PassTracker, observation_space
+from planner.policy.observation import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 SHIPPED = ("tavern", "mixed")
@@ -74,6 +81,10 @@ def load_policy(path: str) -> tuple[Any, dict]:
 
     meta = json.loads((Path(path) / "policy.json").read_text())
     env_cfg = meta["env"]
+    if env_cfg.get("kind") == "setcover":  # the gain-map actor (planner.policy.setcover_sb3)
+        from planner.policy.setcover_sb3 import load_setcover_actor
+
+        return load_setcover_actor(path)
     policy = ThesisSACPolicy(observation_space(int(env_cfg["frame_size"]), bool(env_cfg.get("memory", False))),
                              spaces.Box(-1.0, 1.0, (3,), np.float32), lr_schedule=lambda _: 0.0,
                              optimizer_class=_NoOptimizer)
@@ -97,6 +108,10 @@ class SACPlanner(Planner):
         self.deterministic = bool(options.get("deterministic", True))
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]
+        self.setcover = None
+        if env_cfg.get("kind") == "setcover":
+            self._init_setcover(options)
+            return
         self.trained_envelope = Envelope.from_dict(env_cfg.get("envelope"))
         self.envelope_note = self._check_envelope(str(options.get("envelope_mismatch", "adapt")))
         self.memory = bool(env_cfg.get("memory", False))
@@ -105,6 +120,28 @@ class SACPlanner(Planner):
                                           self.memory)
         self.passes = PassTracker(int(self.meta["env"].get("bov", {}).get("n_ranges", 8)))
         self.last_action: np.ndarray | None = None
+
+    def _init_setcover(self, options: dict) -> None:
+        from planner.inspection import CoverageCriterion
+        from planner.planners.nbv import NBVPlanner
+        from planner.setcover_env import FlightGrid
+
+        nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch")}
+        nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
+        if self.ctx.envelope.mode != "thesis" and not nbv_opts.get("range_m"):
+            nbv_opts["range_m"] = CoverageCriterion(self.ctx.envelope.mode).max_range_m
+        self.setcover = NBVPlanner(self.ctx, self.seed, **nbv_opts)
+        self.grid = FlightGrid(self.ctx, self.setcover.candidates)
+        self.trained_envelope = Envelope.from_dict(self.meta["env"].get("envelope"))
+        self.envelope_note = None
+        diff = self.ctx.envelope.differences(self.trained_envelope)
+        if diff:  # the maps and the grid are the mission's own: only the policy's habits come from elsewhere
+            why = f"policy {self.weights!r} was trained in another envelope: {'; '.join(diff)}"
+            if str(options.get("envelope_mismatch", "adapt")) == "refuse":
+                raise ValueError(why)
+            self.envelope_note = why + "; flying it on this mission's candidate grid"
+            log.warning(self.envelope_note)
+        self.last_action = None
 
     def _check_envelope(self, mode: str) -> str | None:
         """Sets ``policy_ctx``, the frame the policy observes and acts in; returns the logged reason, if any."""
@@ -128,14 +165,35 @@ class SACPlanner(Planner):
         return note
 
     def _initial_views(self) -> list[Viewpoint]:
+        if self.setcover is not None:
+            return self.setcover._initial_views()
         return bov_initial_views(self.ctx, self.rng)
 
     def _observe(self, obs: Observation) -> None:
+        if self.setcover is not None:
+            self.setcover.observe(obs)
+            return
         self.builder.push(obs.rgb, obs.viewpoint)
+
+    def _propose_setcover(self) -> Viewpoint | None:
+        import torch
+
+        from planner.setcover_env import nbv_observation
+
+        if not self.issued:
+            raise RuntimeError("the SAC planner needs the initial view flown before it can propose")
+        obs = nbv_observation(self.setcover, self.grid, self.issued, self.path_m, self.budget)
+        if not self.deterministic:
+            torch.manual_seed(int(self.rng.integers(2**31 - 1)))
+        action, _ = self.policy.predict(obs, deterministic=self.deterministic)
+        self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
+        return self.grid.viewpoint(self.last_action, self.issued[-1])
 
     def _propose(self) -> Viewpoint | None:
         import torch
 
+        if self.setcover is not None:
+            return self._propose_setcover()
         self.passes.seen.clear()  # recount from the issued views: stays right across load_state
         for v in self.issued:
             self.passes.add(v)
@@ -150,12 +208,17 @@ class SACPlanner(Planner):
         return self.ctx.clamp(self.builder.action_to_viewpoint(self.last_action))
 
     def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        if self.setcover is not None:
+            return self.setcover._extra_state()
         frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
         views = np.array([v.as_array() for v in self.builder.views]).reshape(-1, 3)
         history = np.array([v.as_array() for v in self.builder.history]).reshape(-1, 3)
         return {}, {"frames": frames, "views": views, "history": history}
 
     def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+        if self.setcover is not None:
+            self.setcover._load_extra_state(meta, arrays)
+            return
         self._check_envelope(str(self.options.get("envelope_mismatch", "adapt")))
         self.builder = ObservationBuilder(self.policy_ctx, self.builder.frame_size, self.builder.action_mode,
                                           self.memory)

@@ -65,7 +65,7 @@ def inspection_distance(ctx: PlanContext, half_x: float, half_y: float, height: 
     out to the distance where the whole frame is at 5 cm/px (``max_m``, ``gsd_distance``), at which a gap-free
     pattern (no overlap) fits the view budget; beyond that the overlaps go negative (gaps) at ``max_m``.
 
-    ``max_m`` was the centre pixel's 5 cm range (11.4 m) until issue 14's annex_tower#1003 scored 0.00: where
+    ``max_m`` is not the centre pixel's 5 cm range (11.4 m), which scores 0.00 on annex_tower#1003: where
     no gap-free pattern fit (a tall target), every view sat at that range, where no surface but the point
     straight ahead is within it, so the scan inspected nothing."""
     max_m = gsd_distance(tan_h, tan_v) if max_m is None else max_m

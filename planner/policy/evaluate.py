@@ -20,8 +20,8 @@ from planner.base import Observation, make_planner, path_length_m
 def fly(env: Any, name: str, variant: int, planner: str, seed: int, options: dict | None = None) -> dict:
     """One mission of ``planner`` over world (name, variant) of ``env`` (a ViewPlanningEnv, for its worlds,
     samples, envelope and renders); returns its coverage curve and path."""
-    from planner.env import scene_shell
     from planner.policy.coverage import CoverageTracker
+    from planner.policy.worlds import scene_shell
 
     world = env._world(name, variant)
     ctx = scene_shell(world, env.intrinsics, env.budget_views, env.envelope)

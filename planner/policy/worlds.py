@@ -1,10 +1,23 @@
-"""Stand-in worlds for tests and smoke runs: a textured box on a ground plane, ray-cast with Open3D."""
+"""Stand-in worlds for tests and smoke runs: a textured box on a ground plane, ray-cast with Open3D; and the
+planning context of any world (the training env, its evaluation and the planner benchmark use the same)."""
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
 from conventions.camera import Intrinsics
+from conventions.envelope import Envelope
+from planner.base import PlanContext
+
+
+def scene_shell(world: Any, intrinsics: Intrinsics, budget_views: int | None = None,
+                envelope: Envelope | str | dict | None = None) -> PlanContext:
+    """The planning context of a world or flightsim Scene in a mission envelope (default: the service's):
+    the envelope's radii rule about the target box, centred on the target centre."""
+    return PlanContext.from_bbox(world.target_bbox, intrinsics, center=world.target_center,
+                                 envelope=envelope, budget_views=budget_views)
 
 
 class BoxWorld:

@@ -52,7 +52,9 @@ _DETAIL = {"application/json": {"schema": {"type": "object", "required": ["detai
                                            "properties": {"detail": {}}}}}
 UNAUTHORIZED = {"description": "Missing or invalid X-API-Key (a key is optional only on a loopback server that "
                 "has none)", "content": _DETAIL}
-BAD_BODY = {"description": "The body cannot be parsed (not JSON, or malformed multipart)", "content": _DETAIL}
+BAD_BODY = {"description": "The body cannot be parsed: not JSON (or not sent as application/json) where JSON is "
+            "expected, not multipart (or malformed) where multipart is; a part that does not parse is a 422 "
+            "naming it", "content": _DETAIL}
 TOO_LARGE = {"description": "Body over UAVSCAN_MAX_UPLOAD_BYTES", "content": _DETAIL}
 
 

@@ -6,7 +6,7 @@ import asyncio
 import time
 from collections.abc import AsyncIterable
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from starlette.datastructures import FormData, UploadFile
@@ -16,15 +16,8 @@ from service.api.deps import AppContext, ctx, owned_mission, owned_mission_q
 from service.api.errors import unprocessable
 from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
 from service.db import Mission
-from service.models import (
-    FINISHED_STATES,
-    LIVE_STATES,
-    MAX_DB_INT,
-    FrameList,
-    FrameMeta,
-    FrameResult,
-    NextView,
-)
+from service.models import MAX_DB_INT, FrameList, FrameMeta, FrameResult, NextView
+from service.records import FINISHED_STATES, LIVE_STATES, LinkState
 from service.runner import FrameIn, FrameRejected, MissionConflict
 from service.store import MissionFiles, events_after, frames_of, get_owned, image_kinds
 
@@ -118,22 +111,29 @@ def frame_image(seq: int, kind: str, m: Mission = Depends(owned_mission), c: App
             summary="Server-Sent Events: state changes, frames, proposed views, progress, link, reconstruction")
 async def events(
     m: Mission = Depends(owned_mission_q), c: AppContext = Depends(ctx),
-    after: int = Query(0, ge=0, le=MAX_DB_INT, description="Replay events after this id (Last-Event-ID works "
-                       "too)"),
-    follow: bool = Query(True, description="Keep streaming until the mission finishes"),
+    after: int = Query(0, ge=0, le=MAX_DB_INT, description="Replay events after this id (or the "
+                       "`Last-Event-ID` header, which wins: a reconnecting EventSource sends it)"),
+    # typed int (default None, never validated): the schema is an integer, not "integer or null" ("null" is
+    # no header value a client would send)
+    last_event_id: int = Header(None, alias="Last-Event-ID", ge=0, le=MAX_DB_INT,
+                                       description="The id of the last event received: replay after it. "
+                                       "Validated as `after` is."),
+    follow: bool = Query(True, description="Keep streaming until the mission finishes and, when it has a "
+                         "vehicle, until the vehicle is on the ground (link `landed` or `failed`)"),
 ) -> AsyncIterable[ServerSentEvent]:
-    last = after
+    last = after if last_event_id is None else last_event_id
     ev = c.manager.waiter(m.id)
     idle_since = time.monotonic()
     while True:
-        rows, finished = await asyncio.to_thread(_events_page, c, m.id, last)  # the session off the loop
+        rows, finished, link = await asyncio.to_thread(_events_page, c, m.id, last)  # the session off the loop
         for r in rows:
             last = r.id
             yield ServerSentEvent(data={**r.data, "ts": r.ts}, event=r.type, id=str(r.id))
         if rows:
             idle_since = time.monotonic()
             continue
-        if not follow or finished:
+        # a finished mission's vehicle may still be returning: a follower sees it land (or the link fail)
+        if not follow or finished and (link in _VEHICLE_DOWN or not c.manager.link_alive(m.id)):
             return
         ev.clear()
         try:
@@ -144,11 +144,17 @@ async def events(
                 yield ServerSentEvent(comment="keep-alive")
 
 
-def _events_page(c: AppContext, mission_id: str, after: int) -> tuple[list, bool]:
+_VEHICLE_DOWN = frozenset({LinkState.NONE, LinkState.IDLE, LinkState.LANDED, LinkState.FAILED})
+
+
+def _events_page(c: AppContext, mission_id: str, after: int) -> tuple[list, bool, str]:
+    """Events after ``after``, whether the mission is finished, its link's state. The mission is read first: an
+    end it shows was committed with its event, so that event is in the rows and no stream ends before it."""
     with c.db.session() as s:
-        rows = events_after(s, mission_id, after)
-        state = s.get(Mission, mission_id)
-        return rows, state is None or state.state in FINISHED_STATES
+        m = s.get(Mission, mission_id)
+        finished = m is None or m.state in FINISHED_STATES
+        link = LinkState.NONE if m is None else (m.link or {}).get("state", LinkState.NONE)
+        return events_after(s, mission_id, after), finished, link
 
 
 def _stream_mission(c: AppContext, mission_id: str, key: str | None) -> Mission | None:

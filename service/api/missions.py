@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import logging
+import math
 import time
 import uuid
 
@@ -17,11 +19,13 @@ from service.api.errors import unprocessable
 from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
 from service.api.references import check_reference
 from service.db import Mission
-from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut, MissionState
+from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut
+from service.records import MissionState, Spec
 from service.runner import FrameRejected
-from service.store import add_event, default_intrinsics, mission_out
+from service.store import add_event, mission_out
 from service.target import depth_support, detection_target, explicit_target, pick_box
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1", tags=["missions"])
 NOT_FOUND = {404: {"description": "No such mission for this API key"}}
 CONFLICT = {409: {"description": "The mission's state forbids this"}}
@@ -42,10 +46,20 @@ def _box_index(raw: bytes | None) -> int | None:
 _BOX_SCHEMA = {"anyOf": [{"type": "array", "minItems": 4, "maxItems": 4,
                           "items": {"type": "number", "minimum": 0, "maximum": 4096}}, {"type": "null"}],
                "description": "JSON [x0, y0, x1, y1] (pixels): use this box instead of a detection"}
+# a detection is placed on the map from the frame's origin or, without one, from the camera's own fix: the
+# schema says so (anyOf), so a generated client sends one of them
+DETECTION_META = {
+    "allOf": [{"$ref": f"#/components/schemas/{FrameMeta.__name__}"}],
+    "anyOf": [{"required": ["origin"], "properties": {"origin": {"$ref": "#/components/schemas/GeoPoint"}}},
+              {"required": ["lat_deg", "lon_deg", "alt_m"], "properties": {
+                  "lat_deg": {"type": "number", "minimum": -90, "maximum": 90},
+                  "lon_deg": {"type": "number", "minimum": -180, "maximum": 180},
+                  "alt_m": {"type": "number", "minimum": -500, "maximum": 9000}}}],
+    "description": "Frame meta JSON (intrinsics, pose) with `origin` or the camera's own `lat_deg`/`lon_deg`/"
+                   "`alt_m` (one of them places the target on the map), as a field or a file"}
 DETECTION_BODY = multipart_body(["rgb", "meta"], {
     "rgb": binary("RGB PNG/JPEG"),
-    "meta": ref(FrameMeta, "Frame meta JSON (intrinsics, pose, origin or the camera's lat/lon/alt), as a field "
-                "or a file"),
+    "meta": DETECTION_META,
     "sparse_depth": binary("16-bit PNG (mm) or .npy (m)"),
     "mission": ref(MissionOptions, "MissionOptions JSON (planner, budget, safety, vehicle_url…)"),
     "box_index": {"type": "integer", "minimum": 0, "maximum": 1000, "description": "Pick this detection"},
@@ -53,7 +67,8 @@ DETECTION_BODY = multipart_body(["rgb", "meta"], {
     "box": _BOX_SCHEMA}, ("meta", "mission", "box"))
 
 
-def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",)) -> dict:
+def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",)) -> Spec:
+    """The validated options as the service's own record (the pydantic model stays at this edge)."""
     check_reference(c, who, opts.reference_mesh, (*loc, "reference_mesh"))
     spec = opts.model_dump(mode="json")
     spec["planner"] = spec.get("planner") or engines.default_planner()
@@ -61,21 +76,26 @@ def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",))
         engines.check_planner(spec["planner"])
     except ValueError as e:
         raise unprocessable(("body", "planner"), str(e)) from e
-    spec["intrinsics"] = spec.get("intrinsics") or default_intrinsics()
-    return spec
+    return Spec.from_dict(spec)
 
 
-def _insert(c: AppContext, who: str, spec: dict, target: dict) -> dict:
+def _insert(c: AppContext, who: str, spec: Spec, target: dict) -> dict:
     now = time.time()
-    m = Mission(id=uuid.uuid4().hex[:16], owner=who, name=spec.get("name", ""), state=MissionState.CREATED,
-                planner=spec["planner"], spec=spec, target=target, created_at=now, updated_at=now,
-                pending_views=[], link={"url": spec.get("vehicle_url"), "state": "none" if not spec.get(
-                    "vehicle_url") else "idle"})
+    m = Mission(id=uuid.uuid4().hex[:16], owner=who, name=spec.name, state=MissionState.CREATED,
+                planner=spec.planner, spec=spec.to_dict(), target=target, created_at=now, updated_at=now,
+                pending_views=[], link={"url": spec.vehicle_url, "state": "idle" if spec.vehicle_url else "none"})
     with c.db.session() as s:
         s.add(m)
         s.flush()
         add_event(s, m.id, "state", {"state": MissionState.CREATED})
-    return mission_out(m)
+        out = mission_out(m)
+    centre = target.get("center") or target.get("origin") or {}
+    log.info("mission %s created (%s target): planner %s, at most %d views, target centre %.6f, %.6f%s", m.id,
+             target.get("source", "explicit"), spec.planner, spec.budget.max_views,
+             centre.get("lat_deg", math.nan), centre.get("lon_deg", math.nan),
+             f", vehicle {spec.vehicle_url}" if spec.vehicle_url else ", no vehicle (the client flies)",
+             extra={"mission_id": m.id})
+    return out
 
 
 @router.post("/missions", status_code=201, response_model=MissionOut, summary="Create a mission (explicit target)",

@@ -7,7 +7,7 @@ import json
 import math
 from typing import Any
 
-from fastapi import Request
+from fastapi import HTTPException, Request
 from pydantic import BaseModel, ValidationError
 from starlette.datastructures import FormData, UploadFile
 
@@ -15,10 +15,12 @@ from service.api.errors import unprocessable
 
 
 async def read_form(request: Request) -> FormData:
-    """The request's multipart form; Starlette answers a malformed one with 400 (documented)."""
+    """The request's multipart form. A body that is not one (another content type, or malformed: Starlette's
+    own answer) is a 400, like a JSON body that is not JSON; a part that does not parse is a 422 naming it."""
     ctype = request.headers.get("content-type", "")
     if not ctype.startswith("multipart/form-data"):
-        raise unprocessable(("body",), f"body: expected multipart/form-data, got {ctype[:60] or 'no content type'!r}")
+        raise HTTPException(400, [{"loc": ["body"], "msg": "body: expected multipart/form-data, got "
+                                   f"{ctype[:60] or 'no content type'!r}", "type": "multipart_invalid"}])
     return await request.form()
 
 

@@ -11,8 +11,9 @@ from service.api.deps import AppContext, ctx, owned_mission
 from service.api.references import check_reference
 from service.db import Mission, ViewRecord
 from service.models import ReconCreate, ReconOut
-from service.plan_export import build_plan, dumps_plan
+from service.plan_export import build_plan, dumps_plan, dumps_wpl
 from service.recon import job_out
+from service.records import JOB_ACTIVE_STATES, JobState
 from service.store import captures_of, latest_job
 
 router = APIRouter(prefix="/v1", tags=["reconstruction"])
@@ -29,13 +30,13 @@ def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_miss
         raise HTTPException(409, "mission has no frames to reconstruct")
     with c.db.session() as s:
         j = latest_job(s, m.id)
-    if j is not None and j.state in ("queued", "running"):
+    if j is not None and j.state in JOB_ACTIVE_STATES:
         raise HTTPException(409, f"reconstruction {j.id} is still {j.state}")
     params = (body or ReconCreate()).model_dump(mode="json")
     if params.get("reference_mesh"):
         check_reference(c, m.owner, params["reference_mesh"], ("body", "reference_mesh"))
-    elif m.spec.get("reference_mesh"):  # the mission's own, named at creation: still there for this key?
-        check_reference(c, m.owner, m.spec["reference_mesh"], ("body", "reference_mesh"))
+    elif m.spec_rec.reference_mesh:  # the mission's own, named at creation: still there for this key?
+        check_reference(c, m.owner, m.spec_rec.reference_mesh, ("body", "reference_mesh"))
     return c.recon.start(m.id, params)
 
 
@@ -46,7 +47,7 @@ def get_recon(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx))
     with c.db.session() as s:
         j = latest_job(s, m.id)
     if j is None:  # a new mission has its (empty) reconstruction resource: 200, not a 404 for something created
-        return {"id": None, "mission_id": m.id, "state": "none", "params": {}, "metrics": {}, "error": None,
+        return {"id": None, "mission_id": m.id, "state": JobState.NONE, "params": {}, "metrics": {}, "error": None,
                 "created_at": None, "finished_at": None, "downloads": {}}
     return job_out(j)
 
@@ -61,7 +62,7 @@ def download(name: str, m: Mission = Depends(owned_mission), c: AppContext = Dep
         raise HTTPException(404, "downloads: mesh.ply, mesh.glb, preview.png")
     with c.db.session() as s:
         j = latest_job(s, m.id)
-    if j is None or j.state != "done":
+    if j is None or j.state != JobState.DONE:
         raise HTTPException(404, "no finished reconstruction")
     path = c.recon.out_dir(m.id, j.id) / name
     if not path.is_file():
@@ -69,15 +70,22 @@ def download(name: str, m: Mission = Depends(owned_mission), c: AppContext = Dep
     return FileResponse(path, media_type=media[name], filename=f"{m.id}-{name}")
 
 
-@router.get("/missions/{mission_id}/plan", responses={**NOT_FOUND, 200: {"content": {"application/json": {}}}},
-            response_class=Response, summary="QGroundControl .plan of the flown and planned views")
+@router.get("/missions/{mission_id}/plan",
+            responses={**NOT_FOUND, 200: {"description": "`format=plan`: QGroundControl's JSON .plan; "
+                                          "`format=wpl`: a QGC WPL 110 waypoint file (text)",
+                                          "content": {"application/json": {}, "text/plain": {}}}},
+            response_class=Response, summary="The flown and planned views as a QGroundControl .plan or a QGC WPL "
+            "110 waypoint file (MAVProxy's `wp load`, pymavlink's mavwp, Mission Planner)")
 def plan(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
-         include: str = Query("all", pattern="^(all|flown|planned)$")) -> Response:
+         include: str = Query("all", pattern="^(all|flown|planned)$"),
+         fmt: str = Query("plan", alias="format", pattern="^(plan|wpl)$",
+                          description="plan: QGroundControl's JSON .plan; wpl: QGC WPL 110 text (line 0 a "
+                          "take-off at home, then the items of the .plan)")) -> Response:
     with c.db.session() as s:
         rows = list(s.query(ViewRecord).filter(ViewRecord.mission_id == m.id).order_by(ViewRecord.seq))
     views = [r.data for r in rows if include == "all" or (include == "flown") == (r.status == "flown")]
-    origin = m.target["origin"]
-    home = m.spec.get("home") or origin
+    origin = m.target_rec.origin
+    home = m.spec_rec.home or origin
     home_z = float(views[0]["enu"][2] - views[0]["rel_alt_m"]) if views else 0.0
     for v in views:
         v["via_geo"] = []
@@ -85,6 +93,9 @@ def plan(m: Mission = Depends(owned_mission), c: AppContext = Depends(ctx),
             lat, lon, _ = enu_to_geodetic(np.asarray(p), origin)
             v["via_geo"].append({"lat_deg": lat, "lon_deg": lon, "rel_alt_m": float(p[2] - home_z)})
     plan_d = build_plan(home, views)
+    if fmt == "wpl":
+        return Response(dumps_wpl(plan_d), media_type="text/plain",
+                        headers={"Content-Disposition": f'attachment; filename="{m.id}.waypoints"'})
     if include != "planned":  # where each photo was taken, beside the view it answered (QGC ignores the key)
         with c.db.session() as s:
             plan_d["captures"] = captures_of(s, m.id)

@@ -1,6 +1,10 @@
-"""One mission of `uavscan bench mission`: create it over the REST API for the scene's target, put a vehicle
-on the pad, start it, follow it to the end and to the ground (injecting faults when asked), then score its
-frames three ways (dense depth at the true poses, the service's completed depth, the views teleported)."""
+"""One mission of `uavscan bench mission`: create it over the REST API for the scene's target in the bench's
+envelope (``inspection``: views at the 3 m standoff, level at the wall, coverage at the GSD), put a vehicle
+on the pad, start it, follow it to the end and to the ground (injecting faults when asked), then score it:
+its frames three ways (dense depth at the true poses, the service's completed depth, the views teleported,
+each fused), its views' coverage under the envelope's rule flown (the true capture poses) and teleported (the
+proposed views, looking where the envelope points the camera), the planner's live coverage_estimate against
+that ground truth view by view, and the flown track's minimum distance to the structure's surface."""
 
 from __future__ import annotations
 
@@ -14,8 +18,10 @@ import httpx
 import numpy as np
 
 from conventions.camera import Intrinsics, look_at_pose, viewpoint_pose
+from conventions.envelope import ENVELOPES
 from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, geodetic_to_enu
-from perception.gate import DEFAULT_GATE, gate_completed
+from perception.gate import DEFAULT_GATE
+from perception.reconstruction import ReconFrame, gate_frame
 from service.benchmarks.mission_world import RecordingSink, UdpRelay, VehicleThread
 from service.serve_process import free_port
 
@@ -25,7 +31,10 @@ FINAL = ("completed", "aborted", "failed")
 class World:
     """A scene with its reference points (those visible from the full hemisphere survey) and the pad."""
 
-    def __init__(self, scene_name: str, seed: int, full_views: int):
+    def __init__(self, scene_name: str, seed: int, full_views: int, envelope: str = "inspection",
+                 gsd_m: float = 0.05):
+        import open3d as o3d
+
         from conventions.envelope import DEFAULT as ENVELOPE
         from flightsim.render import Renderer
         from flightsim.scenes import load_scene
@@ -48,6 +57,47 @@ class World:
                                         target_bbox=self.bbox)
         self.r_start = float(ENVELOPE.radii(self.bbox, None, center)[1]) * 1.1
         self.pad_enu = np.array([center[0] - self.r_start, center[1], 0.0])
+        # the views' coverage under the envelope's rule, out of what the hemisphere scan has in line of sight
+        from service.demo_compare import describe, scene_coverage
+
+        self.envelope, self.gsd_m = envelope, float(gsd_m)
+        self.coverage_rule = describe(envelope, gsd_m)
+        self.cov = scene_coverage(self.scene, poses, 4000, envelope, gsd_m)
+        self._surface = o3d.t.geometry.RaycastingScene()  # the reference surface, for the track's distance
+        self._surface.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(self.scene.reference_mesh()))
+
+    def view_coverage(self, poses: list[np.ndarray]) -> list[float]:
+        """Coverage after each of ``poses`` (world_from_camera, scene frame) under the envelope's rule."""
+        from planner.benchmarks.coverage import coverage_curve
+
+        if not poses:
+            return []
+        return [round(float(x), 4) for x in coverage_curve(self.cov.covered(poses), self.cov.n_reference)]
+
+    def min_distance_m(self, track: np.ndarray, step_m: float = 0.2) -> float | None:
+        """The smallest distance from a flown track (positions in order, scene ENU) to the reference surface;
+        between consecutive samples the track is taken as straight, sampled every ``step_m``."""
+        closest = self.closest_approach(track, step_m)
+        return None if closest is None else closest[0]
+
+    def closest_approach(self, track: np.ndarray, step_m: float = 0.2) -> tuple[float, list[float]] | None:
+        """(distance, where: scene ENU) of the track's closest approach to the reference surface."""
+        import open3d as o3d
+
+        track = np.asarray(track, np.float64).reshape(-1, 3)
+        if not len(track):
+            return None
+        pts = [track[:1]]
+        for a, b in zip(track[:-1], track[1:], strict=True):
+            n = int(np.ceil(np.linalg.norm(b - a) / step_m))
+            if n > 1:
+                pts.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+            else:
+                pts.append(b[None])
+        pts = np.concatenate(pts)
+        d = self._surface.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+        i = int(np.argmin(d))
+        return round(float(d[i]), 3), [round(float(x), 2) for x in pts[i]]
 
     def target(self) -> dict:
         """The explicit target: the scene's target box (the detection path is measured elsewhere)."""
@@ -86,6 +136,7 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
     sink = RecordingSink(refuse_capture=fault.refuse_capture if fault else None)
     c = httpx.Client(base_url=svc.base, timeout=60)
     body = {"name": f"bench-{planner}-{world.name}", "planner": planner, "seed": cfg["seed"],
+            "envelope": world.envelope, "gsd_m": world.gsd_m,
             "budget": {"max_views": views, "max_path_m": 3000.0}, "target": world.target(),
             "safety": {"standoff_m": 3.0, "min_alt_m": 3.0, "max_alt_m": 120.0,
                        "geofence_radius_m": 4 * world.r_start + 50},
@@ -103,6 +154,7 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
         if c.post(f"/v1/missions/{mid}/start").status_code != 200:
             raise RuntimeError("start refused")
         m = _follow(c, svc, mid, relay, fault)
+        n_mission = len(veh.track())  # the track up to the mission's end; the rest is the return home
         landed = _landed(c, mid, veh, world.pad_enu)
         flight_s = veh.state.time_s - t_sim0
         # where the vehicle came down and what it last said: a mission that did not land at home says why
@@ -113,6 +165,9 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
         plan = json.loads(c.get(f"/v1/missions/{mid}/plan?include=flown").text)
         views_by_seq = {cap["view_seq"]: cap["proposed"] for cap in plan["captures"] if cap["proposed"]}
         completed = _completed_depths(c, mid, frames, out_dir)
+        track = veh.track()  # every simulation tick from the pad to the ground, wind on
+        np.save(Path(out_dir) / f"track-{planner}.npy", track)  # beside the plan: what was flown
+        (Path(out_dir) / f"plan-{planner}.json").write_text(json.dumps(plan))
     finally:
         veh.close()
         relay.close()
@@ -122,33 +177,61 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
     shift = geodetic_to_enu(m["target"]["origin"]["lat_deg"], m["target"]["origin"]["lon_deg"],
                             m["target"]["origin"]["alt_m"], world.origin)
     center = np.asarray(m["target"]["center_enu"]) + shift  # what the service's views look at
+    bbox = np.asarray(m["target"]["bbox_enu"], np.float64) + shift
+    env = ENVELOPES[m.get("envelope", "thesis")]
+    flown_poses, tele_poses, estimates = [], [], []
     for f in counted:
         cap = by_ts.get(f["timestamp"])
         if cap is None:
             continue
         dense.append((cap.depth, cap.pose, cap.rgb, cap.pose))
+        flown_poses.append(cap.pose)
+        # the planner's own estimate after this frame: on the view it proposed next (None: it keeps no model)
+        nxt = (cap.result or {}).get("next_view")
+        estimates.append(nxt.get("coverage_estimate") if nxt else m.get("coverage_estimate"))
         if f["seq"] in completed:
-            # gated as the service's reconstruction gates it (perception.gate), so the figure is the product's
+            # gated as the service's reconstruction gates it (perception.reconstruction): the product's figure
             depth, sigma, sparse = completed[f["seq"]]
-            gated, conf = gate_completed(depth, cap.pose, world.intr, world.bbox, sigma, sparse, DEFAULT_GATE)
-            comp.append((gated, cap.pose, cap.rgb, cap.pose, conf))
+            g = gate_frame(ReconFrame(depth, cap.pose, world.intr, cap.rgb, completed=True, sigma=sigma,
+                                      sparse=sparse), world.bbox, DEFAULT_GATE)
+            comp.append((g.depth, cap.pose, cap.rgb, cap.pose, g.confidence))
         v = views_by_seq.get(f["view_seq"])
         if v is not None:
-            pose = look_at_pose(np.asarray(v["enu"]) + shift, center)
+            # where the envelope points the camera (the centre, or level at the wall), as the brain commands it
+            pos = np.asarray(v["enu"]) + shift
+            pose = look_at_pose(pos, env.look_at_point(bbox, center, pos))
             rend = world.renderer.render(pose)
             tele.append((rend.depth.astype(np.float32), pose, rend.rgb, pose))
+            tele_poses.append(pose)
     acked = {cap.result["seq"] for cap in sink.captures if cap.status == 200 and cap.result}
     stored = {f["seq"] for f in frames}
+    flown_curve = world.view_coverage(flown_poses)
+    est_err = [abs(e - t) for e, t in zip(estimates, flown_curve, strict=True) if e is not None]
     return {
-        "planner": planner, "scene": world.name, "state": m["state"], "end_reason": m["end_reason"],
+        "planner": planner, "scene": world.name, "envelope": m.get("envelope"), "state": m["state"],
+        "end_reason": m["end_reason"],
         "frames": m["frames"], "stale_frames": sum(f["stale"] for f in frames), "path_m": m["path_m"],
         "flight_s": float(flight_s), "landed": bool(landed), "link": m["link"].get("state"),
         "from_pad_m": round(float(np.hypot(*(down_at[:2] - world.pad_enu[:2]))), 2),
         **({} if landed else {"vehicle_events": vehicle_events}),
         "capture_errors_m": [f["capture_error_m"] for f in frames if f["capture_error_m"] is not None],
         "dense": world.metrics(dense), "completed": world.metrics(comp), "teleport": world.metrics(tele),
+        "view_coverage": flown_curve, "teleport_view_coverage": world.view_coverage(tele_poses),
+        "coverage_estimates": estimates, "estimate_errors": est_err,
+        "track_samples": int(len(track)), **_closest(world, track, n_mission),
         "frames_lost": len(acked - stored), "fault_log": fault.log if fault else [],
     }
+
+
+def _closest(world: World, track: np.ndarray, n_mission: int) -> dict:
+    """The whole track's closest approach to the structure, where it was, and in which phase: ``mission``
+    (take-off to the mission's end) or ``return`` (the return to launch and landing); and each phase's own."""
+    phases = {"mission": track[:n_mission], "return": track[max(n_mission - 1, 0):]}
+    by = {k: world.closest_approach(t) for k, t in phases.items()}
+    best = min((v[0], k, v[1]) for k, v in by.items() if v is not None) if any(by.values()) else None
+    return {"min_track_distance_m": best[0] if best else None, "closest_track_enu": best[2] if best else None,
+            "closest_phase": best[1] if best else None,
+            "min_distance_by_phase_m": {k: (v[0] if v else None) for k, v in by.items()}}
 
 
 def _follow(c: httpx.Client, svc, mid: str, relay: UdpRelay, fault: Fault | None,

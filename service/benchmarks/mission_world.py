@@ -1,7 +1,9 @@
 """The simulated world of `uavscan bench mission`: `uavscan serve` as a process that can be SIGKILLed and
 restarted on its port, the MAVLink vehicle (flightsim's JSBSim autopilot) in its own event-loop thread, a
 UDP relay between them whose link can be cut, and the vehicle's camera sink, which records every capture
-(true pose, dense depth, the service's answer) and can have one upload refused by the service."""
+(true pose, dense depth, the service's answer) and can have one upload refused by the service. The vehicle
+thread also records the flown track: the vehicle's true position at every simulation tick (denser than the
+10 Hz telemetry the service hears), for the track's distance to the structure."""
 
 from __future__ import annotations
 
@@ -127,7 +129,10 @@ class RecordingSink(FrameSink):
 
 
 class VehicleThread:
-    """flightsim's Autopilot (JSBSim F450 + MAVSDK server) with the scene's camera, in its own loop thread."""
+    """flightsim's Autopilot (JSBSim F450 + MAVSDK server) with the scene's camera, in its own loop thread;
+    ``track()`` is the vehicle's true position (scene ENU) at every simulation tick since it started."""
+
+    TRACK_S = 0.02  # wall seconds between track samples: the autopilot's simulation tick (Autopilot.tick_s)
 
     def __init__(self, connect: str, scene: str, seed: int, sink: RecordingSink, pad, pad_enu: np.ndarray,
                  speedup: float, wind_enu: tuple[float, float, float], turbulence: float):
@@ -146,6 +151,22 @@ class VehicleThread:
             return ap
 
         self.ap = self.call(make())
+        self._track: list[np.ndarray] = []
+        self._recorder = asyncio.run_coroutine_threadsafe(self._record(), self.loop)
+
+    async def _record(self) -> None:
+        last = None
+        while True:
+            p = np.array(self.ap.vehicle.state.position, dtype=np.float64)
+            if last is None or not np.array_equal(p, last):  # one sample per simulation step
+                self._track.append(p)
+                last = p
+            await asyncio.sleep(self.TRACK_S)
+
+    def track(self) -> np.ndarray:
+        """(N, 3) the vehicle's true positions so far, in the order flown."""
+        pts = list(self._track)
+        return np.array(pts) if pts else np.zeros((0, 3))
 
     def call(self, coro, timeout: float = 60.0):
         return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
@@ -155,6 +176,7 @@ class VehicleThread:
         return self.ap.vehicle.state
 
     def close(self) -> None:
+        self._recorder.cancel()
         try:
             self.call(self.ap.stop())
         finally:

@@ -11,6 +11,8 @@ Saturated phase: every mission posts as fast as it can → frames_per_s (the cli
 cores). lost_frames counts frames that were not acknowledged or that are missing from the mission afterwards
 (must be 0); stale_frames counts frames the service did not take as their view (must be 0). mc_samples is
 what the served perception runs, read from its /metrics.
+``--set replicas=N`` runs the same phases on one process and then on N replicas sharing PostgreSQL
+(service/benchmarks/service_scale.py); the keys are service.benchmarks.options.ServiceOptions.
 """
 
 from __future__ import annotations
@@ -136,12 +138,18 @@ def _phase(base: str, camera: _Camera, missions: int, n: int, period_s: float, p
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    """The missions on one `uavscan serve`; with ``replicas=N`` also on N replicas beside it
+    (service/benchmarks/service_scale.py), whose JSON that run returns."""
     import logging
 
     from rich.progress import Progress
 
     from service.serve_process import ServeProcess
 
+    if "replicas" in options:
+        from service.benchmarks import service_scale
+
+        return service_scale.run(quick, meshes, out_dir, options)
     logging.getLogger("httpx").setLevel(logging.WARNING)
     missions = int(options.get("missions", 4 if quick else 8))
     n = int(options.get("frames", 4 if quick else 15))
@@ -154,7 +162,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     import shutil
 
     shutil.rmtree(data_dir, ignore_errors=True)
-    # --set perception=classical|network|auto, mc_samples=N, perception_threads=N configure the served process
+    # --set perception=classical|network|auto, perception_mc_samples=N, perception_threads=N, workers=N
+    # configure the served process
     for opt in ("perception", "perception_mc_samples", "perception_threads", "workers"):
         if opt in options:
             os.environ[f"UAVSCAN_{opt.upper()}"] = str(options[opt])

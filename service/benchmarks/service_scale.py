@@ -105,7 +105,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     import shutil
 
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    replicas = int(options.get("replicas", 2))
+    replicas = int(options["replicas"])  # the service bench runs this module when replicas is given
     missions = int(options.get("missions", 4 if quick else 8))
     n = int(options.get("frames", 4 if quick else 15))
     period = float(options.get("period_s", 2.0))

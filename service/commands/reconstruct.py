@@ -1,4 +1,5 @@
-"""`uavscan reconstruct DATASET --out DIR`: TSDF-fuse a dataset's depth into a mesh, with metrics
+"""`uavscan reconstruct DATASET --out DIR`: a dataset's depth through the reconstruction pipeline
+(perception.reconstruction) into a mesh, with metrics
 (perception.metrics.target_metrics: ``coverage`` / ``chamfer_m`` against what the 288-view hemisphere scan sees,
 ``coverage_all`` / ``chamfer_all_m`` against all the reference) and a distance-coloured picture when a reference
 surface is known."""
@@ -26,8 +27,8 @@ def reconstruct(
 
     from conventions.frames import Dataset
     from perception.meshio import export_mesh, save_distance_png
-    from perception.metrics import target_metrics
-    from perception.tsdf import fuse_dataset, target_bbox_of
+    from perception.reconstruction import reconstruct_dataset
+    from perception.tsdf import target_bbox_of
 
     try:
         ds = Dataset(dataset)
@@ -41,13 +42,14 @@ def reconstruct(
     bbox = target_bbox_of(ds)
     with Progress(transient=True) as bar:
         task = bar.add_task("fusing", total=len(ds))
-        fusion = fuse_dataset(ds, use=use, voxel_size=voxel, target_bbox=bbox,
-                              progress=lambda k: bar.update(task, completed=k))
+        rec = reconstruct_dataset(ds, use=use, voxel_size=voxel, target_bbox=bbox,
+                                  progress=lambda k: bar.update(task, completed=k))
     out.mkdir(parents=True, exist_ok=True)
-    mesh = fusion.mesh()
+    mesh = rec.mesh()
     export_mesh(mesh, out / "mesh.ply")
     export_mesh(mesh, out / "mesh.glb")
-    o3d.io.write_point_cloud(str(out / "pointcloud.ply"), fusion.point_cloud())
+    o3d.io.write_point_cloud(str(out / "pointcloud.ply"), rec.point_cloud())
+    fusion = rec.fusion
     result: dict = {"dataset": str(dataset), "frames": len(ds), "frames_integrated": fusion.frames_integrated,
                     "frames_skipped": fusion.frames_skipped, "voxel_m": fusion.voxel_size,
                     "trunc_m": fusion.trunc, "triangles": len(mesh.triangles), "use": use}
@@ -55,7 +57,7 @@ def reconstruct(
         ref = o3d.io.read_triangle_mesh(str(ref_path))
         # docs/design.md metrics: the surface the 288-view hemisphere scan of the target's shell sees (not what
         # this dataset's own views saw: a sparse dataset would score itself against only what it covered)
-        result["metrics"] = target_metrics(mesh, ref, fusion.voxel_size, target_bbox=bbox)
+        result["metrics"] = rec.metrics(ref, target_bbox=bbox)
         result["reference"] = str(ref_path)
         if len(mesh.triangles):
             result["png"] = save_distance_png(mesh, ref, out / "mesh_distance.png",

@@ -1,7 +1,7 @@
 """`uavscan train policy`: the SAC next-best-view policy (thesis ch. 4) on flightsim scenes, with the BoV reward.
 
 Every option's default is ``planner.train_policy.TrainSpec``'s, read from the dataclass, so the CLI and the
-library cannot drift apart (issue 12)."""
+library cannot drift apart."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import json
 import shlex
 import sys
 from dataclasses import fields
+from enum import StrEnum
 from pathlib import Path
 
 import typer
@@ -23,6 +24,64 @@ def _csv(v) -> str:
     return ",".join(str(x) for x in v)
 
 
+# The choices of the string options, checked by the CLI before anything runs (tests/test_bench_options.py
+# holds them equal to the library's: conventions.envelope.ENVELOPES, planner.env's REWARDS and TERMINATIONS,
+# the observation's ACTION_MODES).
+class Envelope(StrEnum):
+    thesis = "thesis"
+    inspection = "inspection"
+
+
+class ActionMode(StrEnum):
+    relative = "relative"
+    absolute = "absolute"
+
+
+class Reward(StrEnum):
+    bov = "bov"
+    surface = "surface"
+    coverage = "coverage"
+
+
+class Termination(StrEnum):
+    pass_ = "pass"
+    budget = "budget"
+
+
+class TrainEnv(StrEnum):
+    render = "render"
+    setcover = "setcover"
+
+
+def _variants(s: str) -> list[int]:
+    """'0', '0,1,2' or '0-4' (ranges inclusive) as the seeds; BadParameter names --variants."""
+    out_v: list[int] = []
+    try:
+        for part in s.split(","):
+            if "-" in part.strip()[1:]:
+                a, b = part.split("-", 1)
+                out_v.extend(range(int(a), int(b) + 1))
+            elif part.strip():
+                out_v.append(int(part))
+    except ValueError:
+        raise typer.BadParameter(f"expected seeds like 0, 0,1,2 or 0-4, got {s!r}",
+                                 param_hint="--variants") from None
+    if not out_v:
+        raise typer.BadParameter("no seeds given", param_hint="--variants")
+    return out_v
+
+
+def _render_size(s: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in s.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"expected W,H (two integers), got {s!r}",
+                                 param_hint="--render-size") from None
+    if w <= 0 or h <= 0:
+        raise typer.BadParameter(f"expected a positive W,H, got {s!r}", param_hint="--render-size")
+    return w, h
+
+
 def train_policy(
     scenes: str = typer.Option(_csv(_D["scenes"]), "--scenes", help="Comma-separated scene names or mesh paths."),
     variants: str = typer.Option(_csv(_D["variants"]), "--variants", help="Scene seeds drawn per episode: '0', "
@@ -33,22 +92,23 @@ def train_policy(
                              "(copy those two into planner/weights/NAME/ to ship)."),
     resume: bool = typer.Option(_D["resume"], "--resume", help="Continue from OUT/ckpt/model.zip and its replay "
                                 "buffer."),
-    envelope: str = typer.Option(_D["envelope"], "--envelope", help="Mission envelope (conventions.envelope): "
-                                 "thesis or inspection; policy.json records it."),
+    envelope: Envelope = typer.Option(Envelope(_D["envelope"]), "--envelope", help="Mission envelope "
+                                      "(conventions.envelope); policy.json records it."),
     budget: int | None = typer.Option(_D["budget_views"], "--budget", help="Views per episode, the initial views "
                                       "included (default: the envelope's)."),
     frame_size: int = typer.Option(_D["frame_size"], "--frame-size", help="Side of the down-sampled grayscale "
                                    "frames."),
-    action_mode: str = typer.Option(_D["action_mode"], "--action-mode", help="relative (azimuth from the current "
-                                    "view) or absolute (the thesis's literal wording)."),
+    action_mode: ActionMode = typer.Option(ActionMode(_D["action_mode"]), "--action-mode", help="relative "
+                                           "(azimuth from the current view) or absolute (the thesis's literal "
+                                           "wording)."),
     path_weight: float = typer.Option(_D["path_weight"], "--path-weight", help="Optional travel penalty per half "
                                       "orbit (0 = the thesis reward, eq. 4.23)."),
-    reward: str = typer.Option(_D["reward"], "--reward", help="bov (eq. 4.23, the thesis), surface (depth-hit "
-                               "voxels) or coverage (ground-truth surface samples newly covered)."),
+    reward: Reward = typer.Option(Reward(_D["reward"]), "--reward", help="bov (eq. 4.23, the thesis), surface "
+                                  "(depth-hit voxels) or coverage (ground-truth surface samples newly covered)."),
     memory: bool = typer.Option(_D["memory"], "--memory/--no-memory", help="Observe the mission memory (every "
                                 "view so far, planner.policy.memory), not only the last 5 views."),
-    termination: str = typer.Option(_D["termination"], "--termination", help="pass (the thesis: one pass round "
-                                    "the target ends an episode) or budget."),
+    termination: Termination = typer.Option(Termination(_D["termination"]), "--termination", help="pass (the "
+                                            "thesis: one pass round the target ends an episode) or budget."),
     samples: int = typer.Option(_D["samples"], "--samples", help="Ground-truth surface samples per world "
                                 "(reward coverage)."),
     render_size: str = typer.Option(_csv(_D["render_size"]), "--render-size", help="W,H of the training renders "
@@ -58,24 +118,40 @@ def train_policy(
     checkpoint_every: int = typer.Option(_D["checkpoint_every"], "--checkpoint-every", help="Steps between "
                                          "checkpoints."),
     threads: int = typer.Option(_D["threads"], "--threads", help="torch CPU threads."),
+    env: TrainEnv = typer.Option(TrainEnv.render, "--env", help="render (planner.env: frames, the thesis "
+                                 "observation) or setcover (planner.setcover_env: precomputed worlds, the "
+                                 "model-based planner's gain maps as the observation; --scenes/--variants left "
+                                 "at their defaults mean all 11 families at seeds 5000-5015; --samples, "
+                                 "--frame-size, --render-size, --reward, --memory and --action-mode do not "
+                                 "apply)."),
 ) -> None:
     """Train; prints the final scalars as one JSON line."""
+    seeds, size = _variants(variants), _render_size(render_size)  # checked before anything runs
+    scene_names = [s.strip() for s in scenes.split(",") if s.strip()]
+    if not scene_names:
+        raise typer.BadParameter("no scenes given", param_hint="--scenes")
+    if env == TrainEnv.setcover:
+        from planner.benchmarks.setcover import eval_worlds, training_worlds
+        from planner.policy.setcover_sb3 import SetCoverSpec, train_setcover
+
+        d = SetCoverSpec()
+        sc_spec = SetCoverSpec(
+            families=None if scene_names == list(_D["scenes"]) else scene_names,
+            seeds=d.seeds if seeds == list(_D["variants"]) else seeds, mode=envelope.value,
+            budget_views=budget, steps=steps, seed=seed, out=d.out if out == _D["out"] else out, resume=resume,
+            path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
+            command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+        worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
+                                 sc_spec.cache_dir)
+        held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
+        typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
+        return
     from planner.train_policy import train
 
-    def _variants(s: str) -> list[int]:
-        out_v: list[int] = []
-        for part in s.split(","):
-            if "-" in part.strip()[1:]:
-                a, b = part.split("-", 1)
-                out_v.extend(range(int(a), int(b) + 1))
-            elif part.strip():
-                out_v.append(int(part))
-        return out_v
-
-    spec = TrainSpec(scenes=[s.strip() for s in scenes.split(",") if s.strip()], variants=_variants(variants),
-                     steps=steps, seed=seed, out=out, resume=resume, envelope=envelope, budget_views=budget,
-                     frame_size=frame_size, memory=memory, termination=termination, samples=samples,
-                     render_size=tuple(int(x) for x in render_size.split(",")), action_mode=action_mode, path_weight=path_weight, reward=reward,
+    spec = TrainSpec(scenes=scene_names, variants=seeds, steps=steps, seed=seed, out=out, resume=resume,
+                     envelope=envelope.value, budget_views=budget, frame_size=frame_size, memory=memory,
+                     termination=termination.value, samples=samples, render_size=size,
+                     action_mode=action_mode.value, path_weight=path_weight, reward=reward.value,
                      bov={**_D["bov"], "elevation_bins": elevation_bins},
                      checkpoint_every=checkpoint_every, threads=threads,
                      command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from conventions.camera import Intrinsics
-from service.exports import ExportSource
+from service.exports.base import ExportSource
 
 PIXEL_CENTRE_SHIFT = 0.5
 

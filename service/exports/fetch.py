@@ -8,7 +8,7 @@ import shutil
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from service.exports import DIRECTORY_FORMATS, FORMATS
+from service.exports.base import DIRECTORY_FORMATS, FORMATS
 
 
 def unpack(content: bytes, dest: Path) -> Path:

@@ -17,7 +17,7 @@ import numpy as np
 
 from conventions.angles import yaw_to_heading_deg
 from conventions.geo import enu_to_geodetic
-from service.exports import ExportFrame, ExportSource
+from service.exports.base import ExportFrame, ExportSource
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 DECIMALS = 8

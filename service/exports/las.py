@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from conventions.geo import GeoPoint
-from service.exports import ExportSource, ExportUnavailable
+from service.exports.base import ExportSource, ExportUnavailable
 
 SCALE_M = 0.001  # LAS stores integers: millimetre steps
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from conventions.camera import Intrinsics
-from service.exports import ExportSource
+from service.exports.base import ExportSource
 from service.exports.colmap import PIXEL_CENTRE_SHIFT
 
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])

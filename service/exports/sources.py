@@ -11,7 +11,7 @@ from sqlalchemy import select
 from conventions.camera import Intrinsics
 from conventions.frames import Dataset
 from conventions.geo import DEFAULT_HOME, GeoPoint
-from service.exports import Cloud, ExportFrame, ExportSource
+from service.exports.base import Cloud, ExportFrame, ExportSource
 
 
 def mission_source(db, data_dir: Path, mission_id: str) -> ExportSource:
@@ -95,7 +95,8 @@ def _fuse(ds: Dataset, src: ExportSource, work_dir: Path | None) -> Cloud | None
     import open3d as o3d
 
     from perception.meshio import export_mesh
-    from perception.tsdf import fuse_dataset, target_bbox_of
+    from perception.reconstruction import reconstruct_dataset
+    from perception.tsdf import target_bbox_of
 
     use = "depth" if (ds.root / "depth").is_dir() else "sparse"
     try:
@@ -103,13 +104,13 @@ def _fuse(ds: Dataset, src: ExportSource, work_dir: Path | None) -> Cloud | None
     except ValueError as e:  # nothing to crop the fusion to: the user names a cloud instead
         src.cloud_missing = f"{e}; pass one with --cloud"
         return None
-    fusion = fuse_dataset(ds, use=use, target_bbox=bbox)
-    pc: o3d.geometry.PointCloud = fusion.point_cloud()
+    rec = reconstruct_dataset(ds, use=use, target_bbox=bbox)
+    pc: o3d.geometry.PointCloud = rec.point_cloud()
     if len(pc.points) == 0:
         src.cloud_missing = f"its {use} depth fused to no surface inside the target box; pass one with --cloud"
         return None
     if work_dir is not None:
-        mesh = fusion.mesh()
+        mesh = rec.mesh()
         if len(mesh.triangles):
             work_dir.mkdir(parents=True, exist_ok=True)
             src.meshes = [export_mesh(mesh, work_dir / "mesh.ply"), export_mesh(mesh, work_dir / "mesh.glb")]

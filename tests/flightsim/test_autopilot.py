@@ -12,7 +12,8 @@ from conventions.camera import Intrinsics  # noqa: E402
 from conventions.frames import Frame  # noqa: E402
 from conventions.geo import DEFAULT_HOME, GeoPoint, LocalFrame  # noqa: E402
 from flightsim.autopilot import Autopilot, MissionRejected, MissionValidator, RawItem  # noqa: E402
-from flightsim.benchmarks.link import free_udp_ports, orbit_mission  # noqa: E402
+from flightsim.benchmarks.link import orbit_mission  # noqa: E402
+from flightsim.benchmarks.ports import free_udp_ports  # noqa: E402
 
 
 def fake_render(pose):

@@ -15,7 +15,7 @@ from flightsim.frame_sink import DatasetSink, HttpSink, make_sink  # noqa: E402
 
 def test_bench_link_quick(tmp_path):
     # speedup 20 as the other vehicle tests: at 50 the sim loop left the transport too little time on a loaded
-    # 2-core CI machine (one upload_mission TIMEOUT in a fresh-clone run)
+    # 2-core CI machine (an upload_mission can time out there)
     res = run(quick=True, meshes=[], out_dir=tmp_path, options={"speedup": "20"})
     for k in ("upload_ok", "independent_download_ok", "mission_completed"):
         assert res[k] is True, (k, res)

@@ -12,7 +12,7 @@ from flightsim.autopilot.battery import CHARGE_CRITICAL, CHARGE_EMERGENCY, CHARG
 from flightsim.autopilot.failsafe import BatteryFailsafe, Geofence  # noqa: E402
 from flightsim.benchmarks.gcs_clients import PymavlinkGcs, VehicleThread  # noqa: E402
 from flightsim.benchmarks.gcs_flights import CMD_ARM, _leg_items  # noqa: E402
-from flightsim.benchmarks.link import free_udp_ports  # noqa: E402
+from flightsim.benchmarks.ports import free_udp_ports  # noqa: E402
 
 
 def _fly_until_home(prepare, legs, speedup=10.0, timeout_s=40.0):

@@ -11,7 +11,7 @@ import pymavlink  # noqa: F401 - required: a missing install must fail, not skip
 
 from flightsim.benchmarks.gcs_clients import PymavlinkGcs, VehicleThread  # noqa: E402
 from flightsim.benchmarks.gcs_flights import pymavlink_modes_flight  # noqa: E402
-from flightsim.benchmarks.link import free_udp_ports  # noqa: E402
+from flightsim.benchmarks.ports import free_udp_ports  # noqa: E402
 
 FTP_CAPABILITY, PARAM_ERROR_DOES_NOT_EXIST, PARAM_ERROR_OUT_OF_RANGE = 32, 1, 2
 GEOFENCE_BIT = 1048576

@@ -1,4 +1,4 @@
-"""The perception speed bar times what the service runs (issue 18): MC dropout with the service's T, no
+"""The perception speed bar times what the service runs: MC dropout with the service's T, no
 detector on mission frames."""
 
 from types import SimpleNamespace

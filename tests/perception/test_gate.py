@@ -1,4 +1,4 @@
-"""Gating and confidence weighting of completed depth before fusion (issue 15 part 3)."""
+"""Gating and confidence weighting of completed depth before fusion."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""One meaning for every reconstruction metric (issue 15 part 4, docs/design.md §Metrics): the benchmarks, the
+"""One meaning for every reconstruction metric (docs/design.md §Metrics): the benchmarks, the
 demo's full scan and `uavscan reconstruct` report `coverage` / `chamfer_m` against the surface the 288-view
 hemisphere scan of the target's shell can see (perception.metrics.target_metrics), and the whole reference
 as `coverage_all` / `chamfer_all_m`."""

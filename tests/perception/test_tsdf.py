@@ -7,7 +7,8 @@ import pytest
 from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 from conventions.frames import Dataset, DatasetWriter, Frame
 from perception.metrics import reconstruction_metrics
-from perception.tsdf import TSDFFusion, fuse_dataset
+from perception.reconstruction import reconstruct_dataset
+from perception.tsdf import TSDFFusion
 
 INTR = Intrinsics.from_hfov(160, 120, 70)
 CENTRE = np.array([0.0, 0.0, 2.0])
@@ -131,7 +132,7 @@ def test_a_few_isolated_pixels_neither_abort_nor_lose_the_frame():
     assert g.frames_skipped == 1
 
 
-def test_fuse_dataset_dense_and_sparse(tmp_path):
+def test_reconstruct_dataset_dense_and_sparse(tmp_path):
     box, ground = scene_meshes()
     w = DatasetWriter(tmp_path / "ds", INTR, scene={"name": "box"},
                       target={"center": CENTRE.tolist(), "bbox": BBOX.tolist()})
@@ -142,10 +143,10 @@ def test_fuse_dataset_dense_and_sparse(tmp_path):
         w.add(Frame(rgb=np.zeros((120, 160, 3), np.uint8), depth=None if i == 3 else d, pose=T,
                     intrinsics=INTR, sparse_depth=sparse))
     ds = Dataset(tmp_path / "ds")
-    f = fuse_dataset(ds, voxel_size=0.08)
+    f = reconstruct_dataset(ds, voxel_size=0.08).fusion
     assert f.frames_integrated == 7 and f.frames_skipped == 1
-    fs = fuse_dataset(ds, indices=[0, 1, 2], use="sparse", voxel_size=0.08)
+    fs = reconstruct_dataset(ds, indices=[0, 1, 2], use="sparse", voxel_size=0.08)
     assert fs.frames_integrated == 3
     with pytest.raises(ValueError):
-        fuse_dataset(ds, use="lidar")
+        reconstruct_dataset(ds, use="lidar")
 

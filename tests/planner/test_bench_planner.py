@@ -32,7 +32,7 @@ def inspection(tmp_path_factory: pytest.TempPathFactory) -> dict:
     tmp = tmp_path_factory.mktemp("bench")
     return run(quick=True, meshes=[_u_building(tmp / "u.ply")], out_dir=tmp / "out",
                options={"budget": "10", "points": "1500", "samples": "1200",
-                        "planners": "sac,orbit,structure_scan,random,oracle"})
+                        "planners": "nbv,sac,orbit,structure_scan,random,oracle"})
 
 
 def test_inspection_contract_and_curves(inspection: dict) -> None:
@@ -54,7 +54,7 @@ def test_inspection_contract_and_curves(inspection: dict) -> None:
 
 def test_oracle_is_the_ceiling_and_the_orbit_falls_short(inspection: dict) -> None:
     p = inspection["planners"]
-    for name in ("sac", "orbit", "structure_scan", "random"):
+    for name in ("nbv", "sac", "orbit", "structure_scan", "random"):
         assert p["oracle"]["auc"] >= p[name]["auc"], name
     # an orbit at one radius and elevation cannot see a courtyard's inner walls in detail
     assert p["orbit"]["coverage"] < 0.8 * p["oracle"]["coverage"]
@@ -65,13 +65,28 @@ def test_oracle_is_the_ceiling_and_the_orbit_falls_short(inspection: dict) -> No
 
 def test_paired_difference_is_sac_minus_planner(inspection: dict) -> None:
     p, paired = inspection["planners"], inspection["paired"]
-    assert set(paired) == {"orbit", "structure_scan", "random", "oracle"}
+    assert set(paired) == {"nbv", "orbit", "structure_scan", "random", "oracle"}
     for name, d in paired.items():
         assert d["auc_diff"] == pytest.approx(p["sac"]["auc"] - p[name]["auc"])
         lo, hi = d["ci95"]
         assert lo <= d["auc_diff"] <= hi
     assert paired["oracle"]["auc_diff"] < 0  # nothing beats the ceiling
     assert inspection["headroom_auc_to_oracle"]["orbit"] > 0
+
+
+def test_nbv_plans_from_its_own_depth_past_the_fixed_patterns(inspection: dict) -> None:
+    p = inspection["planners"]
+    # the model-based planner finds the courtyard's inner walls that a fixed ring or layer pattern misses
+    for name in ("orbit", "structure_scan", "random"):
+        assert p["nbv"]["auc"] > p[name]["auc"], name
+    paired = inspection["paired_nbv"]["structure_scan"]
+    assert paired["auc_diff"] == pytest.approx(p["nbv"]["auc"] - p["structure_scan"]["auc"])
+    # its live estimate is scored against the ground truth after the same views
+    assert 0.0 <= p["nbv"]["estimate_mae"] < 0.35
+    bars = inspection["bars"]["nbv"]
+    assert bars["all"]["scenes"] == 1 and bars["all"]["oracle_auc"] == pytest.approx(p["oracle"]["auc"])
+    assert bars["all"]["auc_ratio_vs_oracle"] == pytest.approx(p["nbv"]["auc"] / p["oracle"]["auc"])
+    assert bars["decision_ok"] == (p["nbv"]["decision_ms"] <= 200.0)
 
 
 def test_thesis_mode_saturates_where_inspection_separates(tmp_path: Path) -> None:

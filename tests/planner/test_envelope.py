@@ -17,9 +17,10 @@ from planner.env import ObservationBuilder, ViewPlanningEnv, box_world_factory
 
 def _service_ctx(world, budget: int = 15) -> PlanContext:
     from service import engines
+    from service.records import Budget, Target
 
-    target = {"bbox_enu": world.target_bbox.tolist(), "center_enu": world.target_center.tolist()}
-    return engines.make_context(target, Intrinsics.from_hfov(), {"max_views": budget, "max_path_m": 3000.0}, None)
+    target = Target(origin={}, center=world.target_center, bbox=world.target_bbox)
+    return engines.make_context(target, Intrinsics.from_hfov(), Budget(budget, 3000.0), None)
 
 
 def test_service_context_equals_training_env_context_and_actions_agree() -> None:

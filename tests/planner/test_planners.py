@@ -106,6 +106,22 @@ def test_max_path_respected() -> None:
     assert path_length_m(ctx, views) <= 60.0 + 1e-9
 
 
+def test_the_context_referees_the_budget() -> None:
+    """PlanContext is the one referee of a budget (the service's pipeline and safety gate ask it too): the
+    path metric is the planner's own, and it names which limit is spent."""
+    start = np.array([0.0, -30.0, 0.0])
+    ctx = _ctx(budget_views=3, max_path_m=100.0, start_position=start)
+    a, b = Viewpoint(20.0, 0.5, 0.3), Viewpoint(22.0, 2.0, 0.4)
+    assert ctx.leg_m(a, b) == travel_m(ctx.center, a, b)
+    assert ctx.leg_m(None, a) == pytest.approx(float(np.linalg.norm(ctx.position(a) - start)))
+    assert _ctx().leg_m(None, a) == 0.0  # no start: the first view costs nothing
+    assert path_length_m(ctx, [a, b]) == ctx.leg_m(None, a) + ctx.leg_m(a, b)
+    assert ctx.leg_fits(90.0, 10.0) and not ctx.leg_fits(90.0, 10.5)
+    assert ctx.budget_spent(2, 99.0) is None
+    assert ctx.budget_spent(3, 0.0) == "budget: max_views reached"
+    assert ctx.budget_spent(1, 100.0) == "budget: max_path_m reached"
+
+
 @pytest.mark.parametrize("name", BASELINES)
 def test_state_bytes_round_trip(name: str) -> None:
     ctx = _ctx(budget_views=10)
@@ -127,9 +143,9 @@ def test_state_bytes_round_trip(name: str) -> None:
 
 
 def test_make_planner_errors() -> None:
-    with pytest.raises(ValueError, match="known planners: sac, orbit"):
+    with pytest.raises(ValueError, match="known planners: nbv, sac, orbit"):
         make_planner("nope", _ctx())
-    assert set(PLANNER_NAMES) == {"sac", "orbit", "structure_scan", "random", "ig", "full"}
+    assert set(PLANNER_NAMES) == {"nbv", "sac", "orbit", "structure_scan", "random", "ig", "full"}
     with pytest.raises(ValueError):
         PlanContext(center=np.zeros(3), target_bbox=BBOX, r_min=5.0, r_max=1.0)
     a = make_planner("orbit", _ctx())

@@ -86,7 +86,7 @@ def test_shipped_policy_inference(weights: str) -> None:
     assert len(views) == 5
     times = []
     # CPU time of this process, not wall-clock: under `pytest -n 2` on a shared machine the wall clock
-    # measures the neighbours (issue 18); the CPU a decision costs does not depend on them
+    # measures the neighbours; the CPU a decision costs does not depend on them
     clock = time.process_time
 
     def see(v):

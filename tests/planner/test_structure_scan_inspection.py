@@ -1,4 +1,4 @@
-"""structure_scan in the inspection envelope inspects a tall target: issue 14's annex_tower#1003 scored 0.00
+"""structure_scan in the inspection envelope inspects a tall target: annex_tower#1003 scored 0.00
 coverage because, with no gap-free pattern inside the 30-view budget, every view was flown at the range where
 only the centre pixel reaches 5 cm/px — so nothing in any frame counted as inspected."""
 

@@ -1,4 +1,4 @@
-"""The voxel data cache is keyed by its settings and by the code that makes the data (issue 15/18): a split
+"""The voxel data cache is keyed by its settings and by the code that makes the data: a split
 made by other code is dropped (logged) and rebuilt, never read."""
 
 import logging

@@ -46,8 +46,10 @@ def post_frame(client, mid: str, frame: Frame, meta: dict | None = None, headers
 
 
 def mission_body(**kw) -> dict:
+    # the thesis envelope (views look at the target centre): what these tests' fixed geometry assumes; the
+    # service's default, the inspection envelope, has its own tests (test_svc_default_planner, test_svc_nbv)
     body = {"name": "t", "planner": "orbit", "budget": {"max_views": 6, "max_path_m": 2000},
-            "intrinsics": INTR.to_dict(), "target": dict(TARGET)}
+            "intrinsics": INTR.to_dict(), "target": dict(TARGET), "envelope": "thesis"}
     body.update(kw)
     return body
 

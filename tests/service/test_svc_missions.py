@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 from svc_helpers import INTR, fly, frame_at, mission_body, post_frame
 
 
@@ -86,3 +87,26 @@ def test_abort_and_delete(client):
     assert client.get(f"/v1/missions/{mid}/next-view").json()["done"] is True
     assert client.delete(f"/v1/missions/{mid}").status_code == 204
     assert client.get(f"/v1/missions/{mid}").status_code == 404
+
+
+def test_the_mission_path_is_the_planner_contexts_metric(client):
+    """One referee of the budget: the mission's path is the planner context's (straight from home to the first
+    view, then around the target on the shell between the frames), the measure the planner and the safety gate
+    spend the budget in."""
+    from conventions.camera import position_to_viewpoint
+    from planner.base import travel_m
+
+    m = client.post("/v1/missions", json=mission_body(budget={"max_views": 4, "max_path_m": 2000})).json()
+    client.post(f"/v1/missions/{m['id']}/start")
+    results = fly(client, m["id"], 10)
+    assert len(results) == 4 and results[-1]["end_reason"] == "budget: max_views reached"
+    got = client.get(f"/v1/missions/{m['id']}").json()
+    c, lo = np.asarray(m["target"]["center_enu"]), np.asarray(m["target"]["bbox_enu"][0])
+    home = np.array([c[0], c[1], lo[2]])  # no home given: the ground below the target centre
+    frames = client.get(f"/v1/missions/{m['id']}/frames").json()["frames"]
+    pos = [np.asarray(f["position_enu"]) for f in frames]
+    vps = [position_to_viewpoint(c, p) for p in pos]
+    arcs = [travel_m(c, a, b) for a, b in zip(vps[:-1], vps[1:], strict=True)]
+    assert got["path_m"] == pytest.approx(float(np.linalg.norm(pos[0] - home)) + sum(arcs), rel=1e-9)
+    chords = [float(np.linalg.norm(b - a)) for a, b in zip(pos[:-1], pos[1:], strict=True)]
+    assert sum(arcs) > sum(chords)  # around the target, not through it

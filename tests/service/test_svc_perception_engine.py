@@ -28,7 +28,10 @@ def _frame(seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.fixture
-def engine(tmp_path):
+def engine(tmp_path, monkeypatch):
+    # the engine's threading and batching, on the torch runtime: a spy on the detector's forward needs it
+    # (the ONNX runtime's own tests are tests/perception/test_onnx_runtime.py)
+    monkeypatch.setenv("UAVSCAN_PERCEPTION_RUNTIME", "torch")
     torch.manual_seed(0)
     w = export_weights(build_model("tiny"), tmp_path / "tiny.pt")
     e = PerceptionEngine("network", threads=1, mc_samples=0, weights=w, config="tiny", max_batch=4)

@@ -256,7 +256,7 @@ def test_lease_one_holder_takeover_after_silence_fence_and_release(pg_url):
 
     from service.db import Database, Mission
     from service.lease import LeaseMoved, Leases
-    from service.models import MissionState
+    from service.records import MissionState
 
     db = Database(pg_url)
     mid = os.urandom(8).hex()

@@ -1,6 +1,7 @@
 import numpy as np
 from svc_helpers import mission_body
 
+from planner.base import PlanContext
 from service.safety import SafetyGate, point_box_distance, segment_hits_box
 
 BBOX = np.array([[-4.0, -4.0, 0.0], [4.0, 4.0, 6.0]])
@@ -8,14 +9,19 @@ LIMITS = {"standoff_m": 3.0, "min_alt_m": 2.0, "max_alt_m": 40.0, "geofence_radi
 C = np.array([0.0, 0.0, 3.0])
 
 
+def _budget(max_path_m: float, start=None) -> PlanContext:
+    """The path budget's referee, as a mission's planner holds it."""
+    return PlanContext.from_bbox(BBOX, center=C, max_path_m=max_path_m, start_position=start)
+
+
 def test_view_inside_the_target_is_pushed_out_to_the_standoff():
-    g = SafetyGate(BBOX, np.zeros(3), LIMITS, 1000)
+    g = SafetyGate(BBOX, np.zeros(3), LIMITS, _budget(1000))
     v = g.check(np.array([20.0, 0, 5]), np.array([1.0, 0.5, 4.0]), 0.0, C)
     assert v.ok and v.adjusted and point_box_distance(v.position, BBOX) >= 3.0 - 1e-9
 
 
 def test_leg_through_the_target_gets_a_detour_over_it():
-    g = SafetyGate(BBOX, np.zeros(3), LIMITS, 1000)
+    g = SafetyGate(BBOX, np.zeros(3), LIMITS, _budget(1000))
     a, b = np.array([-20.0, 0, 5]), np.array([20.0, 0, 5])
     v = g.check(a, b, 0.0, C)
     assert v.ok and len(v.via) == 2
@@ -25,11 +31,27 @@ def test_leg_through_the_target_gets_a_detour_over_it():
 
 
 def test_altitude_geofence_and_path_budget():
-    g = SafetyGate(BBOX, np.zeros(3), LIMITS, 100)
+    g = SafetyGate(BBOX, np.zeros(3), LIMITS, _budget(100))
     v = g.check(None, np.array([20.0, 0, 100.0]), 0.0, C)
     assert v.ok and v.position[2] == 40.0  # clamped to max_alt above home
     assert not g.check(None, np.array([80.0, 0, 10.0]), 0.0, C).ok  # outside the geofence
     assert not g.check(np.array([-20.0, 0, 5]), np.array([20.0, 20, 5]), 90.0, C).ok  # over the path budget
+
+
+def test_the_gate_counts_the_path_as_the_planner_does():
+    """One referee: the gate's leg is the planner context's (around the target on the shell), not the
+    straight chord, and its first leg is the context's straight one from the start."""
+    home = np.array([0.0, -30.0, 0.0])
+    ctx = _budget(1000, start=home)
+    g = SafetyGate(BBOX, home, LIMITS, ctx)
+    a, b = np.array([-20.0, 0, 5]), np.array([20.0, 0, 5])
+    v = g.check(a, b, 0.0, C)
+    assert v.ok and v.leg_m == ctx.leg_m(ctx.viewpoint_of(a), ctx.viewpoint_of(b))
+    assert v.leg_m > np.linalg.norm(b - a)  # the arc, not the chord
+    first = g.check(None, b, 0.0, C)
+    assert first.leg_m == ctx.leg_m(None, ctx.viewpoint_of(b)) == np.linalg.norm(b - home)
+    tight = SafetyGate(BBOX, home, LIMITS, _budget(v.leg_m + 10.0, start=home))
+    assert tight.check(a, b, 10.0, C).ok and not tight.check(a, b, 10.5, C).ok
 
 
 def test_footprint_target_and_every_view_is_safe(client):

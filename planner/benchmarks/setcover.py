@@ -1,0 +1,221 @@
+"""`uavscan bench setcover`: the set-cover training env's speed on one core (issue 29: ≥ 10⁴ steps/s); and the
+env's worlds, built from flightsim scenes and cached (``load_world``, ``training_worlds``, ``eval_worlds``:
+here because the planner imports its simulator only in benchmarks and the old rendering env).
+
+The env (planner.setcover_env) is stepped with uniform random actions on precomputed worlds (built and cached
+first when missing, not timed), the process pinned to one core: ``steps_per_s`` counts the steps of
+``n_envs`` missions batched, per second of this process's CPU time (the machine is shared: its wall clock
+says how busy the others keep the core; ``steps_per_s_wall`` reports it too); a step is the action's
+candidate, its coverage bits, the reward and the next observation (actor maps, state and the critic's
+privileged maps). ``steps_per_s_single`` is the same for one mission at a time (the gymnasium env's path).
+``coverage_greedy`` / ``coverage_random``: mean final coverage in the env of the model-based rule on the
+env's own maps and of random actions (a sanity check that the maps carry what they should).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from conventions.camera import Viewpoint
+from planner.setcover_env import (
+    CACHE_DIR,
+    DEFAULT_SAMPLES,
+    GRID_A,
+    GRID_ELEVATIONS_DEG,
+    GRID_OFFSETS_M,
+    TRAIN_SEED0,
+    World,
+    _pack,
+    grid_viewpoints,
+)
+
+
+# ---- the worlds: built from flightsim scenes (the planner's simulator imports stay in its benchmarks) -------
+def _source_digest() -> str:
+    """What made a world besides its arguments: this builder, the coverage code, the scene builders, Open3D."""
+    import open3d as o3d
+
+    import flightsim.scenes
+    import planner.benchmarks.coverage
+    import planner.inspection
+
+    h = hashlib.sha256(o3d.__version__.encode())
+    h.update(inspect.getsource(build_world).encode())
+    h.update(inspect.getsource(grid_viewpoints).encode())
+    for mod in (planner.benchmarks.coverage, planner.inspection):
+        h.update(Path(mod.__file__).read_bytes())
+    for p in sorted(Path(flightsim.scenes.__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    h.update(Path(__file__).resolve().parents[2].joinpath("conventions", "envelope.py").read_bytes())
+    return h.hexdigest()
+
+
+def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None) -> str:
+    h = hashlib.sha256(json.dumps([name, int(seed), mode, int(n_samples), budget, GRID_ELEVATIONS_DEG,
+                                   GRID_OFFSETS_M, GRID_A]).encode())
+    h.update(_source_digest().encode())
+    return h.hexdigest()[:24]
+
+
+def scene_and_coverage(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
+                       budget: int | None = None) -> tuple[Any, Any, Any]:
+    """(scene, PlanContext, SceneCoverage) of a training world, as the planner benchmark builds them."""
+    from conventions.camera import Intrinsics
+    from conventions.envelope import envelope
+    from flightsim.scenes import load_scene
+    from planner.benchmarks.coverage import CoverageCriterion, SceneCoverage
+    from planner.policy.worlds import scene_shell
+
+    # the texture atlas is ~95 % of a scene's build and coverage never looks at it: one atlas for every world
+    scene = load_scene(name, int(seed), atlas_seed=TRAIN_SEED0)
+    ctx = scene_shell(scene, Intrinsics.from_hfov(), budget, envelope=envelope(mode))
+    cov = SceneCoverage(scene, n_samples, CoverageCriterion(mode), seed=int(seed))
+    return scene, ctx, cov
+
+
+def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
+                budget: int | None = None) -> World:
+    """Ray-casts one world's bit sets (~1–2 s): the reference is what some grid view sees at any range (the
+    benchmark's full scan in inspection mode is the same candidate set)."""
+    from planner.benchmarks.coverage import CoverageCriterion
+
+    _, ctx, cov = scene_and_coverage(name, seed, mode, n_samples, budget)
+    grid = grid_viewpoints(ctx)
+    init = [ctx.clamp(Viewpoint(ctx.r_max, float(a), ctx.el_min)) for a in np.arange(GRID_A) * 2 * math.pi / GRID_A]
+    uniq = list(dict.fromkeys(grid))
+    row = {v: i for i, v in enumerate(uniq)}
+    rows = np.array([row[v] for v in grid])
+    poses = [ctx.pose(v) for v in uniq] + [ctx.pose(v) for v in init]
+    seen = cov.covered(poses, CoverageCriterion("thesis"))
+    ref = seen[:len(uniq)].any(axis=0)
+    cov.restrict_to(ref)
+    crit = cov.criterion
+    cover = cov.covered(poses)
+    near = cov.covered(poses, CoverageCriterion(crit.mode, crit.gsd_max_m, 180.0)) if mode != "thesis" else seen
+    words = (len(cov.points) + 63) // 64
+    cols = np.flatnonzero(ref)  # bits over the reference samples only
+
+    def bits(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = _pack(m[:, cols], words)
+        return p[rows], p[len(uniq):]
+
+    (gc, ic), (gs, is_), (gn, in_) = bits(cover), bits(seen & ref), bits(near & ref)
+    r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
+                     for a in np.arange(GRID_A) * 2 * math.pi / GRID_A])
+    if mode == "thesis":
+        r_lo[:] = ctx.r_min
+    return World(name=name, seed=int(seed), cover=gc, seen=gs, near=gn, init_cover=ic, init_seen=is_,
+                 init_near=in_, vp=np.array([v.as_array() for v in grid]), init_vp=np.array([v.as_array() for v in init]),
+                 r_lo=r_lo, r_min=float(ctx.r_min), r_max=float(ctx.r_max), n_ref=int(ref.sum()),
+                 budget=int(ctx.budget_views))
+
+
+def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
+               budget: int | None = None, cache_dir: str | Path | None = CACHE_DIR) -> World:
+    """``build_world`` through the on-disk cache (None: no cache)."""
+    if cache_dir is None:
+        return build_world(name, seed, mode, n_samples, budget)
+    path = Path(cache_dir) / f"{name}_{seed}_{world_key(name, seed, mode, n_samples, budget)}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                return World.from_arrays({k: z[k] for k in z.files})
+        except (OSError, ValueError, KeyError):
+            pass  # a torn file: rebuild it
+    w = build_world(name, seed, mode, n_samples, budget)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.npz")
+    np.savez_compressed(tmp, **w.arrays())
+    tmp.replace(path)
+    return w
+
+
+def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] | int = 8,
+                    mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
+                    cache_dir: str | Path | None = CACHE_DIR, say: Any = None) -> list[World]:
+    """Worlds of every family (default: all 11) at ``seeds`` (an int n: TRAIN_SEED0 + 0…n−1)."""
+    from flightsim.scenes import ALL_SCENES
+
+    fams = list(families or ALL_SCENES)
+    seeds = [TRAIN_SEED0 + k for k in range(seeds)] if isinstance(seeds, int) else list(seeds)
+    out = []
+    for s in seeds:
+        for f in fams:
+            out.append(load_world(f, s, mode, n_samples, budget, cache_dir))
+            if say:
+                say(f"world {f}#{s}: {out[-1].n_ref} reference samples")
+    return out
+
+
+def eval_worlds(families: Sequence[str] | None = None, mode: str = "inspection",
+                n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
+                cache_dir: str | Path | None = CACHE_DIR) -> list[World]:
+    """One world per family at the planner benchmark's first seed (1000 + the family's index): never trained on."""
+    from flightsim.scenes import ALL_SCENES
+
+    fams = list(families or ALL_SCENES)
+    return [load_world(f, 1000 + (ALL_SCENES.index(f) if f in ALL_SCENES else i), mode, n_samples, budget, cache_dir)
+            for i, f in enumerate(fams)]
+
+
+def _rate(batch, seconds: float, seed: int) -> tuple[float, float, int]:
+    rng = np.random.default_rng(seed)
+    for i in range(batch.n):
+        batch.reset(i)
+    steps = 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    while time.perf_counter() - t0 < seconds:
+        batch.step(rng.uniform(-1, 1, (batch.n, 3)).astype(np.float32))
+        batch.observe()
+        for i in np.flatnonzero(batch.done()):
+            batch.reset(i)
+        steps += batch.n
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return steps / max(cpu, 1e-9), steps / max(wall, 1e-9), steps
+
+
+def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
+    from flightsim.scenes import ALL_SCENES
+    from planner import setcover_env as sc
+
+    if meshes:
+        raise ValueError("the setcover benchmark runs on its own training worlds; --mesh is not supported")
+    from planner.benchmarks.options import SetcoverOptions
+
+    o = SetcoverOptions.parse(options, quick)
+    fams = list(o.families or ALL_SCENES)
+    t0 = time.perf_counter()
+    worlds = training_worlds(fams, o.seeds, o.mode, o.samples, None, o.cache_dir)
+    prep = time.perf_counter() - t0
+    if hasattr(os, "sched_setaffinity"):  # one core, as the issue states the target
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    seconds = float(o.seconds if o.seconds is not None else (1.5 if quick else 10.0))
+    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02)
+    cpu_rate, wall_rate, steps = _rate(batch, seconds, 0)
+    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02), seconds / 3, 1)
+    covs = {}
+    for rule in ("greedy", "random"):
+        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02)
+        for i in range(b.n):
+            b.reset(i, world=i, init_az=0)
+        rng = np.random.default_rng(0)
+        while not b.done().all():
+            b.step(sc.greedy_actions(b) if rule == "greedy" else rng.uniform(-1, 1, (b.n, 3)))
+        covs[rule] = float(b.coverage().mean())
+    return {"steps_per_s": round(cpu_rate, 1), "steps_per_s_wall": round(wall_rate, 1),
+            "steps_per_s_single": round(single_cpu, 1), "target_steps_per_s": 10_000,
+            "meets_target": bool(cpu_rate >= 10_000), "n_envs": o.n_envs, "steps": steps,
+            "worlds": len(worlds), "families": fams, "samples": o.samples, "words": int(worlds[0].words),
+            "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R], "prepare_s": round(prep, 2),
+            "coverage_greedy": round(covs["greedy"], 4), "coverage_random": round(covs["random"], 4),
+            "budget": int(worlds[0].budget)}

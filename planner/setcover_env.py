@@ -1,0 +1,511 @@
+"""The set-cover training environment of the learned planner: a mission as bit operations over precomputed worlds.
+
+Rendering a frame per step made the old environment (planner.env) cost ~50 ms a step; here every training world
+is precomputed once and cached (``out/cache/setcover/``, keyed by everything that made it): the envelope's
+candidate grid, the target's surface samples (those the dense candidate set has in line of sight at any range:
+the benchmark's reference), and for each candidate three packed bit sets over the samples —
+
+- ``cover``: covered under the mission's criterion (GSD range, incidence, line of sight: ``SceneCoverage``);
+- ``seen``: in line of sight at any range (what its depth would put into the in-flight surface model);
+- ``near``: in line of sight within the GSD range at any incidence (what the model's frontier term looks for).
+
+A step is bit operations: the chosen candidate's bits join the covered / known sets, the reward is the newly
+covered share of the reference minus ``path_weight`` × the leg (``planner.base.travel_m``) per half orbit, and
+the next observation is popcounts of every candidate's bits against them.
+
+**The grid** is fixed: ``GRID_E`` elevations (``planner.inspection.candidate_views``' 5…80°) × ``GRID_A``
+azimuths × ``GRID_R`` radii (the closest allowed + 3 m + 7 m, clamped to the shell; thesis mode: the shell's
+span). Clamped cells repeat a candidate, so every world has the same shape and worlds stack.
+
+**The observation** is what a flight can compute (``gain_maps`` builds it from numbers both the env and an
+``NBVPlanner``'s ``scores()`` give): image channels over elevation × azimuth, the azimuth axis rolled so the
+current view is column 0 —
+
+- per radius, the *gain*: known surface not yet covered that the candidate would cover (training: samples some
+  view so far has seen stand in for the model's surface; flight: the model's gain), over its maximum;
+- per radius, the *frontier*: unknown surface within the candidate's range (flight: the model's frontier and
+  box-prior term), over its maximum;
+- the views flown (1 − 2^−count per elevation × azimuth cell) and the current view's cell;
+
+plus a state vector (budget left, path flown, the model's coverage estimate, the current radius and elevation,
+the gain and frontier scales relative to the known surface). The critic also gets ``truth`` maps (the
+ground-truth new coverage per candidate, as a share of the reference) and the true coverage: privileged
+(asymmetric actor-critic); the actor never reads them.
+
+**The action** is the thesis's spherical waypoint in [−1, 1]³ — (r, azimuth relative to the current view,
+elevation), as ``planner.policy.observation.ObservationBuilder.action_to_viewpoint`` maps it — taken to the
+nearest candidate of the grid.
+
+An episode starts, as ``nbv`` does, with one view from the shell's far radius at the lowest elevation (random
+azimuth) and lasts the envelope's budget (that view included).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from conventions.camera import Viewpoint
+
+GRID_ELEVATIONS_DEG = (5.0, 20.0, 35.0, 50.0, 65.0, 80.0)
+GRID_OFFSETS_M = (0.0, 3.0, 7.0)
+GRID_E, GRID_A, GRID_R = len(GRID_ELEVATIONS_DEG), 36, len(GRID_OFFSETS_M)
+GRID = GRID_E * GRID_A * GRID_R
+N_MAP_CHANNELS = 2 * GRID_R + 2
+STATE_DIM = 7
+N_TRUTH_CHANNELS = GRID_R
+TRUTH_STATE_DIM = 2
+TRAIN_SEED0 = 5000  # training worlds: seeds 5000+ (the benchmark's are 1000 + family + 100·k)
+DEFAULT_SAMPLES = 1024
+CACHE_DIR = Path("out/cache/setcover")
+
+
+# ---- the grid ------------------------------------------------------------------------------------------------
+def grid_viewpoints(ctx: Any) -> list[Viewpoint]:
+    """The GRID_E × GRID_A × GRID_R viewpoints (row-major: elevation, azimuth, radius), each clamped to the
+    envelope as ``candidate_views`` makes them (the same viewpoints, repeated where radii clamp together)."""
+    out = []
+    for e in GRID_ELEVATIONS_DEG:
+        el = math.radians(e)
+        for a in np.arange(GRID_A) * 2 * math.pi / GRID_A:
+            if ctx.envelope.mode == "thesis":
+                radii = list(np.linspace(ctx.r_min, ctx.r_max, GRID_R))
+            else:
+                r0 = min(ctx.r_inner(float(a), el), ctx.r_max)
+                radii = [min(r0 + o, ctx.r_max) for o in GRID_OFFSETS_M]
+            for r in radii:
+                out.append(ctx.clamp(Viewpoint(float(r), float(a), el)))
+    return out
+
+
+def grid_index_of(candidates: Sequence[Viewpoint], grid: Sequence[Viewpoint]) -> np.ndarray:
+    """For each grid cell the index of the nearest of ``candidates`` (an NBVPlanner's ``candidate_views``):
+    exact for the same context, nearest in (r, azimuth, elevation) otherwise."""
+    c = np.array([[v.r, v.azimuth, v.elevation] for v in candidates])
+    g = np.array([[v.r, v.azimuth, v.elevation] for v in grid])
+    dpos = _unit(c[:, 1], c[:, 2])
+    gpos = _unit(g[:, 1], g[:, 2])
+    ang = np.arccos(np.clip(gpos @ dpos.T, -1, 1))  # (G, C)
+    d = np.hypot(0.5 * (g[:, None, 0] + c[None, :, 0]) * ang, g[:, None, 0] - c[None, :, 0])
+    return np.argmin(d, axis=1)
+
+
+def _unit(az: np.ndarray, el: np.ndarray) -> np.ndarray:
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+
+
+def _pack(bits: np.ndarray, words: int) -> np.ndarray:
+    """(..., n) bool → (..., words) uint64 (zero padded)."""
+    n = bits.shape[-1]
+    pad = np.zeros(bits.shape[:-1] + (words * 64,), bool)
+    pad[..., :n] = bits
+    return np.packbits(pad, axis=-1, bitorder="little").view(np.uint64)
+
+
+def unpack(words: np.ndarray, n: int) -> np.ndarray:
+    """(..., W) uint64 → (..., n) bool (the inverse of the packing)."""
+    b = np.unpackbits(np.ascontiguousarray(words).view(np.uint8), axis=-1, bitorder="little")
+    return b[..., :n].astype(bool)
+
+
+def popcount(words: np.ndarray) -> np.ndarray:
+    return np.bitwise_count(words).sum(axis=-1, dtype=np.int32)
+
+
+# ---- worlds --------------------------------------------------------------------------------------------------
+@dataclass
+class World:
+    """One precomputed training world (arrays per grid cell; bits over the reference samples)."""
+
+    name: str
+    seed: int
+    cover: np.ndarray  # (GRID, W) uint64
+    seen: np.ndarray
+    near: np.ndarray
+    init_cover: np.ndarray  # (GRID_A, W): the initial view from r_max at the lowest elevation, per azimuth
+    init_seen: np.ndarray
+    init_near: np.ndarray
+    vp: np.ndarray  # (GRID, 3) r, azimuth, elevation
+    init_vp: np.ndarray  # (GRID_A, 3)
+    r_lo: np.ndarray  # (GRID_E * GRID_A,) the closest allowed radius per direction cell
+    r_min: float
+    r_max: float
+    n_ref: int
+    budget: int
+
+    @property
+    def words(self) -> int:
+        return int(self.cover.shape[1])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in ("cover", "seen", "near", "init_cover", "init_seen", "init_near",
+                                              "vp", "init_vp", "r_lo")} | {
+            "meta": np.array(json.dumps({"name": self.name, "seed": self.seed, "r_min": self.r_min,
+                                         "r_max": self.r_max, "n_ref": self.n_ref, "budget": self.budget}))}
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> World:
+        meta = json.loads(str(a["meta"]))
+        return cls(cover=a["cover"], seen=a["seen"], near=a["near"], init_cover=a["init_cover"],
+                   init_seen=a["init_seen"], init_near=a["init_near"], vp=a["vp"], init_vp=a["init_vp"],
+                   r_lo=a["r_lo"], **meta)
+
+
+# ---- the observation (shared by training and flight) ---------------------------------------------------------
+def gain_maps(gain: np.ndarray, frontier: np.ndarray, visits: np.ndarray, cur_cell: np.ndarray,
+              cur_az_idx: np.ndarray) -> np.ndarray:
+    """(B, N_MAP_CHANNELS, GRID_E, GRID_A) float32 from per-grid-cell ``gain`` and ``frontier`` (B, GRID),
+    view ``visits`` (B, GRID_E*GRID_A counts), the current view's direction cell (B,) and its azimuth column
+    (B,): each score map over its own maximum, the azimuth axis rolled so the current view is column 0."""
+    b = gain.shape[0]
+    g = roll_cells(gain.reshape(b, GRID_E, GRID_A, GRID_R), cur_az_idx).astype(np.float32)
+    f = roll_cells(frontier.reshape(b, GRID_E, GRID_A, GRID_R), cur_az_idx).astype(np.float32)
+    g /= np.maximum(g.reshape(b, -1).max(axis=1), 1e-6)[:, None, None, None]
+    f /= np.maximum(f.reshape(b, -1).max(axis=1), 1e-6)[:, None, None, None]
+    out = np.zeros((b, N_MAP_CHANNELS, GRID_E, GRID_A), np.float32)
+    out[:, :GRID_R] = g.transpose(0, 3, 1, 2)
+    out[:, GRID_R:2 * GRID_R] = f.transpose(0, 3, 1, 2)
+    vis = roll_cells(visits.reshape(b, GRID_E, GRID_A, 1), cur_az_idx)[..., 0]
+    out[:, 2 * GRID_R] = 1.0 - 0.5 ** vis.astype(np.float32)
+    out[np.arange(b), 2 * GRID_R + 1, np.asarray(cur_cell) // GRID_A, 0] = 1.0  # the current view: column 0
+    return out
+
+
+_ROLL: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def roll_cells(x: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """(B, E, A, ...) with azimuth column j of mission b = column (shift[b] + j) mod A of ``x``: one gather
+    along the flattened cells with a precomputed permutation per shift."""
+    b, e, a = x.shape[:3]
+    rest = x.shape[3:]
+    perm = _ROLL.get(x.shape[1:])
+    if perm is None:
+        cells = np.arange(e * a * int(np.prod(rest, dtype=np.int64))).reshape(x.shape[1:])
+        perm = np.stack([np.roll(cells, -k, axis=1).ravel() for k in range(a)])
+        _ROLL[x.shape[1:]] = perm
+    return np.take_along_axis(x.reshape(b, -1), perm[np.asarray(shift)], axis=1).reshape(x.shape)
+
+
+def roll_azimuth(x: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """(B, C, E, A) with column j of mission b = column (shift[b] + j) mod A of ``x``."""
+    return roll_cells(x.transpose(0, 2, 3, 1), shift).transpose(0, 3, 1, 2)
+
+
+def state_vector(views_left: np.ndarray, budget: int, path_m: np.ndarray, half_orbit: np.ndarray,
+                 estimate: np.ndarray, r_norm: np.ndarray, el_norm: np.ndarray, gain_scale: np.ndarray,
+                 front_scale: np.ndarray) -> np.ndarray:
+    """(B, STATE_DIM) float32 in [−1, 1]: budget left, path per (budget × half orbit), coverage estimate,
+    current radius / elevation in the envelope, the best gain and frontier over the known surface."""
+    s = np.stack([views_left / max(budget, 1), np.minimum(1.0, 2.0 * path_m / (budget * half_orbit)), estimate,
+                  0.5 * (r_norm + 1.0), 0.5 * (el_norm + 1.0), np.minimum(1.0, 10.0 * gain_scale),
+                  np.minimum(1.0, 10.0 * front_scale)], axis=1)
+    return (2.0 * np.clip(s, 0.0, 1.0) - 1.0).astype(np.float32)
+
+
+def direction_cell(az: np.ndarray, el: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(elevation × azimuth cell, azimuth column) of viewpoint directions: the nearest grid direction."""
+    els = np.radians(GRID_ELEVATIONS_DEG)
+    e = np.argmin(np.abs(np.asarray(el)[..., None] - els), axis=-1)
+    a = np.rint(np.asarray(az) % (2 * math.pi) / (2 * math.pi / GRID_A)).astype(np.int64) % GRID_A
+    return e * GRID_A + a, a
+
+
+def action_cells(action: np.ndarray, cur_az_idx: np.ndarray, r_lo: np.ndarray, r_max: np.ndarray,
+                 radii: np.ndarray) -> np.ndarray:
+    """Grid cell (B,) of actions (B, 3) in [−1, 1]: (r, azimuth relative to the current view, elevation),
+    as ``ObservationBuilder.action_to_viewpoint`` maps them, taken to the nearest candidate. ``r_lo`` (B,
+    GRID_E*GRID_A) and ``radii`` (B, GRID): the worlds' closest radius per direction and grid radii."""
+    a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    b = len(a)
+    e = np.rint(0.5 * (a[:, 2] + 1.0) * (GRID_E - 1)).astype(np.int64)
+    az = (cur_az_idx + np.rint(a[:, 1] * GRID_A / 2).astype(np.int64)) % GRID_A
+    d = e * GRID_A + az
+    lo = r_lo[np.arange(b), d]
+    r = lo + 0.5 * (a[:, 0] + 1.0) * (r_max - lo)
+    cand = radii.reshape(b, GRID_E * GRID_A, GRID_R)[np.arange(b), d]  # (B, GRID_R)
+    k = np.argmin(np.abs(cand - r[:, None]), axis=1)
+    return d * GRID_R + k
+
+
+def travel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``planner.base.travel_m`` for arrays of (r, azimuth, elevation) rows."""
+    ang = np.arccos(np.clip((_unit(a[:, 1], a[:, 2]) * _unit(b[:, 1], b[:, 2])).sum(1), -1.0, 1.0))
+    return np.hypot(0.5 * (a[:, 0] + b[:, 0]) * ang, a[:, 0] - b[:, 0])
+
+
+# ---- the batched core ----------------------------------------------------------------------------------------
+class SetCoverBatch:
+    """``n`` missions at once over a pool of worlds (numpy only). ``reset(i)`` starts mission i on a world drawn
+    from the pool; ``step(actions)`` advances all; ``observe()`` gives the actor's and the critic's inputs."""
+
+    def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
+                 budget: int | None = None) -> None:
+        if not worlds:
+            raise ValueError("no worlds")
+        w0 = worlds[0].words
+        if any(w.words != w0 for w in worlds):
+            raise ValueError("worlds of different sample counts cannot share a batch")
+        self.worlds = list(worlds)
+        stack = {k: np.stack([getattr(w, k) for w in worlds]) for k in
+                 ("init_cover", "init_seen", "init_near", "vp", "init_vp", "r_lo")}
+        # the candidates' bits transposed, (world, word, cell): popcounts then sum over words with whole rows
+        # of cells at a time (a reduction over a short last axis is numpy's slow case)
+        for k in ("cover", "seen", "near"):
+            stack[k + "_t"] = np.ascontiguousarray(np.stack([getattr(w, k).T for w in worlds]))
+        stack["coverable"] = np.bitwise_or.reduce(np.stack([w.cover for w in worlds]), axis=1)
+        self.pool = stack
+        self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
+        self.pool_rmax = np.array([w.r_max for w in worlds])
+        self.pool_half = np.array([math.pi * 0.5 * (w.r_min + w.r_max) for w in worlds])
+        self.budget = int(budget or worlds[0].budget)
+        self.n, self.W = int(n), w0
+        self.path_weight = float(path_weight)
+        self.rng = np.random.default_rng(seed)
+        self.wid = np.zeros(self.n, np.int64)
+        self.cover = np.zeros((self.n, w0, GRID), np.uint64)  # (mission, word, cell)
+        self.seen = np.zeros_like(self.cover)
+        self.near = np.zeros_like(self.cover)
+        self._chunk = 16  # missions per popcount pass: its temporaries stay in the cache
+        self._tmp = np.zeros((self._chunk, w0, GRID), np.uint64)
+        self._cnt = np.zeros((self._chunk, w0, GRID), np.uint8)
+        self.covered = np.zeros((self.n, w0), np.uint64)
+        self.known = np.zeros((self.n, w0), np.uint64)
+        self.visits = np.zeros((self.n, GRID_E * GRID_A), np.int32)
+        self.cur = np.zeros((self.n, 3))
+        self.path = np.zeros(self.n)
+        self.t = np.zeros(self.n, np.int64)  # views flown, the initial one included
+        self.flown: list[list[int]] = [[] for _ in range(self.n)]
+        self._obs: dict[str, np.ndarray] | None = None
+
+    def reset(self, i: int, world: int | None = None, init_az: int | None = None) -> None:
+        w = int(self.rng.integers(len(self.worlds))) if world is None else int(world)
+        a = int(self.rng.integers(GRID_A)) if init_az is None else int(init_az)
+        p = self.pool
+        self.wid[i] = w
+        self.cover[i], self.seen[i], self.near[i] = p["cover_t"][w], p["seen_t"][w], p["near_t"][w]
+        self.covered[i] = p["init_cover"][w, a]
+        self.known[i] = p["init_seen"][w, a]
+        self.visits[i] = 0
+        self.cur[i] = p["init_vp"][w, a]
+        cell, _ = direction_cell(self.cur[i, 1], self.cur[i, 2])
+        self.visits[i, cell] += 1
+        self.path[i] = 0.0
+        self.t[i] = 1
+        self.flown[i] = []
+        self._obs = None
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(reward, newly covered share, leg in metres) per mission; ``done()`` says which ended."""
+        ar = np.arange(self.n)
+        _, caz = direction_cell(self.cur[:, 1], self.cur[:, 2])
+        p = self.pool
+        cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
+        vp = p["vp"][self.wid, cells]
+        leg = travel(self.cur, vp)
+        cv = self.cover[ar, :, cells]
+        gained = popcount(cv & ~self.covered) / self.pool_nref[self.wid]
+        self.covered |= cv
+        self.known |= self.seen[ar, :, cells]
+        self.visits[ar, cells // GRID_R] += 1
+        self.cur = vp
+        self.path += leg
+        self.t += 1
+        for i, c in enumerate(cells):
+            self.flown[i].append(int(c))
+        self._obs = None
+        return gained - self.path_weight * leg / self.pool_half[self.wid], gained, leg
+
+    def done(self) -> np.ndarray:
+        return self.t >= self.budget
+
+    def coverage(self) -> np.ndarray:
+        return popcount(self.covered) / self.pool_nref[self.wid]
+
+    def scores(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(gain, frontier, true gain) per grid cell (B, GRID): what the in-flight model would score (known
+        surface not covered; unknown surface in range) and the ground truth (reference not covered). The
+        popcounts run a few missions at a time, so their temporaries stay in the cache."""
+        unc = ~self.covered
+        unknown = ~self.known
+        gain = np.empty((self.n, GRID), np.int32)
+        front, true = np.empty_like(gain), np.empty_like(gain)
+        for s in range(0, self.n, self._chunk):
+            k = min(self._chunk, self.n - s)
+            tmp, cnt = self._tmp[:k], self._cnt[:k]
+            np.bitwise_and(self.cover[s:s + k], unc[s:s + k, :, None], out=tmp)
+            true[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
+            np.bitwise_and(tmp, self.known[s:s + k, :, None], out=tmp)
+            gain[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
+            np.bitwise_and(self.near[s:s + k], unknown[s:s + k, :, None], out=tmp)
+            front[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
+        return gain, front, true
+
+    def observe(self) -> dict[str, np.ndarray]:
+        if self._obs is not None:
+            return self._obs
+        gain, front, true = self.scores()
+        p = self.pool
+        cell, caz = direction_cell(self.cur[:, 1], self.cur[:, 2])
+        maps = gain_maps(gain, front, self.visits, cell, caz)
+        n_known = np.maximum(popcount(self.known), 1)
+        covered_known = popcount(self.covered & self.known)
+        reach = popcount(p["coverable"][self.wid] & self.known & ~self.covered)
+        est = covered_known / np.maximum(covered_known + reach, 1)
+        lo = p["r_lo"][self.wid, cell]
+        rmax = self.pool_rmax[self.wid]
+        r_norm = 2.0 * (self.cur[:, 0] - lo) / np.maximum(rmax - lo, 1e-9) - 1.0
+        el_norm = 2.0 * (self.cur[:, 2] - math.radians(GRID_ELEVATIONS_DEG[0])) / math.radians(
+            GRID_ELEVATIONS_DEG[-1] - GRID_ELEVATIONS_DEG[0]) - 1.0
+        state = state_vector(self.budget - self.t, self.budget, self.path, self.pool_half[self.wid], est,
+                             r_norm, el_norm, gain.max(1) / n_known, front.max(1) / n_known)
+        nref = self.pool_nref[self.wid]
+        tm = roll_cells((true / nref[:, None]).reshape(self.n, GRID_E, GRID_A, GRID_R), caz).transpose(0, 3, 1, 2)
+        truth = np.minimum(1.0, 10.0 * tm).astype(np.float32)
+        tstate = np.stack([popcount(self.covered) / nref, true.max(1) / nref * 10.0], axis=1).clip(0, 1)
+        self._obs = {"maps": maps, "state": state, "truth": truth, "truth_state": tstate.astype(np.float32)}
+        return self._obs
+
+
+def observation_space() -> spaces.Dict:
+    return spaces.Dict({
+        "maps": spaces.Box(0.0, 1.0, (N_MAP_CHANNELS, GRID_E, GRID_A), np.float32),
+        "state": spaces.Box(-1.0, 1.0, (STATE_DIM,), np.float32),
+        "truth": spaces.Box(0.0, 1.0, (N_TRUTH_CHANNELS, GRID_E, GRID_A), np.float32),
+        "truth_state": spaces.Box(0.0, 1.0, (TRUTH_STATE_DIM,), np.float32),
+    })
+
+
+ACTOR_KEYS = ("maps", "state")
+
+
+class SetCoverEnv(gym.Env):
+    """One mission at a time over a pool of worlds (gymnasium API); ``options={"world": i, "init_az": j}``
+    picks the world and the initial azimuth column."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None) -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget)
+        self.observation_space = observation_space()
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {k: v[0].copy() for k, v in self.batch.observe().items()}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.batch.rng = np.random.default_rng(seed)
+        o = options or {}
+        self.batch.reset(0, o.get("world"), o.get("init_az"))
+        return self._obs(), {"world": self.batch.worlds[int(self.batch.wid[0])].name}
+
+    def step(self, action):
+        r, gained, leg = self.batch.step(np.asarray(action, np.float32).reshape(1, 3))
+        done = bool(self.batch.done()[0])
+        info = {"gained": float(gained[0]), "leg_m": float(leg[0]), "coverage": float(self.batch.coverage()[0])}
+        return self._obs(), float(r[0]), done, False, info
+
+
+def greedy_actions(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 1.0) -> np.ndarray:
+    """The model-based planner's rule on the env's own maps (gain + frontier − travel, no repeats): the
+    reference the learned policy must beat inside the env. Returns actions that select the argmax cell."""
+    gain, front, _ = batch.scores()
+    score = gain + frontier_weight * front.astype(np.float64)
+    p = batch.pool
+    vp = p["vp"][batch.wid]  # (B, GRID, 3)
+    legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
+    score = score - travel_weight * score.max(1, keepdims=True) * legs / batch.pool_half[batch.wid][:, None]
+    for i, f in enumerate(batch.flown):
+        if f:
+            score[i, f] = -np.inf
+    return cell_actions(batch, np.argmax(score, axis=1))
+
+
+def cell_actions(batch: SetCoverBatch, cells: np.ndarray) -> np.ndarray:
+    """Actions that ``action_cells`` maps to ``cells`` (the inverse of the mapping)."""
+    _, caz = direction_cell(batch.cur[:, 1], batch.cur[:, 2])
+    d, k = cells // GRID_R, cells % GRID_R
+    e, az = d // GRID_A, d % GRID_A
+    rel = ((az - caz + GRID_A // 2) % GRID_A) - GRID_A // 2
+    lo = batch.pool["r_lo"][batch.wid, d]
+    rmax = batch.pool_rmax[batch.wid]
+    r = batch.pool["vp"][batch.wid, cells, 0]
+    a0 = 2.0 * (r - lo) / np.maximum(rmax - lo, 1e-9) - 1.0
+    del k
+    return np.stack([a0, rel / (GRID_A / 2), 2.0 * e / (GRID_E - 1) - 1.0], axis=1).clip(-1, 1).astype(np.float32)
+
+
+# ---- flight: the same observation from a model-based planner's scores ----------------------------------------
+class FlightGrid:
+    """A mission context's grid (``grid_viewpoints``), its map onto an ``NBVPlanner``'s candidates, and the
+    radii the action is scaled over: what the flown policy needs besides the planner's scores."""
+
+    def __init__(self, ctx: Any, candidates: Sequence[Viewpoint]) -> None:
+        self.ctx = ctx
+        self.grid = grid_viewpoints(ctx)
+        self.cand_index = grid_index_of(candidates, self.grid)
+        self.radii = np.array([v.r for v in self.grid])
+        if ctx.envelope.mode == "thesis":
+            self.r_lo = np.full(GRID_E * GRID_A, float(ctx.r_min))
+        else:
+            self.r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
+                                  for a in np.arange(GRID_A) * 2 * math.pi / GRID_A])
+        self.half_orbit = math.pi * 0.5 * (ctx.r_min + ctx.r_max)
+
+    def observation(self, gain: np.ndarray, frontier: np.ndarray, n_surface: float, estimate: float,
+                    issued: Sequence[Viewpoint], path_m: float, budget: int) -> dict[str, np.ndarray]:
+        """The actor's observation (``SetCoverBatch.observe``'s ``maps`` and ``state``; the critic's keys
+        zero) from per-candidate ``gain`` and ``frontier`` (an NBVPlanner's ``scores()``), the model's surface
+        size and coverage estimate, the views issued so far and the path flown."""
+        g = np.asarray(gain, np.float64)[self.cand_index][None]
+        f = np.asarray(frontier, np.float64)[self.cand_index][None]
+        visits = np.zeros((1, GRID_E * GRID_A), np.int32)
+        for v in issued:
+            visits[0, direction_cell(v.azimuth, v.elevation)[0]] += 1
+        cur = issued[-1]
+        cell, caz = direction_cell(np.array([cur.azimuth]), np.array([cur.elevation]))
+        maps = gain_maps(g, f, visits, cell, caz)
+        lo = self.r_lo[cell]
+        r_norm = 2.0 * (cur.r - lo) / np.maximum(self.ctx.r_max - lo, 1e-9) - 1.0
+        el_norm = np.array([2.0 * (cur.elevation - math.radians(GRID_ELEVATIONS_DEG[0])) / math.radians(
+            GRID_ELEVATIONS_DEG[-1] - GRID_ELEVATIONS_DEG[0]) - 1.0])
+        n = max(float(n_surface), 1.0)
+        state = state_vector(np.array([budget - len(issued)]), budget, np.array([path_m]),
+                             np.array([self.half_orbit]), np.array([estimate]), r_norm, el_norm,
+                             np.array([g.max() / n]), np.array([f.max() / n]))
+        return {"maps": maps[0].astype(np.float16), "state": state[0],
+                "truth": np.zeros((N_TRUTH_CHANNELS, GRID_E, GRID_A), np.float16),
+                "truth_state": np.zeros(TRUTH_STATE_DIM, np.float32)}
+
+    def viewpoint(self, action: np.ndarray, cur: Viewpoint) -> Viewpoint:
+        """The grid viewpoint the action selects from the current view (``action_cells``)."""
+        _, caz = direction_cell(np.array([cur.azimuth]), np.array([cur.elevation]))
+        cell = action_cells(np.asarray(action, np.float64).reshape(1, 3), caz, self.r_lo[None],
+                            np.array([self.ctx.r_max]), self.radii[None])
+        return self.grid[int(cell[0])]
+
+
+def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_m: float,
+                    budget: int) -> dict[str, np.ndarray]:
+    """The gain-map observation of an ``NBVPlanner``'s current model: its ``scores()`` (new surface covered;
+    frontier + box-prior bonus, weighted as it weighs them), its target surface and the covered share of it
+    (the training env's estimate counts only what some candidate can cover: this one runs a little lower)."""
+    res = nbv.scores()
+    gain, front = np.asarray(res[0], np.float64), np.asarray(res[1], np.float64)
+    surface = float(getattr(nbv, "_target_surface", 0))
+    covered = float(getattr(nbv, "_target_covered", 0))
+    if surface <= 0:  # a planner without the target split: the whole model surface
+        _, _, _, has = nbv.model.surface()
+        surface = float(has.sum())
+        covered = float((nbv.model.covered & (nbv.model.state == 2)).sum())
+    return fg.observation(gain, front, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget)

@@ -1,0 +1,178 @@
+"""The model-based next-best-view planner and its surface model, on an exactly known box (slab-test depth)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conventions.camera import Intrinsics, Viewpoint
+from conventions.envelope import envelope
+from planner.base import Observation, PlanContext, make_planner
+from planner.surface_model import FREE, SURFACE, SurfaceModel
+
+BBOX = np.array([[-5.0, -4.0, 0.0], [5.0, 4.0, 8.0]])
+INTR = Intrinsics.from_hfov(96, 72, 70)
+RANGE_M = 12.0
+
+
+def _ctx(**kw) -> PlanContext:
+    return PlanContext.from_bbox(BBOX, INTR, envelope=envelope("inspection"), **kw)
+
+
+def _box_depth(pose: np.ndarray, intr: Intrinsics = INTR) -> np.ndarray:
+    """Exact z-depth of the box by slab tests (the renderer is not needed for a box)."""
+    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], -1).reshape(-1, 3)
+    d = cam @ pose[:3, :3].T
+    o = pose[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (BBOX[0] - o) / d, (BBOX[1] - o) / d
+    tn, tf = np.nanmax(np.minimum(t0, t1), 1), np.nanmin(np.maximum(t0, t1), 1)
+    hit = (tf > tn) & (tn > 0)
+    return np.where(hit, tn, 0.0).reshape(intr.height, intr.width).astype(np.float32)
+
+
+def _look(ctx: PlanContext, position: np.ndarray) -> tuple[Viewpoint, np.ndarray]:
+    vp = ctx.viewpoint_of(np.asarray(position, float))
+    return vp, ctx.pose(vp)
+
+
+def _model(max_range_m: float = RANGE_M, incidence_deg: float = 60.0) -> SurfaceModel:
+    return SurfaceModel(BBOX, 0.25, 1.0, max_range_m, math.cos(math.radians(incidence_deg)))
+
+
+def test_a_frame_maps_the_wall_it_sees_with_normals_and_free_space() -> None:
+    ctx = _ctx()
+    _, pose = _look(ctx, [12.0, 0.0, 4.0])  # 7 m in front of the +x face, facing it
+    m = _model()
+    m.integrate(_box_depth(pose), pose, INTR.K, stride=1)
+    idx, pts, nrm, has = m.surface()
+    assert len(idx) > 100
+    on_face = np.abs(pts[:, 0] - BBOX[1, 0]) < 0.3
+    assert on_face.mean() > 0.95  # returns land on the face it looked at, nowhere else
+    assert np.median(nrm[has, 0]) > 0.95  # normals face the camera (+x)
+    assert m.covered[idx].mean() > 0.8  # 7 m, head on: inside the criterion
+    st = m.state.reshape(m.shape)
+    j, k = int((0 - m.lo[1]) / m.voxel), int((4 - m.lo[2]) / m.voxel)
+    assert st[-1, j, k] == FREE  # between camera and wall
+    assert st[int((0 - m.lo[0]) / m.voxel), j, k] == 0  # inside the box: never seen
+    assert (st == SURFACE).sum() == len(idx)
+
+
+def test_coverage_follows_the_range_and_incidence_limits() -> None:
+    ctx = _ctx()
+    _, far = _look(ctx, [17.0, 0.0, 4.0])  # 12 m from the face
+    m = _model(max_range_m=10.0)
+    m.integrate(_box_depth(far), far, INTR.K, stride=1)
+    assert len(m.surface()[0]) > 50 and not m.covered.any()  # seen, but too far for the GSD
+    # 60° off the face's normal at its centre: across the face the incidence runs from ~45° to ~70°, and
+    # exactly the returns within the limit count
+    cam = np.array([5.0 + 6.0 * math.cos(math.radians(60)), 6.0 * math.sin(math.radians(60)), 4.0])
+    _, oblique = _look(ctx, cam)
+    g = _model()
+    g.integrate(_box_depth(oblique), oblique, INTR.K, stride=1)
+    idx, pts, _, _ = g.surface()
+    x_face = np.abs(pts[:, 0] - BBOX[1, 0]) < 0.3
+    ray = cam - pts[x_face]
+    incidence = np.degrees(np.arccos(ray[:, 0] / np.linalg.norm(ray, axis=1)))
+    inside, outside = incidence < 57.0, incidence > 63.0  # a voxel averages returns: leave a margin
+    assert inside.sum() > 20 and outside.sum() > 20
+    cov = g.covered[idx[x_face]]
+    assert cov[inside].mean() > 0.9 and cov[outside].mean() < 0.1
+
+
+def test_the_model_round_trips_through_its_arrays() -> None:
+    ctx = _ctx()
+    _, pose = _look(ctx, [12.0, 3.0, 5.0])
+    a = _model()
+    a.integrate(_box_depth(pose), pose, INTR.K, stride=2)
+    b = _model()
+    b.load_arrays(a.to_arrays())
+    assert np.array_equal(a.state, b.state) and np.array_equal(a.covered, b.covered)
+    assert np.array_equal(a.frontier(), b.frontier())
+    with pytest.raises(ValueError, match="does not match"):
+        SurfaceModel(BBOX, 0.5, 1.0, RANGE_M, 0.5).load_arrays(a.to_arrays())
+
+
+def _fly(p, ctx: PlanContext, limit: int = 40) -> list[Viewpoint]:
+    views = p.initial_views()
+    for v in views:
+        pose = ctx.pose(v)
+        p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, v))
+    while len(views) < limit and (v := p.next_view()) is not None:
+        views.append(v)
+        pose = ctx.pose(v)
+        p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, v))
+    return views
+
+
+def test_nbv_looks_at_the_side_it_has_not_seen() -> None:
+    ctx = _ctx(budget_views=6)
+    p = make_planner("nbv", ctx, seed=0, range_m=RANGE_M, travel_weight=0.0)
+    p.initial_views()
+    first, pose = _look(ctx, [11.0, 0.0, 4.0])  # the +x face, covered head on
+    p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, first))
+    assert p.model.covered.any()
+    nxt = p.next_view()
+    d_az = abs(math.atan2(math.sin(nxt.azimuth - first.azimuth), math.cos(nxt.azimuth - first.azimuth)))
+    assert d_az > math.radians(45)
+    assert ctx.contains(nxt)
+
+
+def _truth(ctx: PlanContext, views: list[Viewpoint], spacing: float = 0.25) -> tuple[float, float]:
+    """Ground truth on the box's sides and roof: the share of face samples some view covers under the
+    criterion (in its frame, ≤ RANGE_M, ≤ 60° incidence, on the face's outer side: a box hides nothing else),
+    and the share some candidate view could."""
+    from planner.inspection import candidate_views
+    from planner.planners.nbv import box_faces
+
+    pts, nrm, _ = box_faces(BBOX, spacing, spacing)
+
+    def covered(vs: list[Viewpoint]) -> np.ndarray:
+        out = np.zeros(len(pts), bool)
+        for v in vs:
+            pose = ctx.pose(v)
+            cam = (pts - pose[:3, 3]) @ pose[:3, :3]
+            z = cam[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u, w = INTR.fx * cam[:, 0] / z + INTR.cx, INTR.fy * cam[:, 1] / z + INTR.cy
+            ray = pose[:3, 3] - pts
+            dist = np.linalg.norm(ray, axis=1)
+            cos = (ray * nrm).sum(1) / dist
+            out |= ((z > 0.1) & (u >= 0) & (u < INTR.width) & (w >= 0) & (w < INTR.height) & (dist <= RANGE_M)
+                    & (cos >= math.cos(math.radians(60))))
+        return out
+
+    reachable = covered(candidate_views(ctx))
+    return float(covered(views)[reachable].mean()), float(reachable.mean())
+
+
+def test_nbv_covers_the_box_and_stops_on_its_own() -> None:
+    ctx = _ctx(budget_views=40)
+    p = make_planner("nbv", ctx, seed=1, range_m=RANGE_M, depth_stride=1)
+    views = _fly(p, ctx)
+    assert all(ctx.contains(v) for v in views)
+    assert len(set(views)) == len(views)  # never the same view twice
+    assert len(views) < 40 and p.done  # stopped before the budget: the model says it is done
+    truth, reachable = _truth(ctx, views)
+    assert reachable > 0.9
+    assert truth > 0.9  # of what the envelope can cover at all
+    assert abs(p.coverage_estimate - truth) < 0.1  # and the model's own figure says so
+
+
+def test_nbv_state_round_trip_continues_identically() -> None:
+    ctx = _ctx(budget_views=12)
+    a = make_planner("nbv", ctx, seed=5, range_m=RANGE_M, depth_stride=2)
+    _fly(a, ctx, limit=4)
+    blob = a.state_bytes()
+    b = type(a).from_state(blob)
+    assert b.issued == a.issued and b.path_m == a.path_m
+    for _ in range(3):
+        va, vb = a.next_view(), b.next_view()
+        assert va == vb
+        pose = ctx.pose(va)
+        for p in (a, b):
+            p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, va))
+    assert np.array_equal(a.model.covered, b.model.covered)

@@ -1,0 +1,187 @@
+"""The set-cover training env (planner.setcover_env): gymnasium API, bits equal to the benchmark's ground truth,
+reward = coverage increase − path cost, reproducibility, the flight-time observation, a tiny training run."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from conventions.camera import Viewpoint
+from planner import setcover_env as sc
+from planner.base import travel_m
+from planner.benchmarks import setcover as bench
+
+SAMPLES = 384
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    return bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=tmp_path_factory.mktemp("setcover"))
+
+
+def test_env_checker(world):
+    from gymnasium.utils.env_checker import check_env
+
+    env = sc.SetCoverEnv([world])
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs["maps"].shape == (sc.N_MAP_CHANNELS, sc.GRID_E, sc.GRID_A)
+    assert env.observation_space.contains(obs)
+
+
+def test_cache_roundtrip(world, tmp_path_factory):
+    d = tmp_path_factory.mktemp("again")
+    a = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=d)
+    t = time.perf_counter()
+    b = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=d)
+    assert time.perf_counter() - t < 1.0  # served from the cache
+    for k in ("cover", "seen", "near", "init_cover", "vp", "r_lo"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+        assert np.array_equal(getattr(a, k), getattr(world, k)), k  # deterministic build
+
+
+def test_coverage_bits_equal_scene_coverage(world):
+    from planner.benchmarks.coverage import CoverageCriterion
+
+    _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    grid = sc.grid_viewpoints(ctx)
+    uniq = list(dict.fromkeys(grid))
+    ref = cov.covered([ctx.pose(v) for v in uniq], CoverageCriterion("thesis")).any(axis=0)
+    cov.restrict_to(ref)
+    assert int(ref.sum()) == world.n_ref
+    cells = np.random.default_rng(0).choice(sc.GRID, 40, replace=False)
+    truth = cov.covered([ctx.pose(grid[c]) for c in cells])[:, ref]
+    bits = sc.unpack(world.cover[cells], world.n_ref)
+    assert truth.any()
+    assert np.array_equal(bits, truth)
+    # the candidate grid is the benchmark's candidate set (planner.inspection.candidate_views)
+    from planner.inspection import candidate_views
+
+    assert set(uniq) == set(candidate_views(ctx))
+
+
+def test_reward_is_coverage_increase_minus_path_cost(world):
+    pw = 0.05
+    b = sc.SetCoverBatch([world], 4, seed=1, path_weight=pw)
+    for i in range(4):
+        b.reset(i)
+    rng = np.random.default_rng(2)
+    half = math.pi * 0.5 * (world.r_min + world.r_max)
+    for _ in range(6):
+        before = b.coverage().copy()
+        prev = [Viewpoint(*map(float, v)) for v in b.cur]
+        r, gained, leg = b.step(rng.uniform(-1, 1, (4, 3)))
+        after = b.coverage()
+        new = [Viewpoint(*map(float, v)) for v in b.cur]
+        legs = np.array([travel_m(np.zeros(3), a, c) for a, c in zip(prev, new, strict=True)])
+        assert np.allclose(leg, legs)
+        assert np.allclose(gained, after - before)
+        assert np.allclose(r, after - before - pw * legs / half)
+
+
+def test_reproducible_from_seed(world):
+    def rollout(seed):
+        env = sc.SetCoverEnv([world])
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        out = [obs["maps"].copy()]
+        rewards = []
+        for _ in range(5):
+            obs, r, *_ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+            out.append(obs["maps"].copy())
+            rewards.append(r)
+        return np.stack(out), rewards
+
+    a, ra = rollout(7)
+    b, rb = rollout(7)
+    assert np.array_equal(a, b) and ra == rb
+
+
+def test_actions_select_cells_and_greedy_beats_random(world):
+    b = sc.SetCoverBatch([world] * 3, 3, seed=0, path_weight=0.0)
+    for i in range(3):
+        b.reset(i, world=i, init_az=5 * i)
+    cells = np.array([0, 400, sc.GRID - 1])
+    b.step(sc.cell_actions(b, cells))
+    assert np.allclose(b.cur, world.vp[cells])  # a waypoint maps onto the candidate it names
+    cov = {}
+    for rule in ("greedy", "random"):
+        b = sc.SetCoverBatch([world], 6, seed=0, path_weight=0.0)
+        for i in range(6):
+            b.reset(i, init_az=6 * i)
+        rng = np.random.default_rng(0)
+        while not b.done().all():
+            b.step(sc.greedy_actions(b) if rule == "greedy" else rng.uniform(-1, 1, (6, 3)))
+        cov[rule] = float(b.coverage().mean())
+    assert cov["greedy"] > cov["random"] + 0.1
+
+
+def test_flight_observation_is_the_training_observation(world):
+    """FlightGrid.observation (what sac builds from an NBVPlanner's scores) equals the env's own observation
+    when handed the env's gain and frontier."""
+    _, ctx, _ = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    b = sc.SetCoverBatch([world], 1, seed=3, path_weight=0.0)
+    b.reset(0)
+    issued = [Viewpoint(*map(float, b.cur[0]))]
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        b.step(rng.uniform(-1, 1, (1, 3)))
+        issued.append(Viewpoint(*map(float, b.cur[0])))
+    gain, front, _ = b.scores()
+    grid = sc.grid_viewpoints(ctx)
+    fg = sc.FlightGrid(ctx, grid)  # candidates = the grid itself
+    n_known = float(sc.popcount(b.known)[0])
+    obs = b.observe()
+    est = float((obs["state"][0, 2] + 1) / 2)
+    f = fg.observation(gain[0], front[0], n_known, est, issued, float(b.path[0]), b.budget)
+    assert np.allclose(f["maps"].astype(np.float32), obs["maps"][0], atol=1e-3)
+    assert np.allclose(f["state"], obs["state"][0], atol=1e-5)
+    # the action maps onto the same grid viewpoint in flight as in the env
+    a = np.array([0.3, -0.4, 0.6], np.float32)
+    vp = fg.viewpoint(a, issued[-1])
+    b.step(a[None])
+    assert np.allclose(vp.as_array(), b.cur[0])
+
+
+def test_tiny_training_run_resumes_and_flies(world, tmp_path):
+    from planner.policy.setcover_sb3 import SetCoverSpec, evaluate_policy, load_setcover_actor, train_setcover
+
+    t = time.perf_counter()
+    spec = SetCoverSpec(steps=480, out=tmp_path / "p", n_envs=8, learning_starts=160, batch_size=32,
+                        checkpoint_every=240, eval_every=0, seed=0, demo_episodes=1, bc_updates=20)
+    r = train_setcover(spec, [world], say=lambda _s: None)
+    assert r["steps"] >= 480
+    assert (tmp_path / "p" / "ckpt" / "model.zip").is_file()
+    spec.steps, spec.resume = 640, True
+    r2 = train_setcover(spec, [world], say=lambda _s: None)
+    assert r2["steps"] >= 640
+    policy, meta = load_setcover_actor(tmp_path / "p")
+    assert meta["env"]["kind"] == "setcover" and meta["steps"] >= 640
+    ev = evaluate_policy(policy, [world])
+    assert 0.0 <= ev["coverage"] <= 1.0 and ev["missions"] == 3
+    assert time.perf_counter() - t < 20.0 + 10.0  # (+ torch's first optimizer import on a loaded machine)
+    # the SAC planner flies the weights on an nbv surface model of the mission's own depth
+    from planner.planners.sac import SACPlanner
+
+    _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    ctx.budget_views = 3
+    p = SACPlanner(ctx, seed=0, weights=str(tmp_path / "p"))
+    from planner.base import Observation
+
+    def frame(vp):
+        pose = ctx.pose(vp)
+        return Observation(np.zeros((ctx.intrinsics.height, ctx.intrinsics.width, 3), np.uint8),
+                           cov.depth(pose, ctx.intrinsics), pose, vp)
+
+    for vp in p.initial_views():
+        p.observe(frame(vp))
+    views = []
+    while (vp := p.next_view()) is not None:
+        views.append(vp)
+        p.observe(frame(vp))
+    assert len(views) == 2 and all(ctx.contains(v) for v in views)
+    q = SACPlanner.from_state(p.state_bytes())
+    assert q.issued == p.issued
