@@ -215,16 +215,15 @@ def _mission(r: Result, _: dict) -> tuple[str, str, str]:
     missions = sum(s.get("missions") or 0 for s in ps.values())
     p95s = [s["capture_error_p95_m"] for s in ps.values() if isinstance(s.get("capture_error_p95_m"), int | float)]
     if "min_track_distance_ge_1.5m" in b:  # the inspection envelope: coverage at the GSD, flown vs teleported
-        cov = " · ".join(f"{n} {_f(s.get('coverage'))} (teleported {_f(s.get('teleport_coverage'))})"
+        cov = " · ".join(f"{n} {_f(s.get('coverage'))} (teleport {_f(s.get('teleport_coverage'))})"
                          for n, s in ps.items())
         track = [s["min_track_distance_m"] for s in ps.values() if isinstance(s.get("min_track_distance_m"), int | float)]
-        head = (f"{', '.join(r.get('scenes') or []) or '—'}, {r.get('views', '—')} views flown through `uavscan serve` "
-                f"and the MAVLink vehicle, wind on; inspection coverage {cov or '—'}; "
+        head = (f"{', '.join(r.get('scenes') or []) or '—'}, {r.get('views', '—')} views flown in wind through "
+                f"`uavscan serve`; coverage at the GSD {cov or '—'}; "
                 + (f"capture p95 {_f(max(p95s), 2)} m; " if p95s else "")
                 + (f"closest approach {_f(min(track), 1)} m; " if track else "")
                 + f"{stale} stale; {landed}/{missions} landed")
-        return head, "flown within 0.05 of teleported, capture p95 ≤ 0.5 m, track ≥ 1.5 m from the surface, 0 stale, " \
-            "every vehicle landed", _met({
+        return head, "flown ≤ 0.05 from teleport, p95 ≤ 0.5 m, track ≥ 1.5 m off the surface, 0 stale, all landed", _met({
                 "teleport": b.get("flown_within_0.05_of_teleport"), "capture": b.get("capture_error_p95_le_0.5m"),
                 "track": b.get("min_track_distance_ge_1.5m"), "stale": b.get("no_stale_frames"),
                 "landed": b.get("all_landed")})
@@ -262,8 +261,8 @@ def _voxel(r: Result, _: dict) -> tuple[str, str, str]:
 def _demo(r: Result, _: dict) -> tuple[str, str, str]:
     o = r.get("baseline") or r.get("orbit") or {}
     beside = o.get("planner", "orbit")
-    curves = r.get("coverage_curve") or {}
-    view_cov = " / ".join(f"{n} {_f((c or [None])[-1], 2)}" for n, c in curves.items())
+    finals = r.get("view_coverage") or {n: (c or [None])[-1] for n, c in (r.get("coverage_curve") or {}).items()}
+    view_cov = " vs ".join(f"{n} {_f(v, 2)}" for n, v in finals.items())
     head = (f"{r.get('planner', '—')} on the {r.get('scene', '—')}, {r.get('frames', '—')} views flown: Chamfer "
             f"**{_f(r.get('chamfer_m'))} m**, coverage **{_f(r.get('coverage'))}**, path {_f(r.get('path_m'), 0)} m; "
             f"{beside} beside it {_f(o.get('chamfer_m'))} m / {_f(o.get('coverage'))}"
