@@ -79,7 +79,10 @@ class Brain:
             if self.pending:
                 vp, kind = Viewpoint(*self.pending.pop(0)), "initial"
             else:
-                vp, kind = self.planner.next_view(), "planned"
+                try:
+                    vp, kind = self.planner.next_view(), "planned"
+                except RuntimeError as e:  # e.g. sac with every initial view refused: nothing to act on
+                    return None, rejected, f"the planner could not propose a view: {e}"
                 if vp is None:
                     return None, rejected, "planner finished (budget, path, full pass or nothing left to cover)"
             pos = viewpoint_position(self.center, vp)

@@ -172,9 +172,6 @@ def test_no_refused_view_reaches_the_vehicle(planner):
     assert PROPOSALS[planner] > 0
 
 
-@pytest.mark.xfail(reason="planner.planners.sac raises RuntimeError when the safety gate refused every initial "
-                   "view (none observed) and service.brain.Brain.propose then asks it for a view; found by the "
-                   "property above (UAVSCAN_SAFETY_SCALE=4 or more)", raises=RuntimeError, strict=False)
 def test_sac_after_the_gate_refused_every_initial_view():
     """A 2 m tower under a 1 m ceiling: the gate refuses every initial view; the mission should end with a reason,
     not an exception out of the planner."""
@@ -195,7 +192,7 @@ def test_sac_after_the_gate_refused_every_initial_view():
                           pending_views=[], path_m=0.0, views_proposed=0, frames=0))
     brain.init_views()
     view, _, end = brain.propose(0, None, 0.0)
-    assert view is not None or end
+    assert view is None and "could not propose" in end  # found by the property above at a larger scale
 
 
 def test_the_properties_saw_every_planner_propose():
