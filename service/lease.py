@@ -111,7 +111,7 @@ class Leases:
                     return self._acquire(s, mission_id)
             except IntegrityError:  # another replica inserted the first lease at the same moment: look again
                 continue
-        raise LeaseMoved(mission_id, why=f"mission {mission_id}: its lease is contended; retry")
+        raise LeaseMoved(mission_id, why=f"mission {mission_id}: another replica took its lease at the same moment; retry")
 
     def _acquire(self, s: Session, mission_id: str) -> bool:
         now = db_now(s)

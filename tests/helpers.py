@@ -1,5 +1,5 @@
-"""Helpers shared by every test package (tests/ is on sys.path through tests/conftest.py): free loopback ports
-and running the `uavscan` command line as a subprocess, the way a user runs it."""
+"""Helpers shared by every test package (tests/ is on sys.path through tests/conftest.py): free loopback ports,
+running the `uavscan` command line as a subprocess, the way a user runs it, and the exact depth of a box."""
 
 from __future__ import annotations
 
@@ -11,6 +11,23 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def box_depth(bbox, pose, intr):
+    """Exact z-depth image of an axis-aligned box seen from ``pose`` (world_from_camera, OpenCV axes) by slab
+    tests, 0 where a ray misses: a sensor stand-in when the geometry is a box and the renderer is not needed."""
+    import numpy as np
+
+    bbox = np.asarray(bbox, np.float64)
+    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], -1).reshape(-1, 3)
+    d = cam @ np.asarray(pose)[:3, :3].T
+    o = np.asarray(pose)[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (bbox[0] - o) / d, (bbox[1] - o) / d
+    tn, tf = np.nanmax(np.minimum(t0, t1), 1), np.nanmin(np.maximum(t0, t1), 1)
+    hit = (tf > tn) & (tn > 0)
+    return np.where(hit, tn, 0.0).reshape(intr.height, intr.width).astype(np.float32)  # t is z-depth: cam z = 1
 
 
 def free_tcp_port() -> int:

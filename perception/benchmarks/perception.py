@@ -156,7 +156,7 @@ def _runtime_accuracy(frames: list, ref: list, multi, single) -> dict:
 
 
 def _runtime_bars(res: dict) -> dict:
-    """Issue 32's bars for the runtime the service runs, against torch in the same run."""
+    """The bars for the runtime the service runs, against torch in the same run."""
     from perception.infer import DEFAULT_RUNTIME
 
     res["runtime_default"] = DEFAULT_RUNTIME

@@ -1,4 +1,4 @@
-"""`uavscan bench setcover`: the set-cover training env's speed on one core (issue 29: ≥ 10⁴ steps/s); and the
+"""`uavscan bench setcover`: the set-cover training env's speed on one core (the bar: ≥ 10⁴ steps/s); and the
 env's worlds, built from flightsim scenes and cached (``load_world``, ``training_worlds``, ``eval_worlds``:
 here because the planner imports its simulator only in benchmarks and the old rendering env).
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import box_depth
 
 from conventions.camera import Intrinsics, Viewpoint
 from conventions.envelope import envelope
@@ -21,17 +22,8 @@ def _ctx(**kw) -> PlanContext:
     return PlanContext.from_bbox(BBOX, INTR, envelope=envelope("inspection"), **kw)
 
 
-def _box_depth(pose: np.ndarray, intr: Intrinsics = INTR) -> np.ndarray:
-    """Exact z-depth of the box by slab tests (the renderer is not needed for a box)."""
-    v, u = np.mgrid[0:intr.height, 0:intr.width]
-    cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], -1).reshape(-1, 3)
-    d = cam @ pose[:3, :3].T
-    o = pose[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t0, t1 = (BBOX[0] - o) / d, (BBOX[1] - o) / d
-    tn, tf = np.nanmax(np.minimum(t0, t1), 1), np.nanmin(np.maximum(t0, t1), 1)
-    hit = (tf > tn) & (tn > 0)
-    return np.where(hit, tn, 0.0).reshape(intr.height, intr.width).astype(np.float32)
+def _box_depth(pose: np.ndarray) -> np.ndarray:
+    return box_depth(BBOX, pose, INTR)
 
 
 def _look(ctx: PlanContext, position: np.ndarray) -> tuple[Viewpoint, np.ndarray]:

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import box_depth
 
 from conventions.camera import Intrinsics, Viewpoint, viewpoint_pose
 from planner.base import (
@@ -27,17 +28,7 @@ def _ctx(**kw) -> PlanContext:
 
 
 def _box_depth(ctx: PlanContext, pose: np.ndarray) -> np.ndarray:
-    """Stand-in sensor (the world's renderer is not needed here): exact z-depth of the bbox by slab tests."""
-    intr = ctx.intrinsics
-    v, u = np.mgrid[0:intr.height, 0:intr.width]
-    cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], -1).reshape(-1, 3)
-    d = cam @ pose[:3, :3].T
-    o = pose[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t0, t1 = (BBOX[0] - o) / d, (BBOX[1] - o) / d
-    tn, tf = np.nanmax(np.minimum(t0, t1), 1), np.nanmin(np.maximum(t0, t1), 1)
-    hit = (tf > tn) & (tn > 0)
-    return np.where(hit, tn, 0.0).reshape(intr.height, intr.width).astype(np.float32)  # t is z-depth: cam z = 1
+    return box_depth(BBOX, pose, ctx.intrinsics)
 
 
 def _fly(p, ctx: PlanContext, with_depth: bool = False) -> list:

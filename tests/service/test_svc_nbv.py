@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from helpers import box_depth
 from svc_helpers import INTR, TARGET, post_frame, textured
 
 from conventions.camera import look_at_pose
@@ -27,14 +28,7 @@ def _box_frame(view: dict, seed: int) -> Frame:
     """What a depth camera at the view sees of the box (slab test), thinned to the sparse returns a drone
     carries (every 3rd pixel)."""
     pose = _pose(view)
-    v, u = np.mgrid[0:INTR.height, 0:INTR.width]
-    cam = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u, float)], -1).reshape(-1, 3)
-    d = cam @ pose[:3, :3].T
-    o = pose[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t0, t1 = (BOX[0] - o) / d, (BOX[1] - o) / d
-    tn, tf = np.nanmax(np.minimum(t0, t1), 1), np.nanmin(np.maximum(t0, t1), 1)
-    depth = np.where((tf > tn) & (tn > 0), tn, 0.0).reshape(INTR.height, INTR.width).astype(np.float32)
+    depth = box_depth(BOX, pose, INTR)
     sparse = np.zeros_like(depth)
     sparse[::3, ::3] = depth[::3, ::3]
     return Frame(rgb=textured(seed), depth=None, pose=pose, intrinsics=INTR, sparse_depth=sparse,
