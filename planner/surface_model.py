@@ -52,6 +52,7 @@ class SurfaceModel:
         self.max_range_m, self.min_cos = float(max_range_m), float(min_cos)
         self.frames = 0
         self._frontier: np.ndarray | None = None  # flat indices, cached until the next frame
+        self._pad: tuple | None = None  # (frames, padded surface mask, its shape): line of sight's grid
 
     # ---- update ------------------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, stride: int = 4,
@@ -186,7 +187,6 @@ class SurfaceModel:
         out = np.ones(n, bool)
         if not n:
             return out
-        surf = self.state == SURFACE
         slack = 1.5 * self.voxel if slack is None else slack
         step = 0.7 * self.voxel
         o = np.asarray(origins, np.float32).reshape(-1, 3)
@@ -201,7 +201,14 @@ class SurfaceModel:
         t_in = np.nanmax(np.minimum(t0, t1), axis=1).clip(min=0.0)
         t_out = np.minimum(np.nanmin(np.maximum(t0, t1), axis=1), dist - slack)
         steps = np.where(t_out > t_in, np.ceil((t_out - t_in) / step), 0).astype(np.int64)
-        shape = np.array(self.shape)
+        # march in padded grid coordinates: a sample just outside the grid lands in the (empty) padding, so no
+        # bounds test per sample, and the flat index is two multiply-adds
+        pad, pshape = self._padded_surface()
+        s1, s2 = pshape[1], pshape[2]
+        top = np.array(pshape, np.int32) - 1
+        g0 = ((o - self.lo.astype(np.float32)) / np.float32(self.voxel) + 1.0).astype(np.float32)
+        start = (t_in / self.voxel).astype(np.float32)
+        gstep = np.float32(step / self.voxel)
         chunk = max(1, 4_000_000 // max(int(steps.max(initial=1)), 1))
         for s0 in range(0, n, chunk):
             sl = slice(s0, s0 + chunk)
@@ -210,16 +217,24 @@ class SurfaceModel:
             if not total:
                 continue
             ray = np.repeat(np.arange(len(k)), k)
-            i = np.arange(total) - np.repeat(np.cumsum(k) - k, k)
-            q = o[sl][ray] + d[sl][ray] * (t_in[sl][ray] + step * (i + 0.5))[:, None]
-            ijk = np.floor((q - self.lo) / self.voxel).astype(np.int64)
-            inside = np.all((ijk >= 0) & (ijk < shape), axis=1)
-            hit = np.zeros(total, bool)
-            hit[inside] = surf[np.ravel_multi_index(ijk[inside].T, self.shape)]
+            # distance along the ray of every sample, in voxels: its ray's entry + (its index in the ray + ½) steps
+            t = np.repeat(start[sl] - gstep * (np.cumsum(k) - k - 0.5), k) + gstep * np.arange(total, dtype=np.float32)
+            ijk = (g0[sl][ray] + d[sl][ray] * t[:, None]).astype(np.int32)
+            np.clip(ijk, 0, top, out=ijk)
+            hit = pad[(ijk[:, 0] * s1 + ijk[:, 1]) * s2 + ijk[:, 2]]
             blocked = np.zeros(len(k), bool)
             blocked[ray[hit]] = True
             out[sl] = ~blocked
         return out
+
+    def _padded_surface(self) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """The surface mask with one empty voxel of padding on every side (flat, and its shape); cached until
+        the model changes."""
+        if self._pad is None or self._pad[0] != self.frames:
+            pad = np.zeros(tuple(s + 2 for s in self.shape), bool)
+            pad[1:-1, 1:-1, 1:-1] = (self.state == SURFACE).reshape(self.shape)
+            self._pad = (self.frames, pad.ravel(), pad.shape)
+        return self._pad[1], self._pad[2]
 
     # ---- persistence -------------------------------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -245,7 +260,7 @@ class SurfaceModel:
         self.normal_sum[:] = 0
         self.hits[idx], self.point_sum[idx], self.normal_sum[idx] = a["surf_hits"], a["surf_points"], a["surf_normals"]
         self.frames = int(a["frames"][0])
-        self._frontier = None
+        self._frontier = self._pad = None
 
 
 def _dilate(mask: np.ndarray, faces_only: bool) -> np.ndarray:

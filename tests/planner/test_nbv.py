@@ -168,3 +168,37 @@ def test_nbv_state_round_trip_continues_identically() -> None:
         for p in (a, b):
             p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, va))
     assert np.array_equal(a.model.covered, b.model.covered)
+
+
+def test_line_of_sight_agrees_with_a_fine_march_through_the_grid() -> None:
+    """The planner's marching (padded grid, 0.7-voxel steps) against a brute-force check at 0.05-voxel steps on
+    a random model (1 % of voxels surface), rays from outside the grid and from inside it: what the march calls
+    blocked is blocked; what it calls visible may have clipped a voxel's corner (a few per cent of rays in this
+    scattered model; a wall is not clipped)."""
+    rng = np.random.default_rng(3)
+    m = _model()
+    m.state[rng.random(len(m.state)) < 0.01] = SURFACE
+    m.frames += 1  # the model changed: its cached sight grid must follow
+    o = np.column_stack([rng.uniform(-14, 14, 3000), rng.uniform(-12, 12, 3000), rng.uniform(0.2, 14, 3000)])
+    o[:500] = rng.uniform(BBOX[0], BBOX[1], (500, 3))  # inside the grid
+    t = rng.uniform(BBOX[0], BBOX[1], (3000, 3))
+    got = m.line_of_sight(o, t, slack=0.4)
+    surf = (m.state == SURFACE).reshape(m.shape)
+    want = np.ones(len(t), bool)
+    for i in range(len(t)):
+        d = t[i] - o[i]
+        dist = np.linalg.norm(d)
+        s = np.arange(0.0, max(dist - 0.4, 0.0), 0.05 * m.voxel)
+        q = o[i] + np.outer(s, d / dist)
+        ijk = np.floor((q - m.lo) / m.voxel).astype(int)
+        ok = np.all((ijk >= 0) & (ijk < np.array(m.shape)), axis=1)
+        want[i] = not surf[tuple(ijk[ok].T)].any()
+    assert 0.2 < want.mean() < 0.9  # the test has both kinds of ray
+    assert (~got & want).mean() < 0.005
+    assert (got & ~want).mean() < 0.08
+    # and a wall in the way blocks, the same wall behind the target does not
+    w = _model()
+    w.state.reshape(w.shape)[int((2.0 - w.lo[0]) / w.voxel)] = SURFACE  # the plane x = 2 m
+    w.frames += 1
+    assert not w.line_of_sight(np.array([[5.5, 0.0, 4.0]]), np.array([[0.0, 0.0, 4.0]]))[0]
+    assert w.line_of_sight(np.array([[1.5, 0.0, 4.0]]), np.array([[0.0, 0.0, 4.0]]))[0]
