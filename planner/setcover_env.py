@@ -7,7 +7,11 @@ the benchmark's reference), and for each candidate three packed bit sets over th
 
 - ``cover``: covered under the mission's criterion (GSD range, incidence, line of sight: ``SceneCoverage``);
 - ``seen``: in line of sight at any range (what its depth would put into the in-flight surface model);
-- ``near``: in line of sight within the GSD range at any incidence (what the model's frontier term looks for).
+- ``near``: in line of sight within the GSD range at any incidence;
+
+and over the target box's face samples (``nbv``'s box prior: where surface may be before a frame has looked)
+two more: ``prior_in`` (in the candidate's frame within range and incidence: what the prior term counts) and
+``prior_look`` (in its frame at any range: what a flown view retires).
 
 A step is bit operations: the chosen candidate's bits join the covered / known sets, the reward is the newly
 covered share of the reference minus ``path_weight`` × the leg (``planner.base.travel_m``) per half orbit, and
@@ -23,12 +27,13 @@ current view is column 0 —
 
 - per radius, the *gain*: known surface not yet covered that the candidate would cover (training: samples some
   view so far has seen stand in for the model's surface; flight: the model's gain), over its maximum;
-- per radius, the *frontier*: unknown surface within the candidate's range (flight: the model's frontier and
-  box-prior term), over its maximum;
+- per radius, the *prior*: the share of the box-face prior samples no view has looked at yet that the
+  candidate would look at within range and incidence (flight: the planner's box-prior term, the same count), over
+  its maximum;
 - the views flown (1 − 2^−count per elevation × azimuth cell) and the current view's cell;
 
 plus a state vector (budget left, path flown, the model's coverage estimate, the current radius and elevation,
-the gain and frontier scales relative to the known surface). The critic also gets ``truth`` maps (the
+the best gain relative to the known surface, the best prior share). The critic also gets ``truth`` maps (the
 ground-truth new coverage per candidate, as a share of the reference) and the true coverage: privileged
 (asymmetric actor-critic); the actor never reads them.
 
@@ -65,6 +70,8 @@ N_TRUTH_CHANNELS = GRID_R
 TRUTH_STATE_DIM = 2
 TRAIN_SEED0 = 5000  # training worlds: seeds 5000+ (the benchmark's are 1000 + family + 100·k)
 DEFAULT_SAMPLES = 1024
+PRIOR_SAMPLES = 1024  # box-face prior samples per world at most (nbv's box prior, coarser on big boxes)
+PRIOR_WORDS = PRIOR_SAMPLES // 64
 CACHE_DIR = Path("out/cache/setcover")
 
 
@@ -140,6 +147,10 @@ class World:
     r_max: float
     n_ref: int
     budget: int
+    prior_in: np.ndarray  # (GRID, PRIOR_WORDS): box-face prior samples the candidate's prior term counts
+    prior_look: np.ndarray  # (GRID, PRIOR_WORDS): those its frame looks at (retired once flown)
+    init_prior_look: np.ndarray  # (GRID_A, PRIOR_WORDS)
+    n_prior: int
 
     @property
     def words(self) -> int:
@@ -147,16 +158,19 @@ class World:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in ("cover", "seen", "near", "init_cover", "init_seen", "init_near",
-                                              "vp", "init_vp", "r_lo")} | {
+                                              "vp", "init_vp", "r_lo", "prior_in", "prior_look",
+                                              "init_prior_look")} | {
             "meta": np.array(json.dumps({"name": self.name, "seed": self.seed, "r_min": self.r_min,
-                                         "r_max": self.r_max, "n_ref": self.n_ref, "budget": self.budget}))}
+                                         "r_max": self.r_max, "n_ref": self.n_ref, "budget": self.budget,
+                                         "n_prior": self.n_prior}))}
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> World:
         meta = json.loads(str(a["meta"]))
         return cls(cover=a["cover"], seen=a["seen"], near=a["near"], init_cover=a["init_cover"],
                    init_seen=a["init_seen"], init_near=a["init_near"], vp=a["vp"], init_vp=a["init_vp"],
-                   r_lo=a["r_lo"], **meta)
+                   r_lo=a["r_lo"], prior_in=a["prior_in"], prior_look=a["prior_look"],
+                   init_prior_look=a["init_prior_look"], **meta)
 
 
 # ---- the observation (shared by training and flight) ---------------------------------------------------------
@@ -256,14 +270,17 @@ class SetCoverBatch:
             raise ValueError("worlds of different sample counts cannot share a batch")
         self.worlds = list(worlds)
         stack = {k: np.stack([getattr(w, k) for w in worlds]) for k in
-                 ("init_cover", "init_seen", "init_near", "vp", "init_vp", "r_lo")}
+                 ("init_cover", "init_seen", "init_near", "vp", "init_vp", "r_lo", "prior_in", "prior_look",
+                  "init_prior_look")}
         # the candidates' bits transposed, (world, word, cell): popcounts then sum over words with whole rows
         # of cells at a time (a reduction over a short last axis is numpy's slow case)
         for k in ("cover", "seen", "near"):
             stack[k + "_t"] = np.ascontiguousarray(np.stack([getattr(w, k).T for w in worlds]))
         stack["coverable"] = np.bitwise_or.reduce(np.stack([w.cover for w in worlds]), axis=1)
         self.pool = stack
+        stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
+        self.pool_nprior = np.array([max(w.n_prior, 1) for w in worlds], np.float64)
         self.pool_rmax = np.array([w.r_max for w in worlds])
         self.pool_half = np.array([math.pi * 0.5 * (w.r_min + w.r_max) for w in worlds])
         self.budget = int(budget or worlds[0].budget)
@@ -279,6 +296,7 @@ class SetCoverBatch:
         self._cnt = np.zeros((self._chunk, w0, GRID), np.uint8)
         self.covered = np.zeros((self.n, w0), np.uint64)
         self.known = np.zeros((self.n, w0), np.uint64)
+        self.prior_live = np.zeros((self.n, PRIOR_WORDS), np.uint64)  # box-face prior no view has looked at
         self.visits = np.zeros((self.n, GRID_E * GRID_A), np.int32)
         self.cur = np.zeros((self.n, 3))
         self.path = np.zeros(self.n)
@@ -294,6 +312,7 @@ class SetCoverBatch:
         self.cover[i], self.seen[i], self.near[i] = p["cover_t"][w], p["seen_t"][w], p["near_t"][w]
         self.covered[i] = p["init_cover"][w, a]
         self.known[i] = p["init_seen"][w, a]
+        self.prior_live[i] = ~p["init_prior_look"][w, a]
         self.visits[i] = 0
         self.cur[i] = p["init_vp"][w, a]
         cell, _ = direction_cell(self.cur[i, 1], self.cur[i, 2])
@@ -315,6 +334,7 @@ class SetCoverBatch:
         gained = popcount(cv & ~self.covered) / self.pool_nref[self.wid]
         self.covered |= cv
         self.known |= self.seen[ar, :, cells]
+        self.prior_live &= ~p["prior_look"][self.wid, cells]
         self.visits[ar, cells // GRID_R] += 1
         self.cur = vp
         self.path += leg
@@ -331,11 +351,11 @@ class SetCoverBatch:
         return popcount(self.covered) / self.pool_nref[self.wid]
 
     def scores(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(gain, frontier, true gain) per grid cell (B, GRID): what the in-flight model would score (known
-        surface not covered; unknown surface in range) and the ground truth (reference not covered). The
-        popcounts run a few missions at a time, so their temporaries stay in the cache."""
+        """(gain, prior, true gain) per grid cell (B, GRID): what the in-flight model would score (known
+        surface not covered; the box-face prior no view has looked at, in reference-sample units as the
+        planner weighs it) and the ground truth (reference not covered). The popcounts run a few missions at a
+        time, so their temporaries stay in the cache."""
         unc = ~self.covered
-        unknown = ~self.known
         gain = np.empty((self.n, GRID), np.int32)
         front, true = np.empty_like(gain), np.empty_like(gain)
         for s in range(0, self.n, self._chunk):
@@ -345,9 +365,13 @@ class SetCoverBatch:
             true[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
             np.bitwise_and(tmp, self.known[s:s + k, :, None], out=tmp)
             gain[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
-            np.bitwise_and(self.near[s:s + k], unknown[s:s + k, :, None], out=tmp)
-            front[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
+        pin = self.pool["prior_in_t"][self.wid]  # (B, PRIOR_WORDS, GRID)
+        front[:] = np.bitwise_count(pin & self.prior_live[:, :, None]).sum(axis=1, dtype=np.int32)
         return gain, front, true
+
+    def prior_share(self, front: np.ndarray) -> np.ndarray:
+        """The prior counts of ``scores`` as a share of the world's box-face samples (the flight's scale)."""
+        return front / self.pool_nprior[self.wid][:, None]
 
     def observe(self) -> dict[str, np.ndarray]:
         if self._obs is not None:
@@ -366,7 +390,7 @@ class SetCoverBatch:
         el_norm = 2.0 * (self.cur[:, 2] - math.radians(GRID_ELEVATIONS_DEG[0])) / math.radians(
             GRID_ELEVATIONS_DEG[-1] - GRID_ELEVATIONS_DEG[0]) - 1.0
         state = state_vector(self.budget - self.t, self.budget, self.path, self.pool_half[self.wid], est,
-                             r_norm, el_norm, gain.max(1) / n_known, front.max(1) / n_known)
+                             r_norm, el_norm, gain.max(1) / n_known, self.prior_share(front).max(1))
         nref = self.pool_nref[self.wid]
         tm = roll_cells((true / nref[:, None]).reshape(self.n, GRID_E, GRID_A, GRID_R), caz).transpose(0, 3, 1, 2)
         truth = np.minimum(1.0, 10.0 * tm).astype(np.float32)
@@ -416,11 +440,14 @@ class SetCoverEnv(gym.Env):
         return self._obs(), float(r[0]), done, False, info
 
 
-def greedy_actions(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 1.0) -> np.ndarray:
-    """The model-based planner's rule on the env's own maps (gain + frontier − travel, no repeats): the
+def greedy_actions(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 0.3) -> np.ndarray:
+    """The model-based planner's rule on the env's own maps (gain + prior − travel, no repeats): the
     reference the learned policy must beat inside the env. Returns actions that select the argmax cell."""
     gain, front, _ = batch.scores()
-    score = gain + frontier_weight * front.astype(np.float64)
+    # nbv weighs a prior sample by prior_weight per voxel of box area; the reference samples cover the surface
+    # about as densely as the box's prior samples cover the box: one share each
+    prior = batch.prior_share(front) * batch.pool_nref[batch.wid][:, None]
+    score = gain + frontier_weight * prior
     p = batch.pool
     vp = p["vp"][batch.wid]  # (B, GRID, 3)
     legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
@@ -465,8 +492,9 @@ class FlightGrid:
     def observation(self, gain: np.ndarray, frontier: np.ndarray, n_surface: float, estimate: float,
                     issued: Sequence[Viewpoint], path_m: float, budget: int) -> dict[str, np.ndarray]:
         """The actor's observation (``SetCoverBatch.observe``'s ``maps`` and ``state``; the critic's keys
-        zero) from per-candidate ``gain`` and ``frontier`` (an NBVPlanner's ``scores()``), the model's surface
-        size and coverage estimate, the views issued so far and the path flown."""
+        zero) from per-candidate ``gain`` (model surface it would cover) and ``frontier`` (the share of the
+        box-face prior it would look at: ``nbv_observation``), the model's surface size and coverage estimate,
+        the views issued so far and the path flown."""
         g = np.asarray(gain, np.float64)[self.cand_index][None]
         f = np.asarray(frontier, np.float64)[self.cand_index][None]
         visits = np.zeros((1, GRID_E * GRID_A), np.int32)
@@ -482,7 +510,7 @@ class FlightGrid:
         n = max(float(n_surface), 1.0)
         state = state_vector(np.array([budget - len(issued)]), budget, np.array([path_m]),
                              np.array([self.half_orbit]), np.array([estimate]), r_norm, el_norm,
-                             np.array([g.max() / n]), np.array([f.max() / n]))
+                             np.array([g.max() / n]), np.array([f.max()]))
         return {"maps": maps[0].astype(np.float16), "state": state[0],
                 "truth": np.zeros((N_TRUTH_CHANNELS, GRID_E, GRID_A), np.float16),
                 "truth_state": np.zeros(TRUTH_STATE_DIM, np.float32)}
@@ -497,15 +525,15 @@ class FlightGrid:
 
 def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_m: float,
                     budget: int) -> dict[str, np.ndarray]:
-    """The gain-map observation of an ``NBVPlanner``'s current model: its ``scores()`` (new surface covered;
-    frontier + box-prior bonus, weighted as it weighs them), its target surface and the covered share of it
-    (the training env's estimate counts only what some candidate can cover: this one runs a little lower)."""
-    res = nbv.scores()
-    gain, front = np.asarray(res[0], np.float64), np.asarray(res[1], np.float64)
+    """The gain-map observation of an ``NBVPlanner``'s current model: the new surface each candidate would
+    cover and its box-face prior as a share of the box's samples (``score_terms()``: the env's ``scores``
+    counts the same two), its target surface and the covered share of it (the training env's estimate
+    counts only what some candidate can cover: this one runs a little lower)."""
+    terms = nbv.score_terms()
+    gain = np.asarray(terms[0], np.float64)
+    prior = np.asarray(terms[2], np.float64) if len(terms) > 2 else np.zeros_like(gain)
+    if nbv.prior_weight > 0:  # the prior term counts prior_weight × voxels per sample: back to samples
+        prior = prior / (nbv.prior_weight * nbv._prior_area * max(len(nbv._prior_pts), 1))
     surface = float(getattr(nbv, "_target_surface", 0))
     covered = float(getattr(nbv, "_target_covered", 0))
-    if surface <= 0:  # a planner without the target split: the whole model surface
-        _, _, _, has = nbv.model.surface()
-        surface = float(has.sum())
-        covered = float((nbv.model.covered & (nbv.model.state == 2)).sum())
-    return fg.observation(gain, front, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget)
+    return fg.observation(gain, prior, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget)

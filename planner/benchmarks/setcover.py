@@ -33,6 +33,8 @@ from planner.setcover_env import (
     GRID_A,
     GRID_ELEVATIONS_DEG,
     GRID_OFFSETS_M,
+    PRIOR_SAMPLES,
+    PRIOR_WORDS,
     TRAIN_SEED0,
     World,
     _pack,
@@ -52,6 +54,12 @@ def _source_digest() -> str:
     h = hashlib.sha256(o3d.__version__.encode())
     h.update(inspect.getsource(build_world).encode())
     h.update(inspect.getsource(grid_viewpoints).encode())
+    h.update(inspect.getsource(prior_bits).encode())
+    import planner.planners.nbv
+    import planner.surface_model
+
+    h.update(inspect.getsource(planner.planners.nbv.box_faces).encode())
+    h.update(inspect.getsource(planner.surface_model.default_voxel).encode())
     for mod in (planner.benchmarks.coverage, planner.inspection):
         h.update(Path(mod.__file__).read_bytes())
     for p in sorted(Path(flightsim.scenes.__file__).parent.glob("*.py")):
@@ -110,6 +118,8 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
         return p[rows], p[len(uniq):]
 
     (gc, ic), (gs, is_), (gn, in_) = bits(cover), bits(seen & ref), bits(near & ref)
+    pin, plook = prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)
+    prior_in, prior_look = _pack(pin, PRIOR_WORDS), _pack(plook, PRIOR_WORDS)
     r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
                      for a in np.arange(GRID_A) * 2 * math.pi / GRID_A])
     if mode == "thesis":
@@ -117,7 +127,52 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
     return World(name=name, seed=int(seed), cover=gc, seen=gs, near=gn, init_cover=ic, init_seen=is_,
                  init_near=in_, vp=np.array([v.as_array() for v in grid]), init_vp=np.array([v.as_array() for v in init]),
                  r_lo=r_lo, r_min=float(ctx.r_min), r_max=float(ctx.r_max), n_ref=int(ref.sum()),
-                 budget=int(ctx.budget_views))
+                 budget=int(ctx.budget_views), prior_in=prior_in[rows], prior_look=prior_look[rows],
+                 init_prior_look=prior_look[len(uniq):], n_prior=int(pin.shape[1]))
+
+
+def prior_bits(ctx: Any, poses: Sequence[np.ndarray], range_m: float, rs: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(in, look) bool (views, prior samples) over the target box's face samples, as ``nbv`` keeps its box
+    prior: ``in`` — the sample is in the view's frame within ``range_m`` and the incidence limit (what its
+    prior term counts: the model holds nothing of the box yet, so no line of sight); ``look`` — in the frame
+    and the scene's first return along the ray at the sample or behind it, or none (``rs``: the scene's
+    RaycastingScene; what retires it once flown: a face hidden behind something stays, as in flight)."""
+    import open3d as o3d
+
+    from planner.inspection import INCIDENCE_MAX_DEG
+    from planner.planners.nbv import box_faces
+    from planner.surface_model import default_voxel
+
+    bbox = ctx.target_bbox
+    voxel = default_voxel(bbox)
+    lo, hi = np.asarray(bbox, np.float64).reshape(2, 3)
+    ext = hi - lo
+    area = 2.0 * ext[2] * (ext[0] + ext[1]) + ext[0] * ext[1]
+    spacing = max(2.0 * voxel, math.sqrt(area / PRIOR_SAMPLES))  # nbv's spacing, coarser where it needs more bits
+    pts, nrm, _ = box_faces(bbox, spacing, voxel)
+    if len(pts) > PRIOR_SAMPLES:  # the grid's rounding: an even thinning over every face
+        keep = np.sort(np.random.default_rng(0).choice(len(pts), PRIOR_SAMPLES, replace=False))
+        pts, nrm = pts[keep], nrm[keep]
+    intr = ctx.intrinsics
+    thesis = ctx.envelope.mode == "thesis"
+    min_cos = -1.0 if thesis else math.cos(math.radians(INCIDENCE_MAX_DEG))
+    look = np.zeros((len(poses), len(pts)), bool)
+    inside = np.zeros_like(look)
+    for k, pose in enumerate(poses):
+        cam = (pts - pose[:3, 3]) @ pose[:3, :3]
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = intr.fx * cam[:, 0] / z + intr.cx, intr.fy * cam[:, 1] / z + intr.cy
+        frame = (z > 0.1) & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        ray = pts - pose[:3, 3]
+        dist = np.linalg.norm(ray, axis=1)
+        inside[k] = frame & (thesis | (dist <= range_m)) & (np.abs((ray * nrm).sum(1)) >= min_cos * dist)
+        j = np.flatnonzero(frame)
+        if len(j):
+            rays = np.hstack([np.repeat(pose[None, :3, 3], len(j), 0), ray[j] / dist[j, None]]).astype(np.float32)
+            t = rs.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
+            look[k, j] = ~np.isfinite(t) | (t >= dist[j] - 2.0 * voxel)  # nbv's test, in ray distance
+    return inside, look
 
 
 def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,

@@ -294,9 +294,9 @@ class NBVPlanner(Planner):
         self.estimate = covered / total if total > 0 else 0.0
         self.estimate_views = len(self.observed)
 
-    def scores(self) -> tuple[np.ndarray, np.ndarray]:
-        """(new model surface covered, frontier + prior bonus) per candidate, line of sight cast on every pair
-        (for inspection and tests: ``_propose`` finds the same best view lazily)."""
+    def score_terms(self) -> list[np.ndarray]:
+        """Each term of a candidate's score (gain, frontier, and the box prior while some face is unseen), per
+        candidate, line of sight cast on every pair."""
         n_c = len(self.candidates)
         out = []
         for pts, nrm, w, slack in self._terms():
@@ -306,7 +306,13 @@ class NBVPlanner(Planner):
                 vis = self._sight(self._pos[r], pts[c], slack)
                 got = w * np.bincount(r[vis], minlength=n_c)
             out.append(got)
-        return out[0], sum(out[1:], np.zeros(n_c))
+        return out
+
+    def scores(self) -> tuple[np.ndarray, np.ndarray]:
+        """(new model surface covered, frontier + prior bonus) per candidate, line of sight cast on every pair
+        (for inspection and tests: ``_propose`` finds the same best view lazily)."""
+        out = self.score_terms()
+        return out[0], sum(out[1:], np.zeros(len(self.candidates)))
 
     @property
     def coverage_estimate(self) -> float:

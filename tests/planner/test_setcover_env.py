@@ -121,7 +121,7 @@ def test_actions_select_cells_and_greedy_beats_random(world):
 
 def test_flight_observation_is_the_training_observation(world):
     """FlightGrid.observation (what sac builds from an NBVPlanner's scores) equals the env's own observation
-    when handed the env's gain and frontier."""
+    when handed the env's gain and prior share."""
     _, ctx, _ = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
     b = sc.SetCoverBatch([world], 1, seed=3, path_weight=0.0)
     b.reset(0)
@@ -136,7 +136,7 @@ def test_flight_observation_is_the_training_observation(world):
     n_known = float(sc.popcount(b.known)[0])
     obs = b.observe()
     est = float((obs["state"][0, 2] + 1) / 2)
-    f = fg.observation(gain[0], front[0], n_known, est, issued, float(b.path[0]), b.budget)
+    f = fg.observation(gain[0], b.prior_share(front)[0], n_known, est, issued, float(b.path[0]), b.budget)
     assert np.allclose(f["maps"].astype(np.float32), obs["maps"][0], atol=1e-3)
     assert np.allclose(f["state"], obs["state"][0], atol=1e-5)
     # the action maps onto the same grid viewpoint in flight as in the env
@@ -144,6 +144,32 @@ def test_flight_observation_is_the_training_observation(world):
     vp = fg.viewpoint(a, issued[-1])
     b.step(a[None])
     assert np.allclose(vp.as_array(), b.cur[0])
+
+
+def test_the_env_prior_is_the_one_a_flight_computes(world):
+    """The prior channel the policy trains on matches what ``nbv`` computes in flight from real depth after the
+    same views (box faces in range and incidence that no frame has looked at), candidate by candidate."""
+    from planner.base import Observation
+    from planner.planners.nbv import NBVPlanner
+
+    _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    b = sc.SetCoverBatch([world], 1, seed=5, path_weight=0.0)
+    b.reset(0, init_az=0)
+    p = NBVPlanner(ctx, 0, range_m=cov.criterion.max_range_m)
+    rng = np.random.default_rng(1)
+    for k in range(3):
+        vp = Viewpoint(*map(float, b.cur[0]))
+        pose = ctx.pose(vp)
+        p.observe(Observation(np.zeros((4, 4, 3), np.uint8), cov.depth(pose, ctx.intrinsics), pose, vp))
+        if k < 2:
+            b.step(rng.uniform(-1, 1, (1, 3)))
+    live = float(sc.popcount(b.prior_live)[0]) / world.n_prior
+    assert abs(live - p._prior_live.mean()) < 0.05  # the same share of the box is still unseen
+    env = b.prior_share(b.scores()[1])[0]
+    flight = p.score_terms()[2] / (p.prior_weight * p._prior_area * len(p._prior_pts))
+    flight = flight[sc.FlightGrid(ctx, p.candidates).cand_index]
+    assert env.max() > 0.005 and flight.max() > 0.005  # some box face is still unseen
+    assert np.corrcoef(env, flight)[0, 1] > 0.8
 
 
 def test_tiny_training_run_resumes_and_flies(world, tmp_path):
