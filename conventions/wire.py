@@ -24,6 +24,12 @@ from conventions.camera import Intrinsics
 from conventions.frames import Frame, depth_to_png16, png16_to_depth
 
 REQUIRED_META = ("timestamp", "intrinsics", "pose")
+# a rigid pose: its last row 0 0 0 1, each entry within POSE_ROW_TOL (what a computed inverse leaves), inclusive
+# bounds so a schema can state them exactly; its rotation block's determinant 1 within POSE_DET_TOL
+POSE_LAST_ROW = (0.0, 0.0, 0.0, 1.0)
+POSE_ROW_TOL = 1e-5
+POSE_LAST_ROW_BOUNDS = tuple((v - POSE_ROW_TOL, v + POSE_ROW_TOL) for v in POSE_LAST_ROW)
+POSE_DET_TOL = 1e-3
 _INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
 
@@ -99,7 +105,8 @@ def parse_meta(meta: str | bytes | dict) -> dict:
         raise WireError("pose", f"expected a 4x4 array of numbers ({e})") from e
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise WireError("pose", f"expected a finite 4x4 matrix, got shape {pose.shape}")
-    if not np.allclose(pose[3], [0, 0, 0, 1]) or abs(np.linalg.det(pose[:3, :3]) - 1.0) > 1e-3:
+    if not all(lo <= x <= hi for x, (lo, hi) in zip(pose[3], POSE_LAST_ROW_BOUNDS, strict=True)) \
+            or abs(np.linalg.det(pose[:3, :3]) - 1.0) > POSE_DET_TOL:
         raise WireError("pose", "not a rigid transform (last row 0 0 0 1, rotation with det 1)")
     for k, lo, hi in (("lat_deg", -90.0, 90.0), ("lon_deg", -180.0, 180.0)):
         if meta.get(k) is not None:

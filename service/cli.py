@@ -4,7 +4,6 @@ registers itself; heavy libraries are imported inside the commands so `--help` s
 from __future__ import annotations
 
 import importlib
-import logging
 
 import typer
 
@@ -43,11 +42,14 @@ def _register_all() -> None:
 
 
 @app.callback()
-def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages.")) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages (other libraries' "
+                                       "too).")) -> None:
+    # every command logs as `uavscan serve` does (service.logging_setup): UTC timestamps, no colour codes,
+    # other libraries at WARNING, MAVSDK's core routed into the log instead of printing to stdout by itself;
+    # `serve` configures again with its own --log-level/--log-format
+    from service import logging_setup
+
+    logging_setup.configure("debug" if verbose else "info", "text")
 
 
 _register_all()

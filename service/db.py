@@ -22,6 +22,7 @@ from sqlalchemy import (
     Integer,
     LargeBinary,
     String,
+    TypeDecorator,
     UniqueConstraint,
     create_engine,
     event,
@@ -31,7 +32,21 @@ from sqlalchemy import (
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
-from service.records import MissionState, Spec, Target, View
+from service.records import LEGACY_JOB_STATES, JobState, MissionState, Spec, Target, View, job_state
+
+
+class JobStateColumn(TypeDecorator):
+    """A job's state as its string value; a value an older database holds (``done``) reads as today's word, so
+    no code path sees the old vocabulary even before the start-up migration has rewritten the rows."""
+
+    impl = String(16)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        return None if value is None else job_state(value).value
+
+    def process_result_value(self, value, dialect):
+        return None if value is None else job_state(value)
 
 
 class Base(DeclarativeBase):
@@ -138,7 +153,7 @@ class ReconJob(Base):
     __tablename__ = "recon_jobs"
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
-    state: Mapped[str] = mapped_column(String(16), default="queued")  # queued, running, done, failed
+    state: Mapped[JobState] = mapped_column(JobStateColumn(), default=JobState.QUEUED)
     params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     error: Mapped[str | None] = mapped_column(String(2000), nullable=True)
@@ -189,6 +204,7 @@ class Database:
                 conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": SCHEMA_LOCK})
             Base.metadata.create_all(conn)
             _add_missing_columns(conn)
+            _rename_job_states(conn)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
@@ -216,6 +232,12 @@ def _add_missing_columns(conn) -> None:
         for name, ddl in cols.items():
             if name not in have:
                 conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {ddl}"))
+
+
+def _rename_job_states(conn) -> None:
+    """A reconstruction job that succeeded was once stored ``done``; it is ``completed``, the mission's word."""
+    for old, new in LEGACY_JOB_STATES.items():
+        conn.execute(text("UPDATE recon_jobs SET state = :new WHERE state = :old"), {"new": new.value, "old": old})
 
 
 def _sqlite_pragmas(dbapi_conn, _record) -> None:

@@ -23,6 +23,7 @@ import httpx
 import numpy as np
 
 from conventions.camera import Viewpoint, gimbal_camera_pose, look_at_pose, viewpoint_pose
+from service.records import JOB_FINISHED_STATES, JobState
 from service.serve_process import ServeProcess, free_port
 
 
@@ -136,9 +137,9 @@ def _run(opts: DemoOptions, out: Path, echo, t_start: float) -> dict:
         done = (f": {rm.get('vertices', 0)} vertices, coverage {_fmt(rm.get('coverage'))}, Chamfer "
                 f"{_fmt(rm.get('chamfer_m'))} m")
         echo(f"reconstruction {job['state']}"
-             + (done if job["state"] == "done" else f" ({job.get('error')})"))
+             + (done if job["state"] == JobState.COMPLETED else f" ({job.get('error')})"))
         for name in ("mesh.ply", "mesh.glb", "preview.png"):
-            if job["state"] == "done":
+            if job["state"] == JobState.COMPLETED:
                 (out / name).write_bytes(c.get(f"/v1/missions/{mid}/reconstruction/{name}").content)
         (out / "mission.plan").write_text(c.get(f"/v1/missions/{mid}/plan").text)
         from service.exports.fetch import fetch_all
@@ -401,7 +402,7 @@ def _wait_job(c: httpx.Client, mid: str, timeout: float = 300) -> dict:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         j = c.get(f"/v1/missions/{mid}/reconstruction").json()
-        if j["state"] in ("done", "failed"):
+        if j["state"] in JOB_FINISHED_STATES:
             return j
         time.sleep(0.3)
     raise TimeoutError("reconstruction did not finish")

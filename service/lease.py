@@ -24,7 +24,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.db import Database, Mission, MissionLease, ReconJob, ReplicaRecord
-from service.records import LIVE_STATES
+from service.records import JOB_ACTIVE_STATES, LIVE_STATES
 from service.store import add_event
 
 
@@ -179,7 +179,7 @@ class Leases:
             rows = s.execute(
                 select(ReconJob, ReplicaRecord.heartbeat_at, ReplicaRecord.stopped)
                 .join(ReplicaRecord, ReplicaRecord.id == ReconJob.replica_id, isouter=True)
-                .where(ReconJob.state.in_(("queued", "running")),
+                .where(ReconJob.state.in_(list(JOB_ACTIVE_STATES)),
                        or_(ReconJob.replica_id.is_(None), ReconJob.replica_id != self.me),
                        ~self._alive(now) | ReplicaRecord.id.is_(None))
                 .order_by(ReconJob.created_at).limit(limit)

@@ -21,8 +21,9 @@ from service import redact
 LEVELS = ("critical", "error", "warning", "info", "debug", "trace")
 FORMATS = ("text", "json")
 TRACE = 5  # uvicorn's level below DEBUG (its ASGI messages)
-# the project's loggers: they log at the chosen level; everyone else's stay at WARNING unless debugging
-OURS = ("service", "planner", "perception", "flightsim", "conventions", "uvicorn.error")
+# the project's loggers (``uavscan.*``: a command's own lines to its user): they log at the chosen level;
+# everyone else's stay at WARNING unless debugging
+OURS = ("uavscan", "service", "planner", "perception", "flightsim", "conventions", "uvicorn.error")
 _MARK = "_uavscan_handler"
 # LogRecord attributes; anything else on a record came from ``extra=`` and goes into the JSON line
 _STD_ATTRS = frozenset(vars(logging.LogRecord("", 0, "", 0, "", (), None))) | {"message", "asctime",

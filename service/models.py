@@ -5,9 +5,12 @@ from __future__ import annotations
 import re
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from service.records import MissionState
+from conventions.wire import POSE_DET_TOL, POSE_LAST_ROW_BOUNDS, POSE_ROW_TOL
+from service.engines import available_planners, check_planner
+from service.records import JobState, MissionState
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off")
 _ANY_CASE = "|".join("".join(f"[{c}{c.upper()}]" for c in x[1:]) for x in MESH_SUFFIXES)
@@ -95,7 +98,10 @@ class ExplicitTarget(GeoPoint):
     radius_m: float | None = Field(None, gt=0, le=500)
     height_m: float = Field(..., gt=0, le=500)
     footprint: list[LatLon] | None = Field(None, min_length=3, max_length=256,
-                                           description="Footprint polygon (≥ 3 vertices); overrides radius_m.")
+                                           description="Footprint polygon (≥ 3 vertices); overrides radius_m. Its "
+                                           "vertices lie within 1 km of the target's `lat_deg`/`lon_deg` and span "
+                                           "at least 0.1 m east and north (JSON Schema cannot state either: any "
+                                           "other footprint is a 422 naming `target`).")
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={**_RADIUS_OR_FOOTPRINT, "examples": [
         {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0, "radius_m": 8.0, "height_m": 12.0}]})
@@ -117,7 +123,9 @@ class Budget(_Model):
 class SafetyLimits(_Model):
     standoff_m: float = Field(3.0, ge=0.5, le=200, description="Minimum distance from the target's bounds.")
     min_alt_m: float = Field(2.0, ge=0, le=1000, description="Minimum altitude above home.")
-    max_alt_m: float = Field(120.0, gt=0, le=5000, description="Maximum altitude above home.")
+    max_alt_m: float = Field(120.0, gt=0, le=5000, description="Maximum altitude above home; it must exceed "
+                             "`min_alt_m` (JSON Schema cannot state a rule between two fields: any other is a 422 "
+                             "naming `safety`).")
     geofence_radius_m: float = Field(500.0, gt=0, le=50_000, description="Horizontal distance limit from home.")
 
     @model_validator(mode="after")
@@ -131,8 +139,8 @@ class MissionOptions(_Model):
     """Everything of a mission except its target."""
 
     name: str = Field("", max_length=200)
-    planner: str | None = Field(None, min_length=1, max_length=32,
-                                description="Planner name (GET /v1/planners); default the best available.")
+    planner: Annotated[str, Field(min_length=1, max_length=32, json_schema_extra={"enum": available_planners()})] \
+        | None = Field(None, description="Planner name (GET /v1/planners); default the best available.")
     seed: int = Field(0, ge=0, le=2**31 - 1)
     budget: Budget = Field(default_factory=Budget)
     safety: SafetyLimits = Field(default_factory=SafetyLimits)
@@ -155,6 +163,13 @@ class MissionOptions(_Model):
     @classmethod
     def _reference(cls, v: str | None) -> str | None:
         return _check_reference(v)
+
+    @field_validator("planner")
+    @classmethod
+    def _planner(cls, v: str | None) -> str | None:
+        if v is not None:
+            check_planner(v)
+        return v
 
 
 class MissionCreate(MissionOptions):
@@ -279,7 +294,8 @@ class FrameResult(_Model):
     latency_ms: float = Field(..., description="Frame received → next view committed (includes waiting "
                               "behind earlier frames of the mission).")
     mission_state: MissionState
-    done: bool
+    done: bool = Field(..., description="True once the mission is finished (`mission_state` completed, aborted "
+                       "or failed): no next view follows.")
     end_reason: str | None = None
     next_view: ViewOut | None = None
     duplicate: bool = Field(False, description="True when this frame (same mission_seq, capture time and "
@@ -294,6 +310,16 @@ _PoseRow = Annotated[list[Annotated[float, Field(ge=-MAX_ENU_M, le=MAX_ENU_M)]],
                      Field(min_length=4, max_length=4)]
 
 
+def _rigid_pose_schema(schema: dict) -> None:
+    """The pose's schema says what JSON Schema can of a rigid transform: three rows of numbers, then the row
+    0 0 0 1 (each entry within conventions.wire.POSE_ROW_TOL). The rotation's determinant cannot be said."""
+    row = schema["items"]
+    last = {"type": "array", "minItems": 4, "maxItems": 4,
+            "prefixItems": [{"type": "number", "minimum": lo, "maximum": hi} for lo, hi in POSE_LAST_ROW_BOUNDS]}
+    schema["prefixItems"] = [row, row, row, last]
+    del schema["items"]  # maxItems 4: nothing follows the four rows
+
+
 class FrameMeta(_Model):
     """The ``meta`` part of a frame upload."""
 
@@ -301,9 +327,12 @@ class FrameMeta(_Model):
 
     timestamp: float = 0.0
     intrinsics: IntrinsicsModel
-    pose: list[_PoseRow] = Field(..., min_length=4, max_length=4, description="4×4 world_from_camera, ENU "
-                                 f"about `origin` (or the mission's origin when omitted); entries within "
-                                 f"±{MAX_ENU_M:g} m.")
+    pose: list[_PoseRow] = Field(..., min_length=4, max_length=4, json_schema_extra=_rigid_pose_schema,
+                                 description="4×4 world_from_camera, ENU about `origin` (or the mission's origin "
+                                 f"when omitted); entries within ±{MAX_ENU_M:g} m. A rigid transform: the last row "
+                                 f"0 0 0 1 (each entry within ±{POSE_ROW_TOL:g}), and the upper-left 3×3 rotation's "
+                                 f"determinant 1 (within ±{POSE_DET_TOL:g}; JSON Schema cannot state it: any other "
+                                 "is a 422 naming `meta.pose`).")
     origin: GeoPoint | None = None
     mission_seq: int | None = Field(None, ge=0, le=MAX_DB_INT, description="Client frame number; a retry with "
                                     "the same number is answered from the stored result.")
@@ -313,11 +342,22 @@ class FrameMeta(_Model):
     alt_m: float | None = Field(None, ge=-500, le=9000, description="AMSL.")
     has_depth: bool = Field(False, description="WebSocket stream only: a depth message follows the RGB one.")
 
+    @field_validator("pose")
+    @classmethod
+    def _rigid(cls, v: list[list[float]]) -> list[list[float]]:
+        if not all(lo <= x <= hi for x, (lo, hi) in zip(v[3], POSE_LAST_ROW_BOUNDS, strict=True)):
+            raise ValueError(f"the last row must be 0 0 0 1 (each entry within ±{POSE_ROW_TOL:g})")
+        if not abs(float(np.linalg.det(np.asarray(v, dtype=np.float64)[:3, :3])) - 1.0) <= POSE_DET_TOL:
+            raise ValueError(f"not a rigid transform: the rotation's determinant must be 1 (within "
+                             f"±{POSE_DET_TOL:g})")
+        return v
+
 
 class NextView(_Model):
     mission_id: str
     mission_state: MissionState
-    done: bool
+    done: bool = Field(..., description="True once the mission is finished (`mission_state` completed, aborted "
+                       "or failed): `view` is null.")
     view: ViewOut | None
 
 
@@ -350,8 +390,8 @@ class FrameList(_Model):
 class ReconOut(_Model):
     id: str | None = Field(..., description="The job id; null while the mission has no job (state `none`).")
     mission_id: str
-    state: Literal["none", "queued", "running", "done", "failed"] = Field(
-        ..., description="`none`: no reconstruction was started yet (POST …/reconstruction starts one).")
+    state: JobState = Field(..., description="The job's state, in the mission's words: `completed` is its "
+                            "success; `none`: no reconstruction was started yet (POST …/reconstruction starts one).")
     params: dict
     metrics: dict
     error: str | None

@@ -20,6 +20,7 @@ from sqlalchemy import select
 from conventions.camera import Intrinsics, Viewpoint
 from conventions.frames import png16_to_depth, read_png, write_png
 from service.db import Database, Mission, ReconJob
+from service.records import JOB_ACTIVE_STATES, JobState
 from service.references import ReferenceMeshes
 from service.store import MissionFiles, add_event, frames_of
 
@@ -30,7 +31,7 @@ SEEN_HALF_WIDTH = math.radians(45.0)  # a camera's azimuth sees the target's sur
 
 def job_out(j: ReconJob) -> dict:
     dl = {}
-    if j.state == "done":
+    if j.state == JobState.COMPLETED:
         base = f"/v1/missions/{j.mission_id}/reconstruction"
         dl = {"ply": f"{base}/mesh.ply", "glb": f"{base}/mesh.glb", "preview": f"{base}/preview.png"}
     return {"id": j.id, "mission_id": j.mission_id, "state": j.state, "params": j.params, "metrics": j.metrics,
@@ -142,16 +143,19 @@ class ReconService:
     async def resume(self) -> None:
         """Jobs interrupted by a restart run again from the start (fusion is deterministic)."""
         with self.db.session() as s:
-            ids = list(s.scalars(select(ReconJob.id).where(ReconJob.state.in_(("queued", "running")))))
+            ids = list(s.scalars(select(ReconJob.id).where(ReconJob.state.in_(list(JOB_ACTIVE_STATES)))))
         for jid in ids:
             self.pool.submit(self._run, jid)
 
     def start(self, mission_id: str, params: dict) -> dict:
-        j = ReconJob(id=uuid.uuid4().hex[:12], mission_id=mission_id, state="queued", params=params,
+        j = ReconJob(id=uuid.uuid4().hex[:12], mission_id=mission_id, state=JobState.QUEUED, params=params,
                      metrics={}, created_at=time.time(), replica_id=self.replica.id if self.replica else None)
         with self.db.session() as s:
             s.add(j)
-            add_event(s, mission_id, "reconstruction", {"job": j.id, "state": "queued"})
+            add_event(s, mission_id, "reconstruction", {"job": j.id, "state": JobState.QUEUED})
+        log.info("mission %s: reconstruction %s %s: will fuse the frames' %s", mission_id, j.id, JobState.QUEUED,
+                 "sparse depth" if params.get("use") == "sparse" else "depth-completed maps",
+                 extra={"mission_id": mission_id})
         self.manager.wake(mission_id)
         self.pool.submit(self._run, j.id)
         return job_out(j)
@@ -185,7 +189,7 @@ class ReconService:
             for k, v in kw.items():
                 setattr(j, k, v)
             add_event(s, j.mission_id, "reconstruction", {"job": job_id, "state": j.state,
-                                                          **({"metrics": j.metrics} if j.state == "done" else {})})
+                                                          **({"metrics": j.metrics} if j.state == JobState.COMPLETED else {})})
             mid = j.mission_id
         self.manager.wake(mid)
         return mid
@@ -196,18 +200,23 @@ class ReconService:
             if j is None:
                 return
             mid, params = j.mission_id, dict(j.params)
-        if not self._set(job_id, state="running"):
+        if not self._set(job_id, state=JobState.RUNNING):
             return  # taken over by another replica
         work = self._work_dir(mid, job_id)
         try:
             if work != self.out_dir(mid, job_id):
                 shutil.rmtree(work, ignore_errors=True)
             metrics = fuse_mission(self.db, self.data_dir, mid, params, work, self.references)
-            if not self._set(job_id, publish=work, state="done", metrics=metrics, finished_at=time.time()):
+            if not self._set(job_id, publish=work, state=JobState.COMPLETED, metrics=metrics, finished_at=time.time()):
                 shutil.rmtree(work, ignore_errors=True)  # another replica took the job: its result counts
+            else:
+                log.info("mission %s: reconstruction %s %s: %d of %d frames fused in %.1f s, %d vertices, coverage "
+                         "estimate %.2f", mid, job_id, JobState.COMPLETED, metrics["frames_integrated"],
+                         metrics["frames"], metrics["fuse_s"], metrics["vertices"], metrics["coverage_estimate"],
+                         extra={"mission_id": mid})
         except Exception as e:  # reported on the job; the service stays up
-            log.exception("reconstruction %s failed", job_id)
-            self._set(job_id, state="failed", error=str(e)[:1900], finished_at=time.time())
+            log.exception("mission %s: reconstruction %s %s", mid, job_id, JobState.FAILED, extra={"mission_id": mid})
+            self._set(job_id, state=JobState.FAILED, error=str(e)[:1900], finished_at=time.time())
             if work != self.out_dir(mid, job_id):
                 shutil.rmtree(work, ignore_errors=True)
 

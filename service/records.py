@@ -16,7 +16,11 @@ from conventions.camera import Intrinsics
 
 
 class MissionState(StrEnum):
-    """A mission's lifecycle state, in the database, the API and every module between."""
+    """A mission's state: `created` (not started yet), `running`, `paused` (its vehicle link is lost; it runs
+    again on reconnection), then one of the terminal `completed` (it ended by its own rule: a full pass, its
+    budget, or no view left to propose; `end_reason` says which), `aborted` (POST …/abort) or `failed` (the
+    vehicle link failed or stayed lost, or it could not start). The same words in the database, the API, the
+    events and every module between."""
 
     CREATED = "created"
     RUNNING = "running"
@@ -31,17 +35,26 @@ LIVE_STATES = frozenset({MissionState.RUNNING, MissionState.PAUSED})
 
 
 class JobState(StrEnum):
-    """A reconstruction job's state (ReconOut.state, `reconstruction` events). ``done`` is its success, where a
-    mission says ``completed``; ``none``: the mission has no job yet."""
+    """A reconstruction job's state, in the mission's words: `none` (the mission has no job yet), `queued`,
+    `running`, then one of the terminal `completed` (mesh, preview and metrics are ready) or `failed`
+    (`error` says why)."""
 
     NONE = "none"
     QUEUED = "queued"
     RUNNING = "running"
-    DONE = "done"
+    COMPLETED = "completed"
     FAILED = "failed"
 
 
 JOB_ACTIVE_STATES = frozenset({JobState.QUEUED, JobState.RUNNING})
+JOB_FINISHED_STATES = frozenset({JobState.COMPLETED, JobState.FAILED})
+# words a stored job or event may hold from before the vocabulary was the mission's
+LEGACY_JOB_STATES = {"done": JobState.COMPLETED}
+
+
+def job_state(value: str) -> JobState:
+    """A stored job state as a JobState: an older database's `done` reads `completed`."""
+    return LEGACY_JOB_STATES.get(value) or JobState(value)
 
 
 def default_intrinsics() -> dict:

@@ -21,6 +21,10 @@ class ReferenceUnavailable(ValueError):
     """A reference mesh name that is malformed, unknown to this key, or not a readable mesh."""
 
 
+class ReferenceNotFound(ReferenceUnavailable):
+    """A well-formed name that names no mesh this key may use: neither one of its uploads nor an operator file."""
+
+
 def parse_mesh(data: bytes, suffix: str):
     """An Open3D triangle mesh from a mesh file's bytes (trimesh parses: pure Python, so hostile input raises
     instead of crashing; loading from bytes gives it no resolver, so a .gltf cannot pull in other files)."""
@@ -62,7 +66,7 @@ class ReferenceMeshes:
         for p in (self.uploads(owner) / name, self.root / name):
             if p.is_file():
                 return p
-        raise ReferenceUnavailable(
+        raise ReferenceNotFound(
             f"no reference mesh named {name!r}: upload it with PUT /v1/reference-meshes/{name}, or have the "
             f"operator put it in the server's reference directory (UAVSCAN_REFERENCE_DIR); GET "
             "/v1/reference-meshes lists the available ones")

@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from conventions.frames import atomic_write, depth_to_png16, write_png
 from service.db import EventRecord, FrameRecord, Mission, ReconJob, ViewRecord
+from service.records import job_state
 
 
 def mission_out(m: Mission) -> dict:
@@ -35,6 +36,17 @@ def get_owned(s: Session, mission_id: str, owner: str) -> Mission | None:
 
 def add_event(s: Session, mission_id: str, type_: str, data: dict) -> None:
     s.add(EventRecord(mission_id=mission_id, type=type_, data=data, ts=time.time()))
+
+
+def event_data(r: EventRecord) -> dict:
+    """An event's data as the API sends it: a ``reconstruction`` event stored by an older version says
+    ``done`` where the job state is now ``completed``."""
+    if r.type == "reconstruction" and isinstance(state := r.data.get("state"), str):
+        try:
+            return {**r.data, "state": job_state(state).value}
+        except ValueError:  # not a job state at all: sent as stored
+            pass
+    return r.data
 
 
 def events_after(s: Session, mission_id: str, after: int, limit: int = 200) -> list[EventRecord]:

@@ -34,7 +34,7 @@ def test_demo_quick_flies_a_mission_and_writes_the_report(tmp_path):
     line = last_json_line(p.stdout)
     assert line["state"] == "completed" and line["vehicle"] == "JSBSim F450 over MAVSDK"
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["state"] == "completed" and summary["reconstruction"]["state"] == "done"
+    assert summary["state"] == "completed" and summary["reconstruction"]["state"] == "completed"
     assert summary["perception"] == "network"  # the shipped net, not the classical fallback
     frames = summary["frames"]
     assert 4 <= frames <= 8 and line["frames"] == frames  # --quick: 8 views (a full pass may end it early)
@@ -55,7 +55,7 @@ def test_demo_quick_flies_a_mission_and_writes_the_report(tmp_path):
     # coverage curve each under the inspection criterion
     base, curves = summary["baseline"], summary["coverage_curve"]
     assert summary["planner"] == "nbv" and base["planner"] == "structure_scan"
-    assert base["state"] == "completed" and base["reconstruction"]["state"] == "done"
+    assert base["state"] == "completed" and base["reconstruction"]["state"] == "completed"
     assert set(curves) == {"nbv", "structure_scan"} and len(curves["structure_scan"]) == base["frames"]
     for ys in curves.values():  # a running union: never falls, a share of what the full scan sees
         assert all(0 <= a <= b <= 1 for a, b in zip(ys, ys[1:], strict=False)), ys

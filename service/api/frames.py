@@ -19,7 +19,7 @@ from service.db import Mission
 from service.models import MAX_DB_INT, FrameList, FrameMeta, FrameResult, NextView
 from service.records import FINISHED_STATES, LIVE_STATES, LinkState
 from service.runner import FrameIn, FrameRejected, MissionConflict
-from service.store import MissionFiles, events_after, frames_of, get_owned, image_kinds
+from service.store import MissionFiles, event_data, events_after, frames_of, get_owned, image_kinds
 
 router = APIRouter(prefix="/v1", tags=["frames"])
 NOT_FOUND = {404: {"description": "No such mission for this API key"}}
@@ -128,7 +128,7 @@ async def events(
         rows, finished, link = await asyncio.to_thread(_events_page, c, m.id, last)  # the session off the loop
         for r in rows:
             last = r.id
-            yield ServerSentEvent(data={**r.data, "ts": r.ts}, event=r.type, id=str(r.id))
+            yield ServerSentEvent(data={**event_data(r), "ts": r.ts}, event=r.type, id=str(r.id))
         if rows:
             idle_since = time.monotonic()
             continue

@@ -17,7 +17,7 @@ from service import engines
 from service.api.deps import AppContext, ctx, owned_mission, owner
 from service.api.errors import unprocessable
 from service.api.parts import binary, multipart_body, part_bytes, read_form, ref, strict_json, validate_part
-from service.api.references import check_reference
+from service.api.references import REFERENCE_NOT_FOUND, check_reference
 from service.db import Mission
 from service.models import FrameMeta, MissionCreate, MissionList, MissionOptions, MissionOut
 from service.records import MissionState, Spec
@@ -58,7 +58,11 @@ DETECTION_META = {
     "description": "Frame meta JSON (intrinsics, pose) with `origin` or the camera's own `lat_deg`/`lon_deg`/"
                    "`alt_m` (one of them places the target on the map), as a field or a file"}
 DETECTION_BODY = multipart_body(["rgb", "meta"], {
-    "rgb": binary("RGB PNG/JPEG"),
+    "rgb": binary("RGB PNG/JPEG of meta.intrinsics' width × height in which the target is seen: a detection "
+                  "scored at least UAVSCAN_DETECTION_MIN_SCORE (or the given `box`) holding, when `sparse_depth` is "
+                  "sent, at least UAVSCAN_DETECTION_MIN_DEPTH_POINTS measured points. JSON Schema can only say "
+                  "binary: an image that does not decode, has another size or shows no such target is a 422 "
+                  "naming the part (`rgb`, `detection`, `box`…)."),
     "meta": DETECTION_META,
     "sparse_depth": binary("16-bit PNG (mm) or .npy (m)"),
     "mission": ref(MissionOptions, "MissionOptions JSON (planner, budget, safety, vehicle_url…)"),
@@ -75,7 +79,7 @@ def _spec(c: AppContext, who: str, opts: MissionOptions, loc: tuple = ("body",))
     try:
         engines.check_planner(spec["planner"])
     except ValueError as e:
-        raise unprocessable(("body", "planner"), str(e)) from e
+        raise unprocessable((*loc, "planner"), str(e)) from e
     return Spec.from_dict(spec)
 
 
@@ -99,7 +103,7 @@ def _insert(c: AppContext, who: str, spec: Spec, target: dict) -> dict:
 
 
 @router.post("/missions", status_code=201, response_model=MissionOut, summary="Create a mission (explicit target)",
-             responses={422: {"description": "Invalid target, budget or planner"}})
+             responses={404: REFERENCE_NOT_FOUND, 422: {"description": "Invalid target, budget or planner"}})
 def create_mission(body: MissionCreate, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:
     spec = _spec(c, who, body)
     try:
@@ -111,7 +115,8 @@ def create_mission(body: MissionCreate, who: str = Depends(owner), c: AppContext
 
 @router.post("/missions/from-detection", status_code=201, response_model=MissionOut,
              summary="Create a mission from a frame in which the target is seen",
-             responses={422: {"description": "Bad frame, no (or too weak a) detection, a box without depth, "
+             responses={404: REFERENCE_NOT_FOUND,
+                        422: {"description": "Bad frame, no (or too weak a) detection, a box without depth, "
                                           "or bad options"}},
              openapi_extra=DETECTION_BODY)
 async def create_from_detection(request: Request, who: str = Depends(owner), c: AppContext = Depends(ctx)) -> dict:

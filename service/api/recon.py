@@ -21,8 +21,11 @@ NOT_FOUND = {404: {"description": "No such mission (or no reconstruction yet)"}}
 
 
 @router.post("/missions/{mission_id}/reconstruction", status_code=202, response_model=ReconOut,
-             responses={**NOT_FOUND, 409: {"description": "No frames to fuse, or a job is already running"},
-                        422: {"description": "Bad parameters, or a reference mesh this key cannot use"}},
+             responses={404: {"description": "No such mission for this API key; or `reference_mesh` (the body's, "
+                              "else the mission's) names no mesh this key may use: then `detail` is a list of one "
+                              "{loc, msg, type: \"not_found\"} naming `body.reference_mesh`"},
+                        409: {"description": "No frames to fuse, or a job is already running"},
+                        422: {"description": "Bad parameters (a malformed `reference_mesh` name included)"}},
              summary="Start a TSDF reconstruction of the mission's completed depth maps")
 def start_recon(body: ReconCreate | None = None, m: Mission = Depends(owned_mission),
                 c: AppContext = Depends(ctx)) -> dict:
@@ -62,7 +65,7 @@ def download(name: str, m: Mission = Depends(owned_mission), c: AppContext = Dep
         raise HTTPException(404, "downloads: mesh.ply, mesh.glb, preview.png")
     with c.db.session() as s:
         j = latest_job(s, m.id)
-    if j is None or j.state != JobState.DONE:
+    if j is None or j.state != JobState.COMPLETED:
         raise HTTPException(404, "no finished reconstruction")
     path = c.recon.out_dir(m.id, j.id) / name
     if not path.is_file():

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import AppContext, ctx, owner
-from service.api.errors import unprocessable
+from service.api.errors import public, unprocessable
 from service.models import (
     MESH_SUFFIXES,
     REFERENCE_NAME_PATTERN,
@@ -14,9 +14,12 @@ from service.models import (
     ReferenceMeshOut,
     reference_name_error,
 )
-from service.references import ReferenceMeshes, ReferenceQuota, ReferenceUnavailable
+from service.references import ReferenceMeshes, ReferenceNotFound, ReferenceQuota, ReferenceUnavailable
 
 router = APIRouter(prefix="/v1", tags=["reference meshes"])
+MESH_BODY = ("The mesh file's bytes, in the format the name's suffix says (a .gltf embeds its buffers): a non-empty "
+             "triangle mesh with finite vertices. JSON Schema can only say binary: a body that does not parse as "
+             "such a mesh is a 422 naming `body`.")
 _NAME = Path(..., max_length=128, json_schema_extra={"pattern": REFERENCE_NAME_PATTERN},
              description=f"Plain file name with a mesh suffix ({', '.join(MESH_SUFFIXES)}); the suffix says "
              "the format.")
@@ -26,20 +29,31 @@ def references(c: AppContext) -> ReferenceMeshes:
     return c.recon.references
 
 
+# the answer where a request names a reference mesh this key cannot use: the named resource does not exist (its
+# name is well formed, or the schema's pattern would have answered 422)
+REFERENCE_NOT_FOUND = {"description": "`reference_mesh` names no mesh this key may use (none of its uploads, no "
+                       "operator file): `detail` is a list of one {loc, msg, type: \"not_found\"} naming the field "
+                       "(GET /v1/reference-meshes lists the names that exist)"}
+
+
 def check_reference(c: AppContext, who: str, name: str | None, loc: tuple) -> None:
-    """422 naming ``loc`` unless ``name`` resolves for this key (the mission/job would otherwise fail later)."""
+    """Refuses a request whose ``name`` does not resolve for this key (the mission/job would otherwise fail
+    later): 404 naming ``loc`` when no such mesh exists for it, 422 when the name is malformed."""
     if name is None:
         return
     try:
         references(c).resolve(who, name)
+    except ReferenceNotFound as e:
+        raise HTTPException(404, detail=[{"loc": list(loc), "msg": public(f"{loc[-1]}: {e}"),
+                                          "type": "not_found"}]) from e
     except ReferenceUnavailable as e:
         raise unprocessable(loc, f"{loc[-1]}: {e}") from e
 
 
 @router.put("/reference-meshes/{name}", response_model=ReferenceMeshOut, status_code=201,
             summary="Upload (or replace) a reference mesh of this key: the raw file as the body",
-            openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {
-                "schema": {"type": "string", "format": "binary"}}}}},
+            openapi_extra={"requestBody": {"required": True, "description": MESH_BODY, "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}},
             responses={200: {"description": "Replaced", "model": ReferenceMeshOut},
                        409: {"description": "This key holds the most uploads allowed"},
                        413: {"description": "Larger than UAVSCAN_MAX_UPLOAD_BYTES"},

@@ -28,6 +28,7 @@ def demo(
     import json
 
     from service.demo import DemoOptions, run_demo
+    from service.records import JobState, MissionState
 
     if envelope not in ("inspection", "thesis"):
         raise typer.BadParameter("inspection or thesis", param_hint="--envelope")
@@ -70,7 +71,7 @@ def demo(
     line["view_coverage"] = {k: v[-1] if v else None for k, v in curves.items()}
     line["coverage_estimate"] = est[-1] if est else None
     typer.echo(json.dumps(line, default=float))
-    if summary["state"] != "completed" or summary["reconstruction"]["state"] != "done":
+    if summary["state"] != MissionState.COMPLETED or summary["reconstruction"]["state"] != JobState.COMPLETED:
         raise typer.Exit(1)
 
 

@@ -18,6 +18,7 @@ def mission_source(db, data_dir: Path, mission_id: str) -> ExportSource:
     """The mission's frames (RGB as uploaded, completed depth), planned views, origin and, when its latest
     reconstruction finished, the fused surface (mesh.ply's vertices) and the ENU meshes."""
     from service.db import Mission, ViewRecord
+    from service.records import JobState
     from service.store import MissionFiles, frames_of, latest_job
 
     with db.session() as s:
@@ -29,7 +30,7 @@ def mission_source(db, data_dir: Path, mission_id: str) -> ExportSource:
         views = [v.data for v in s.scalars(select(ViewRecord).where(ViewRecord.mission_id == mission_id)
                                            .order_by(ViewRecord.seq))]
         job = latest_job(s, mission_id)
-        job_id = job.id if job is not None and job.state == "done" else None
+        job_id = job.id if job is not None and job.state == JobState.COMPLETED else None
     files = MissionFiles(data_dir, mission_id)
     frames = []
     for f in rows:

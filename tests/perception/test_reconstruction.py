@@ -148,7 +148,7 @@ def test_the_endpoint_and_the_benchmark_give_the_same_mesh(tmp_path, box_world):
             posted[r.json()["seq"]] = frame
         assert c.post(f"/v1/missions/{mid}/reconstruction", json={}).status_code == 202
         job = wait_reconstruction(c, mid)
-        assert job["state"] == "done", job
+        assert job["state"] == "completed", job
         endpoint = job["metrics"]
 
         # the benchmarks' path (bench mission): the stored completions, gated at capture, then fused_metrics

@@ -102,10 +102,10 @@ class LiveServer:
 
 
 def wait_reconstruction(client, mid: str, polls: int = 600, headers: dict | None = None) -> dict:
-    """Polls the mission's reconstruction job until it is done or failed (0.1 s apart)."""
+    """Polls the mission's reconstruction job until it is completed or failed (0.1 s apart)."""
     for _ in range(polls):
         j = client.get(f"/v1/missions/{mid}/reconstruction", headers=headers).json()
-        if j["state"] in ("done", "failed"):
+        if j["state"] in ("completed", "failed"):
             return j
         time.sleep(0.1)
     raise AssertionError("reconstruction did not finish")

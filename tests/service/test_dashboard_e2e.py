@@ -139,6 +139,7 @@ def test_dashboard_live_mission(tmp_path):
         wait(lambda: _text(d, "#m-state") == "completed", what="completed state from SSE")
         assert "max_views" in _text(d, "#m-end")
         assert _attr(d, "#progress-fill", "style").strip().startswith("width: 100%")
+        assert _text(d, "#cov-est") == "–"  # orbit keeps no surface model: no estimate to show
         wait(lambda: _attr(d, "#scene3d", "data-flown") == str(VIEWS), what="flown views in 3D")
         wait(lambda: _attr(d, "#polar", "data-views") == str(VIEWS), what="polar chart")
         assert _attr(d, "#polar", "data-ranges") == "8"
@@ -168,7 +169,7 @@ def test_dashboard_live_mission(tmp_path):
 
         # reconstruction through the button: state, metrics, preview and downloads appear
         d.find_element("id", "btn-recon").click()
-        wait(lambda: _text(d, "#recon-state") == "done", timeout=40, what="reconstruction done")
+        wait(lambda: _text(d, "#recon-state") == "completed", timeout=40, what="reconstruction completed")
         wait(lambda: d.find_element("id", "recon-preview").is_displayed(), what="mesh preview")
         frames_fused = _text(d, 'dd[data-metric="frames_integrated"]')
         assert int(frames_fused) >= 1
@@ -185,6 +186,10 @@ def test_dashboard_live_mission(tmp_path):
             _screenshot(d, Path(os.environ["UAVSCAN_DASHBOARD_SCREENSHOT"]))
 
         assert page_errors(d) == []
+        # a model-based planner's estimate arrives with each proposed view and shows as a percentage
+        d.execute_script("onEvent(sel, 'view', Object.assign({}, [...sel.views.values()].pop(), "
+                         "{coverage_estimate: 0.426}))")
+        wait(lambda: _text(d, "#cov-est") == "43 %", what="coverage estimate shown")
 
         # a second key sees its own mission only, and cannot open the first key's by its id
         _use_key(d, key_b)

@@ -113,10 +113,10 @@ def test_the_command_prints_the_view_lines_the_summary_and_the_json_line(tmp_pat
         return {"scene": opts.scene, "planner": "nbv", "state": "completed", "frames": 2, "path_m": 40.0,
                 "wall_s": 12.0, "vehicle": "teleport (ground-station mode)", "envelope": "inspection",
                 "coverage_rule": "inspection (GSD ≤ 0.05 m)",
-                "reconstruction": {"state": "done", "metrics": {"coverage": 0.61, "chamfer_m": 0.2}},
+                "reconstruction": {"state": "completed", "metrics": {"coverage": 0.61, "chamfer_m": 0.2}},
                 "full_scan": {"coverage": 0.97, "chamfer_m": 0.1},
                 "baseline": {"planner": "structure_scan", "frames": 2, "path_m": 55.0,
-                             "reconstruction": {"state": "done", "metrics": {"coverage": 0.5, "chamfer_m": 0.3}}},
+                             "reconstruction": {"state": "completed", "metrics": {"coverage": 0.5, "chamfer_m": 0.3}}},
                 "coverage_curve": {"nbv": [0.1, 0.2], "structure_scan": [0.05, 0.15]},
                 "coverage_estimate": [0.12, 0.25]}
 

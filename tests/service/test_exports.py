@@ -223,7 +223,7 @@ def test_export_route(client, tmp_path):
     kinds = [f["properties"]["kind"] for f in geo.json()["features"]]
     assert kinds.count("photo") == 3 and "planned_path" in kinds and "flown_path" in kinds
     assert client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25}).status_code == 202
-    assert wait_reconstruction(client, mid)["state"] == "done"
+    assert wait_reconstruction(client, mid)["state"] == "completed"
     r = client.get(f"/v1/missions/{mid}/export", params={"format": "las"})
     assert r.status_code == 200, r.text
     z = zipfile.ZipFile(io.BytesIO(r.content))

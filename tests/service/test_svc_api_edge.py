@@ -145,3 +145,28 @@ def test_link_position_comes_with_its_enu(client, settings):
     link = client.get(f"/v1/missions/{mid}").json()["link"]
     assert np.allclose(link["position_enu"], want, atol=1e-3)
     assert np.allclose(client.get("/v1/missions").json()["missions"][0]["link"]["position_enu"], want, atol=1e-3)
+
+
+def test_pose_schema_states_the_last_row_the_server_checks(client):
+    """The committed schema's last pose row holds exactly the server's bounds: a row on them is accepted, one
+    just past them (or a rotation of determinant 2, which no schema can state) is a 422 naming meta.pose."""
+    from service.openapi_doc import PATH
+
+    pose_schema = json.loads(PATH.read_text())["components"]["schemas"]["FrameMeta"]["properties"]["pose"]
+    last = [(e["minimum"], e["maximum"]) for e in pose_schema["prefixItems"][3]["prefixItems"]]
+    mid = client.post("/v1/missions", json=mission_body()).json()["id"]
+    client.post(f"/v1/missions/{mid}/start")
+    view = client.get(f"/v1/missions/{mid}/next-view").json()["view"]
+    frame = frame_at(view, seed=0)
+    for i, (lo, hi) in enumerate(last):
+        for edge, ok in ((lo, True), (hi, True), (hi + 1e-5, False), (lo - 1e-5, False)):
+            pose = frame.pose.copy()
+            pose[3, i] = edge
+            r = post_frame(client, mid, dataclasses.replace(frame, pose=pose))
+            if ok:
+                assert r.status_code == 200, (i, edge, r.text)
+            else:
+                assert _field(r)[:3] == ["body", "meta", "pose"], (i, edge)
+    pose = frame.pose.copy()
+    pose[:3, 0] *= 2.0
+    assert _field(post_frame(client, mid, dataclasses.replace(frame, pose=pose)))[:3] == ["body", "meta", "pose"]

@@ -64,7 +64,7 @@ def test_coverage_estimate_of_three_positions_is_not_full(client):
     client.post(f"/v1/missions/{mid}/start")
     fly(client, mid, 3)
     j = _reconstruct(client, mid)
-    assert j["state"] == "done", j
+    assert j["state"] == "completed", j
     frames = client.get(f"/v1/missions/{mid}/frames").json()["frames"]
     az = sorted(math.atan2(f["position_enu"][1], f["position_enu"][0]) for f in frames)
     # three cameras see at most 3 × (90° + one 10° sector) of the circumference

@@ -15,7 +15,7 @@ import time
 
 import httpx
 import pytest
-from svc_helpers import fly, mission_body
+from svc_helpers import fly, mission_body, wait_reconstruction
 from test_svc_redact import live_server, logging_restored
 
 from service import logging_setup
@@ -128,8 +128,38 @@ def test_bad_level_or_format_is_refused():
         logging_setup.make_handler(fmt="xml")
 
 
+def test_other_commands_log_as_serve_does(tmp_path):
+    """`uavscan sim vehicle` (MAVSDK's core in the process), not on a terminal: every line on stderr in the one
+    UTC format, no colour codes, none of MAVSDK's own lines at INFO, and nothing on stdout."""
+    import os
+    import signal
+    import subprocess
+
+    from helpers import free_udp_port, uavscan_exe
+
+    err = tmp_path / "stderr.txt"
+    with open(err, "wb") as f:
+        p = subprocess.Popen([*uavscan_exe(), "sim", "vehicle", "--connect", f"udpout://127.0.0.1:{free_udp_port()}"],
+                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=f,
+                             env={**os.environ, "OMP_NUM_THREADS": "1", "TERM": "xterm-256color"})
+        try:
+            assert _wait_for(lambda: "Ctrl-C stops" in err.read_text(), 120), err.read_text()
+        finally:
+            p.send_signal(signal.SIGINT)
+            out, _ = p.communicate(timeout=60)
+    text = err.read_text()
+    lines = text.splitlines()
+    assert out == b"" and lines, (out, text)
+    for line in lines:
+        assert re.match(TS + r" (INFO|WARNING|ERROR) +[\w.]+: ", line), line
+        assert "\x1b[" not in line, line
+    assert "MAVSDK version" not in text  # MAVSDK's core INFO: printed by itself unless routed into the log
+    assert any("uavscan.vehicle: stopped" in ln for ln in lines), text  # the command's own INFO lines stay
+
+
 def test_a_mission_reads_as_a_story(settings):
-    """Created, started, each view proposed and flown (with its capture error), completed: one INFO line each."""
+    """Created, started, each view proposed and flown (with its capture error), completed, its reconstruction
+    queued and completed: one INFO line each."""
     from fastapi.testclient import TestClient
 
     from service.app import create_app
@@ -142,6 +172,8 @@ def test_a_mission_reads_as_a_story(settings):
             c.post(f"/v1/missions/{mid}/start")
             fly(c, mid, 3)
             assert c.get(f"/v1/missions/{mid}").json()["state"] == "completed"
+            assert c.post(f"/v1/missions/{mid}/reconstruction").status_code == 202
+            assert wait_reconstruction(c, mid)["state"] == "completed"
     text = buf.getvalue()
     story = [ln for ln in text.splitlines() if f"mission {mid}" in ln]
     assert any("created" in ln for ln in story), text
@@ -149,4 +181,7 @@ def test_a_mission_reads_as_a_story(settings):
     assert sum("proposed" in ln for ln in story) >= 3, text
     assert sum(re.search(r"view \d+ flown, frame \d+, capture error \d+\.\d+ m", ln) is not None for ln in story) == 3, text
     assert any("completed" in ln and "budget" in ln for ln in story), text
+    # the reconstruction job in the same words as its state (JobState): queued, then completed
+    assert any(re.search(r"reconstruction \w+ queued", ln) for ln in story), text
+    assert any(re.search(r"reconstruction \w+ completed: \d+ of \d+ frames fused", ln) for ln in story), text
     assert all(" INFO " in ln for ln in story), story

@@ -61,10 +61,10 @@ def test_mission_survives_restart_on_postgres(tmp_path, pg_url):
         assert c.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25}).status_code == 202
         for _ in range(300):
             j = c.get(f"/v1/missions/{mid}/reconstruction").json()
-            if j["state"] in ("done", "failed"):
+            if j["state"] in ("completed", "failed"):
                 break
             time.sleep(0.1)
-        assert j["state"] == "done" and j["metrics"]["frames"] == 5, j
+        assert j["state"] == "completed" and j["metrics"]["frames"] == 5, j
         assert c.get("/v1/missions/0123456789abcdef").status_code == 404
     # the rows really are in PostgreSQL (not a silent SQLite fallback)
     import sqlalchemy as sa

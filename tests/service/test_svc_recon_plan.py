@@ -17,7 +17,7 @@ def test_reconstruction_and_downloads(client, tmp_path):
     r = client.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25})
     assert r.status_code == 202, r.text
     j = wait_reconstruction(client, mid)
-    assert j["state"] == "done", j
+    assert j["state"] == "completed", j
     m = j["metrics"]
     assert m["frames"] == m["frames_integrated"] == 4
     # the gated completions were re-estimated against each other's colour before fusion (perception.photo_refine)

@@ -75,20 +75,21 @@ def _loc_msg(r) -> tuple[list, str]:
     return d["loc"], d["msg"]
 
 
-@pytest.mark.parametrize("name, why", [
-    ("../../etc/passwd.ply", "is a path"), ("/etc/hostname", "is a path"), ("sub/dir.ply", "is a path"),
-    ("a..ply", "is a path"), ("notes.txt", "no mesh suffix"), ("never-uploaded.ply", "PUT /v1/reference-meshes"),
+@pytest.mark.parametrize("name, why, status", [
+    ("../../etc/passwd.ply", "is a path", 422), ("/etc/hostname", "is a path", 422), ("sub/dir.ply", "is a path", 422),
+    ("a..ply", "is a path", 422), ("notes.txt", "no mesh suffix", 422),
+    ("never-uploaded.ply", "PUT /v1/reference-meshes", 404),  # well formed, but no such mesh: not found
 ])
-def test_bad_or_unknown_name_is_422_naming_the_field(client, name, why):
+def test_bad_name_is_422_unknown_name_404_naming_the_field(client, name, why, status):
     r = client.post("/v1/missions", json=mission_body(reference_mesh=name))
-    assert r.status_code == 422, r.text
+    assert r.status_code == status, r.text
     loc, msg = _loc_msg(r)
     assert loc[-1] == "reference_mesh" and why in msg, (loc, msg)
     # from a detection: refused before perception runs, with the option's place in the form named
     files, data = encode_frame(Frame(rgb=textured(0), depth=None, pose=np.eye(4), intrinsics=INTR), {})
     data["mission"] = json.dumps({"planner": "orbit", "reference_mesh": name})
     r = client.post("/v1/missions/from-detection", files=files, data=data)
-    assert r.status_code == 422, r.text
+    assert r.status_code == status, r.text
     loc, msg = _loc_msg(r)
     assert loc[:2] == ["body", "mission"] and loc[-1] == "reference_mesh" and why in msg, (loc, msg)
     assert client.get("/v1/missions").json()["missions"] == []  # nothing half-created
@@ -102,7 +103,7 @@ def test_unknown_name_message_says_where_operator_meshes_go(client):
 def _wait_recon(c, mid: str, h: dict) -> dict:
     for _ in range(300):
         j = c.get(f"/v1/missions/{mid}/reconstruction", headers=h).json()
-        if j["state"] in ("done", "failed"):
+        if j["state"] in ("completed", "failed"):
             return j
         time.sleep(0.1)
     raise AssertionError("reconstruction did not finish")
@@ -118,7 +119,7 @@ def test_upload_use_and_isolation(keyed):
     # key B neither sees nor may use nor delete A's upload
     assert c.get("/v1/reference-meshes", headers=hb).json()["meshes"] == []
     r = c.post("/v1/missions", json=mission_body(reference_mesh="box.ply"), headers=hb)
-    assert r.status_code == 422 and _loc_msg(r)[0][-1] == "reference_mesh"
+    assert r.status_code == 404 and _loc_msg(r)[0][-1] == "reference_mesh"
     assert c.delete("/v1/reference-meshes/box.ply", headers=hb).status_code == 404
     assert c.get("/v1/reference-meshes", headers={"X-API-Key": "uvs_bogus"}).status_code == 401
 
@@ -132,11 +133,11 @@ def test_upload_use_and_isolation(keyed):
     r = c.post(f"/v1/missions/{mid}/reconstruction", json={"reference_mesh": "../box.ply"}, headers=ha)
     assert r.status_code == 422 and _loc_msg(r)[0] == ["body", "reference_mesh"]
     r = c.post(f"/v1/missions/{mid}/reconstruction", json={"reference_mesh": "other.ply"}, headers=ha)
-    assert r.status_code == 422 and "no reference mesh named 'other.ply'" in _loc_msg(r)[1]
+    assert r.status_code == 404 and "no reference mesh named 'other.ply'" in _loc_msg(r)[1]
     r = c.post(f"/v1/missions/{mid}/reconstruction", json={"voxel_size_m": 0.25}, headers=ha)
     assert r.status_code == 202, r.text
     j = _wait_recon(c, mid, ha)
-    assert j["state"] == "done", j
+    assert j["state"] == "completed", j
     m = j["metrics"]
     # frames of the box fused and measured against the box: the error is a fraction of a voxel-ish, not the
     # metres a wrong reference, frame or offset gives (a measurement against the wrong mesh scores ≥ 1 m)
@@ -149,7 +150,7 @@ def test_upload_use_and_isolation(keyed):
     # deleted: the mission's default no longer resolves, and reconstruction says so instead of failing later
     assert c.delete("/v1/reference-meshes/box.ply", headers=ha).status_code == 204
     r = c.post(f"/v1/missions/{mid}/reconstruction", headers=ha)
-    assert r.status_code == 422 and "box.ply" in _loc_msg(r)[1]
+    assert r.status_code == 404 and "box.ply" in _loc_msg(r)[1]
 
 
 def test_operator_meshes_are_shared_and_shadowed_by_uploads(keyed, settings):

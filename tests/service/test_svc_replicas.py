@@ -387,7 +387,7 @@ def test_reconstruction_job_claimed_only_from_a_dead_replica_and_fenced(pg_url):
         with db.session() as s:
             assert r1.holds_job(s, job) is None and r2.holds_job(s, job) is not None
         with db.session() as s:
-            s.get(ReconJob, job).state = "done"
+            s.get(ReconJob, job).state = "completed"
         r2.release_all()
         assert r3.claim_jobs() == []  # a finished job is nobody's to rerun
     finally:

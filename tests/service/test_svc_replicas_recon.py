@@ -44,13 +44,13 @@ def test_kill_the_replica_running_a_reconstruction_the_survivor_finishes_it(tmp_
         rb.wait(timeout=10)
         assert recon(a)["state"] == "running"  # interrupted: B died with the job half-done
 
-        j = _wait(lambda: (lambda x: x if x["state"] in ("done", "failed") else None)(recon(a)),
+        j = _wait(lambda: (lambda x: x if x["state"] in ("completed", "failed") else None)(recon(a)),
                   TAKEOVER_S + 120, "the job's end on A")
-        assert j["id"] == job and j["state"] == "done", j  # the same job, not a new one
+        assert j["id"] == job and j["state"] == "completed", j  # the same job, not a new one
         assert j["metrics"]["frames"] == 6 and j["metrics"]["triangles"] > 0, j["metrics"]
         ev = [json.loads(d) for t, d in _events(a, mid) if t == "reconstruction"]
         mine = [e for e in ev if e["job"] == job]
-        assert [e["state"] for e in mine].count("done") == 1, mine  # its result, once
+        assert [e["state"] for e in mine].count("completed") == 1, mine  # its result, once
         taken = [e for e in mine if e.get("replica")]
         assert [(e["replica"], e["previous"], e["reason"]) for e in taken] == [(ida, idb, "expired")], mine
         assert taken[0]["holder_silent_s"] >= TAKEOVER_S * 3 / 4  # not before B's heartbeat had lapsed

@@ -209,6 +209,8 @@ function renderProgress(frames, maxViews, accepted, pathM) {
   $("path").textContent = fmt(pathM, 1);
   $("path-max").textContent = fmt(m.budget.max_path_m, 0);
   $("progress-fill").style.width = `${Math.min(100, (100 * frames) / Math.max(1, maxViews))}%`;
+  const est = m.coverage_estimate;  // null: the planner keeps no model to estimate from
+  $("cov-est").textContent = est == null ? "–" : `${fmt(100 * est, 0)} %`;
 }
 
 // Debounced refetches: events say *that* something changed; the REST resources say what it is now.
@@ -314,6 +316,10 @@ function onEvent(s, type, d) {
       s.views.set(d.seq, d);
       m.next_view = d;
       m.views_proposed = Math.max(m.views_proposed, d.seq + 1);
+      if (d.coverage_estimate != null) {
+        m.coverage_estimate = d.coverage_estimate;
+        renderProgress(m.frames, m.budget.max_views, m.accepted, m.path_m);
+      }
       drawScene();
       break;
     case "view_rejected":

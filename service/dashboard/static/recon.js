@@ -58,26 +58,26 @@ function renderRecon(s, prev) {
     dd.dataset.metric = k;
     dl.append(dt, dd);
   }
-  const done = j && j.state === "done";
+  const ready = j && j.state === "completed";  // mesh, preview and metrics are there
   // exports (service/exports): the LAS needs the fused cloud, the others only frames or nothing
   for (const a of document.querySelectorAll("a[data-export]")) {
     a.dataset.path = `${base}/export?format=${a.dataset.export}`;
     a.href = a.dataset.path;
-    if (a.dataset.needs === "recon") a.hidden = !done;
+    if (a.dataset.needs === "recon") a.hidden = !ready;
   }
   for (const [id, name] of [["dl-ply", "ply"], ["dl-glb", "glb"]]) {
     const a = $(id);
-    a.hidden = !done || !j.downloads[name];
-    if (done && j.downloads[name]) { a.dataset.path = j.downloads[name]; a.href = j.downloads[name]; }
+    a.hidden = !ready || !j.downloads[name];
+    if (ready && j.downloads[name]) { a.dataset.path = j.downloads[name]; a.href = j.downloads[name]; }
   }
   const img = $("recon-preview");
-  if (done && j.downloads.preview && !(prev && prev.id === j.id && prev.state === "done" && !img.hidden)) {
+  if (ready && j.downloads.preview && !(prev && prev.id === j.id && prev.state === "completed" && !img.hidden)) {
     api(j.downloads.preview).then((r) => r.blob()).then((b) => {
       if (sel !== s) return;
       img.src = URL.createObjectURL(b);
       img.hidden = false;
     }).catch(showError);
-  } else if (!done) {
+  } else if (!ready) {
     img.hidden = true;
   }
 }
