@@ -529,7 +529,7 @@ def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_
     cover and its box-face prior as a share of the box's samples (``score_terms()``: the env's ``scores``
     counts the same two), its target surface and the covered share of it (the training env's estimate
     counts only what some candidate can cover: this one runs a little lower)."""
-    terms = nbv.score_terms()
+    terms = nbv.score_terms(frontier=False)  # the observation has no frontier channel: not cast
     gain = np.asarray(terms[0], np.float64)
     prior = np.asarray(terms[2], np.float64) if len(terms) > 2 else np.zeros_like(gain)
     if nbv.prior_weight > 0:  # the prior term counts prior_weight × voxels per sample: back to samples

@@ -94,7 +94,9 @@ def fly(name: str, ctx: PlanContext, sensor: Sensor, seed: int, options: dict, s
     """Runs one planner to its end; decision time is ``observe`` + ``next_view`` per view (rendering excluded).
     ``sense=False`` flies a fixed pattern without capturing frames (its coverage needs only the poses)."""
     p = make_planner(name, ctx, seed=seed, **options)
-    need_rgb, need_depth = name in RGB_PLANNERS, name in DEPTH_PLANNERS
+    # a planner may say what it reads (sac on the set-cover policy reads depth into its model, not the frames)
+    need_rgb = bool(getattr(p, "needs_rgb", name in RGB_PLANNERS))
+    need_depth = bool(getattr(p, "needs_depth", name in DEPTH_PLANNERS))
     views: list[Viewpoint] = []
     frames, dec = [], []
     t0 = time.perf_counter()

@@ -201,9 +201,10 @@ class NBVPlanner(Planner):
             return np.arange(n), 1.0
         return np.sort(self.rng.choice(n, most, replace=False)), n / most
 
-    def _terms(self) -> list[tuple[np.ndarray, np.ndarray | None, float, float | None]]:
+    def _terms(self, frontier: bool = True) -> list[tuple[np.ndarray, np.ndarray | None, float, float | None]]:
         """What a view can gain, as (points, normals or None, weight per point in surface voxels, line-of-sight
-        slack): uncovered model surface; the frontier; the box-face prior nothing has looked at."""
+        slack): uncovered model surface; the frontier (none when ``frontier`` is False); the box-face prior
+        nothing has looked at."""
         idx, pts, nrm, has = self.model.surface()
         # the target's surface is what a view gains; trees and neighbours in the margin only block the view
         lo, hi = self.ctx.target_bbox[0] - self.model.voxel, self.ctx.target_bbox[1] + self.model.voxel
@@ -213,7 +214,7 @@ class NBVPlanner(Planner):
         self._target_covered = int((self.model.covered[idx] & on_target).sum())
         pick, w = self._subsample(len(unc))
         terms = [(pts[unc[pick]], nrm[unc[pick]], w, None)]
-        front = self.model.frontier()
+        front = self.model.frontier() if frontier else np.zeros((0, 3))
         fpick, fw = self._subsample(len(front), self.max_frontier)
         terms.append((front[fpick], None, self.frontier_weight * fw, 0.9 * self.model.voxel))
         live = np.flatnonzero(self._prior_live)
@@ -294,12 +295,12 @@ class NBVPlanner(Planner):
         self.estimate = covered / total if total > 0 else 0.0
         self.estimate_views = len(self.observed)
 
-    def score_terms(self) -> list[np.ndarray]:
-        """Each term of a candidate's score (gain, frontier, and the box prior while some face is unseen), per
-        candidate, line of sight cast on every pair."""
+    def score_terms(self, frontier: bool = True) -> list[np.ndarray]:
+        """Each term of a candidate's score (gain, frontier — zeros unless ``frontier`` —, and the box prior
+        while some face is unseen), per candidate, line of sight cast on every pair."""
         n_c = len(self.candidates)
         out = []
-        for pts, nrm, w, slack in self._terms():
+        for pts, nrm, w, slack in self._terms(frontier):
             got = np.zeros(n_c)
             if len(pts):
                 c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)

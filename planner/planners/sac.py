@@ -121,6 +121,15 @@ class SACPlanner(Planner):
         self.passes = PassTracker(int(self.meta["env"].get("bov", {}).get("n_ranges", 8)))
         self.last_action: np.ndarray | None = None
 
+    @property
+    def needs_rgb(self) -> bool:
+        """The thesis policy reads the frames; the set-cover one reads only the model its depth builds."""
+        return self.setcover is None
+
+    @property
+    def needs_depth(self) -> bool:
+        return self.setcover is not None
+
     def _init_setcover(self, options: dict) -> None:
         from planner.inspection import CoverageCriterion
         from planner.planners.nbv import NBVPlanner
@@ -128,6 +137,10 @@ class SACPlanner(Planner):
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch")}
         nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
+        # the maps are each over their own maximum: a few hundred samples a term draw them as well as 1 500, at a
+        # quarter of the line of sight cast
+        nbv_opts.setdefault("max_samples", 400)
+        nbv_opts.setdefault("max_frontier", 400)
         if self.ctx.envelope.mode != "thesis" and not nbv_opts.get("range_m"):
             nbv_opts["range_m"] = CoverageCriterion(self.ctx.envelope.mode).max_range_m
         self.setcover = NBVPlanner(self.ctx, self.seed, **nbv_opts)

@@ -211,3 +211,10 @@ def test_tiny_training_run_resumes_and_flies(world, tmp_path):
     assert len(views) == 2 and all(ctx.contains(v) for v in views)
     q = SACPlanner.from_state(p.state_bytes())
     assert q.issued == p.issued
+    # what it reads: the depth into its model, not the frames — and the benchmark's flight hands it just that
+    assert p.needs_depth and not p.needs_rgb and p.setcover.model.frames == 3
+    from planner.benchmarks.missions import Sensor, fly
+
+    r = fly("sac", ctx, Sensor(bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)[0], ctx.intrinsics,
+                               "dense", 0, cov, 0.0), seed=0, options={"weights": str(tmp_path / "p")})
+    assert len(r["views"]) == 3 and all(f[2] is None for f in r["frames"])  # no frame rendered for it
