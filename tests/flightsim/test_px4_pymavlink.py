@@ -46,7 +46,9 @@ def test_params_ftp_and_status_messages():
 
             ok = g.param_set("MIS_TAKEOFF_ALT", 7.5)
             assert ok.get_type() == "PARAM_VALUE" and ok.param_value == 7.5 and v.ap.takeoff_alt_m == 7.5
-            unknown = g.param_set("NO_SUCH_PARAM", 1.0)
+            # the parameter protocol is unacknowledged over UDP: a ground station resends on a timeout (QGC does),
+            # and a loaded machine can drop the answer from the loopback socket's buffer
+            unknown = g.param_set("NO_SUCH_PARAM", 1.0) or g.param_set("NO_SUCH_PARAM", 1.0)
             assert unknown is not None, (v.ap.events[-6:], g.texts, v.ap.link.received, v.ap.link.sent)
             assert unknown.get_type() == "PARAM_ERROR" and unknown.error == PARAM_ERROR_DOES_NOT_EXIST
             bad = g.param_set("MPC_XY_CRUISE", 500.0)
