@@ -86,6 +86,21 @@ def _observations(frame_size: int) -> list[dict]:
     return out
 
 
+def _setcover_observations() -> list[dict]:
+    """Gain and prior maps, views flown and a state vector, seeded: the set-cover actor's input as a flight
+    builds it (planner.setcover_env.FlightGrid.observation), the critic's keys zero."""
+    from planner import setcover_env as sc
+
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(3):
+        maps = rng.uniform(0, 1, (sc.N_MAP_CHANNELS, sc.GRID_E, sc.GRID_A)).astype(np.float16)
+        out.append({"maps": maps, "state": rng.uniform(-1, 1, sc.STATE_DIM).astype(np.float32),
+                    "truth": np.zeros((sc.N_TRUTH_CHANNELS, sc.GRID_E, sc.GRID_A), np.float16),
+                    "truth_state": np.zeros(sc.TRUTH_STATE_DIM, np.float32)})
+    return out
+
+
 @pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.parent.name)
 def test_policy_decisions_reproduced(path):
     from planner.planners.sac import load_policy
@@ -93,7 +108,10 @@ def test_policy_decisions_reproduced(path):
     torch.set_num_threads(1)
     load_policy.cache_clear()
     policy, meta = load_policy(str(path.parent))
-    obs = _observations(int(meta["env"]["frame_size"]))
+    if meta["env"].get("kind") == "setcover":
+        obs = _setcover_observations()
+    else:
+        obs = _observations(int(meta["env"]["frame_size"]))
     got = [policy.predict(o, deterministic=True)[0].tolist() for o in obs]
     np.testing.assert_allclose(got, POLICY_ACTIONS[path.parent.name], atol=2e-3)
 

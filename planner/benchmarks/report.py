@@ -123,6 +123,12 @@ def bars(result: dict, per_scene: dict, mode: str) -> dict:
                 wins += 1
         out["chamfer_wins_vs_orbit_and_random"] = wins
         out["chamfer_ok"] = wins >= min(4, len(per_scene))
+    pn = result.get("paired", {}).get("nbv")  # sac − nbv: the learned planner against the one whose eyes it uses
+    if mode == "inspection" and s and pn and pn["ci95"][0] is not None:
+        sp, bp = s.get("path_to_95_m"), means["nbv"].get("path_to_95_m")
+        out["vs_nbv"] = {"paired_auc": pn, "auc_ok": pn["ci95"][0] >= -0.01, "path_to_95_m": {"sac": sp, "nbv": bp},
+                         "path_ok": sp is not None and bp is not None and sp <= 0.85 * bp,
+                         "decision_ms": s["decision_ms"], "decision_ok": s["decision_ms"] <= 50.0}
     if s and means.get("ig") and means["ig"]["decision_ms"]:
         out["decision_ratio_vs_ig"] = s["decision_ms"] / means["ig"]["decision_ms"]
         out["decision_ok"] = out["decision_ratio_vs_ig"] <= 0.1

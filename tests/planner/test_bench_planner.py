@@ -72,6 +72,9 @@ def test_paired_difference_is_sac_minus_planner(inspection: dict) -> None:
         assert lo <= d["auc_diff"] <= hi
     assert paired["oracle"]["auc_diff"] < 0  # nothing beats the ceiling
     assert inspection["headroom_auc_to_oracle"]["orbit"] > 0
+    v = inspection["bars"]["vs_nbv"]  # the learned planner's bars against the model-based one
+    assert v["paired_auc"] == paired["nbv"] and v["auc_ok"] == (paired["nbv"]["ci95"][0] >= -0.01)
+    assert v["decision_ok"] == (p["sac"]["decision_ms"] <= 50.0)
 
 
 def test_nbv_plans_from_its_own_depth_past_the_fixed_patterns(inspection: dict) -> None:
