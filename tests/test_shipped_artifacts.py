@@ -28,12 +28,13 @@ FIGURES = {
 POLICY_ACTIONS = {
     "mixed": [[-0.8972, 0.8507, 0.9627], [0.9747, -0.9551, -0.9712], [0.9747, -0.9551, -0.9712]],
     "tavern": [[0.6783, -0.9558, 0.9820], [0.9500, -0.9041, -0.9176], [0.9313, -0.8598, -0.9335]],
+    "inspection": [[-0.7468, -0.2415, -0.0036], [-0.8916, -0.1518, 0.1234], [-0.7950, -0.1368, 0.0032]],
 }
 VOXEL_IOU = {"tower": 0.776, "chair": 0.303}  # VAE from 10 ordinary views of the first unseen variant
 
 
 def test_every_shipped_file_is_covered():
-    assert len(PERCEPTION) == 2 and len(POLICIES) == 2 and {p.name for p in VOXEL} == {"sae.pt", "vae.pt"}
+    assert len(PERCEPTION) == 2 and len(POLICIES) == 3 and {p.name for p in VOXEL} == {"sae.pt", "vae.pt"}
     assert {p.name for p in PERCEPTION} == set(FIGURES)
     assert {p.parent.name for p in POLICIES} == set(POLICY_ACTIONS)
 

@@ -40,8 +40,8 @@ from planner.base import Observation, PlanContext, Planner, bov_initial_views, t
 from planner.policy.observation import N_FRAMES, ObservationBuilder, PassTracker, observation_space
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED = ("tavern", "mixed")
-AUTO_ORDER = ("tavern", "mixed")  # "auto": the first shipped policy trained in the mission's envelope
+SHIPPED = ("tavern", "mixed", "inspection")
+AUTO_ORDER = ("tavern", "mixed", "inspection")  # "auto": the first shipped policy trained in the mission's envelope
 MISMATCH = ("adapt", "refuse")
 log = logging.getLogger(__name__)
 
