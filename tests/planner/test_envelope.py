@@ -131,10 +131,13 @@ def test_sac_flies_the_shipped_policy_trained_in_the_missions_envelope(caplog: p
     bbox = np.array([[-5, -4, 0], [5, 4, 8.0]])
     thesis = make_planner("sac", PlanContext.from_bbox(bbox))
     assert thesis.weights == "tavern" and thesis.envelope_note is None
-    # no shipped policy was trained in the inspection envelope (none beat the orbit there): tavern, adapted, said
+    # the inspection policy (set-cover env) for inspection missions, without a note
+    insp = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION))
+    assert insp.weights == "inspection" and insp.envelope_note is None and insp.setcover is not None
+    # a thesis policy asked for by name in the inspection envelope: adapted, and said
     with caplog.at_level(logging.WARNING, logger="planner.planners.sac"):
-        insp = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION))
-    assert insp.weights == "tavern" and "mode 'inspection' vs 'thesis'" in insp.envelope_note
-    for vp in insp.initial_views():
-        insp.observe(_obs(vp))
-    assert insp.ctx.contains(insp.next_view())
+        adapted = make_planner("sac", PlanContext.from_bbox(bbox, envelope=INSPECTION), weights="tavern")
+    assert adapted.weights == "tavern" and "mode 'inspection' vs 'thesis'" in adapted.envelope_note
+    for vp in adapted.initial_views():
+        adapted.observe(_obs(vp))
+    assert adapted.ctx.contains(adapted.next_view())
