@@ -3,15 +3,14 @@
 Rendering a frame per step made the old environment (planner.env) cost ~50 ms a step; here every training world
 is precomputed once and cached (``out/cache/setcover/``, keyed by everything that made it): the envelope's
 candidate grid, the target's surface samples (those the dense candidate set has in line of sight at any range:
-the benchmark's reference), and for each candidate three packed bit sets over the samples —
+the benchmark's reference), and for each candidate two packed bit sets over the samples —
 
 - ``cover``: covered under the mission's criterion (GSD range, incidence, line of sight: ``SceneCoverage``);
 - ``seen``: in line of sight at any range (what its depth would put into the in-flight surface model);
-- ``near``: in line of sight within the GSD range at any incidence;
 
 and over the target box's face samples (``nbv``'s box prior: where surface may be before a frame has looked)
 two more: ``prior_in`` (in the candidate's frame within range and incidence: what the prior term counts) and
-``prior_look`` (in its frame at any range: what a flown view retires).
+``prior_look`` (in its frame, the scene's first return at the sample or behind it: what a flown view retires).
 
 A step is bit operations: the chosen candidate's bits join the covered / known sets, the reward is the newly
 covered share of the reference minus ``path_weight`` × the leg (``planner.base.travel_m``) per half orbit, and
@@ -136,10 +135,8 @@ class World:
     seed: int
     cover: np.ndarray  # (GRID, W) uint64
     seen: np.ndarray
-    near: np.ndarray
     init_cover: np.ndarray  # (GRID_A, W): the initial view from r_max at the lowest elevation, per azimuth
     init_seen: np.ndarray
-    init_near: np.ndarray
     vp: np.ndarray  # (GRID, 3) r, azimuth, elevation
     init_vp: np.ndarray  # (GRID_A, 3)
     r_lo: np.ndarray  # (GRID_E * GRID_A,) the closest allowed radius per direction cell
@@ -157,7 +154,7 @@ class World:
         return int(self.cover.shape[1])
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k) for k in ("cover", "seen", "near", "init_cover", "init_seen", "init_near",
+        return {k: getattr(self, k) for k in ("cover", "seen", "init_cover", "init_seen",
                                               "vp", "init_vp", "r_lo", "prior_in", "prior_look",
                                               "init_prior_look")} | {
             "meta": np.array(json.dumps({"name": self.name, "seed": self.seed, "r_min": self.r_min,
@@ -167,8 +164,8 @@ class World:
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> World:
         meta = json.loads(str(a["meta"]))
-        return cls(cover=a["cover"], seen=a["seen"], near=a["near"], init_cover=a["init_cover"],
-                   init_seen=a["init_seen"], init_near=a["init_near"], vp=a["vp"], init_vp=a["init_vp"],
+        return cls(cover=a["cover"], seen=a["seen"], init_cover=a["init_cover"],
+                   init_seen=a["init_seen"], vp=a["vp"], init_vp=a["init_vp"],
                    r_lo=a["r_lo"], prior_in=a["prior_in"], prior_look=a["prior_look"],
                    init_prior_look=a["init_prior_look"], **meta)
 
@@ -270,11 +267,11 @@ class SetCoverBatch:
             raise ValueError("worlds of different sample counts cannot share a batch")
         self.worlds = list(worlds)
         stack = {k: np.stack([getattr(w, k) for w in worlds]) for k in
-                 ("init_cover", "init_seen", "init_near", "vp", "init_vp", "r_lo", "prior_in", "prior_look",
+                 ("init_cover", "init_seen", "vp", "init_vp", "r_lo", "prior_in", "prior_look",
                   "init_prior_look")}
         # the candidates' bits transposed, (world, word, cell): popcounts then sum over words with whole rows
         # of cells at a time (a reduction over a short last axis is numpy's slow case)
-        for k in ("cover", "seen", "near"):
+        for k in ("cover", "seen"):
             stack[k + "_t"] = np.ascontiguousarray(np.stack([getattr(w, k).T for w in worlds]))
         stack["coverable"] = np.bitwise_or.reduce(np.stack([w.cover for w in worlds]), axis=1)
         self.pool = stack
@@ -290,7 +287,6 @@ class SetCoverBatch:
         self.wid = np.zeros(self.n, np.int64)
         self.cover = np.zeros((self.n, w0, GRID), np.uint64)  # (mission, word, cell)
         self.seen = np.zeros_like(self.cover)
-        self.near = np.zeros_like(self.cover)
         self._chunk = 16  # missions per popcount pass: its temporaries stay in the cache
         self._tmp = np.zeros((self._chunk, w0, GRID), np.uint64)
         self._cnt = np.zeros((self._chunk, w0, GRID), np.uint8)
@@ -309,7 +305,7 @@ class SetCoverBatch:
         a = int(self.rng.integers(GRID_A)) if init_az is None else int(init_az)
         p = self.pool
         self.wid[i] = w
-        self.cover[i], self.seen[i], self.near[i] = p["cover_t"][w], p["seen_t"][w], p["near_t"][w]
+        self.cover[i], self.seen[i] = p["cover_t"][w], p["seen_t"][w]
         self.covered[i] = p["init_cover"][w, a]
         self.known[i] = p["init_seen"][w, a]
         self.prior_live[i] = ~p["init_prior_look"][w, a]

@@ -107,9 +107,7 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
     seen = cov.covered(poses, CoverageCriterion("thesis"))
     ref = seen[:len(uniq)].any(axis=0)
     cov.restrict_to(ref)
-    crit = cov.criterion
     cover = cov.covered(poses)
-    near = cov.covered(poses, CoverageCriterion(crit.mode, crit.gsd_max_m, 180.0)) if mode != "thesis" else seen
     words = (len(cov.points) + 63) // 64
     cols = np.flatnonzero(ref)  # bits over the reference samples only
 
@@ -117,15 +115,15 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
         p = _pack(m[:, cols], words)
         return p[rows], p[len(uniq):]
 
-    (gc, ic), (gs, is_), (gn, in_) = bits(cover), bits(seen & ref), bits(near & ref)
+    (gc, ic), (gs, is_) = bits(cover), bits(seen & ref)
     pin, plook = prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)
     prior_in, prior_look = _pack(pin, PRIOR_WORDS), _pack(plook, PRIOR_WORDS)
     r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
                      for a in np.arange(GRID_A) * 2 * math.pi / GRID_A])
     if mode == "thesis":
         r_lo[:] = ctx.r_min
-    return World(name=name, seed=int(seed), cover=gc, seen=gs, near=gn, init_cover=ic, init_seen=is_,
-                 init_near=in_, vp=np.array([v.as_array() for v in grid]), init_vp=np.array([v.as_array() for v in init]),
+    return World(name=name, seed=int(seed), cover=gc, seen=gs, init_cover=ic, init_seen=is_,
+                 vp=np.array([v.as_array() for v in grid]), init_vp=np.array([v.as_array() for v in init]),
                  r_lo=r_lo, r_min=float(ctx.r_min), r_max=float(ctx.r_max), n_ref=int(ref.sum()),
                  budget=int(ctx.budget_views), prior_in=prior_in[rows], prior_look=prior_look[rows],
                  init_prior_look=prior_look[len(uniq):], n_prior=int(pin.shape[1]))

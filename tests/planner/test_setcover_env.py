@@ -38,7 +38,7 @@ def test_cache_roundtrip(world, tmp_path_factory):
     t = time.perf_counter()
     b = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=d)
     assert time.perf_counter() - t < 1.0  # served from the cache
-    for k in ("cover", "seen", "near", "init_cover", "vp", "r_lo"):
+    for k in ("cover", "seen", "init_cover", "vp", "r_lo", "prior_in", "prior_look"):
         assert np.array_equal(getattr(a, k), getattr(b, k)), k
         assert np.array_equal(getattr(a, k), getattr(world, k)), k  # deterministic build
 
