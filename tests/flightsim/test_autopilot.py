@@ -361,6 +361,13 @@ def test_rtl_state_as_the_ground_station_sees_it():
                     return s == LandedState.ON_GROUND and not ap.vehicle.armed
 
                 assert await _wait(landed, 60), ap.events[-5:]
+
+                async def settled():  # the mode follows the disarm within a tick: sampled every 0.1 s, it may lag
+                    if modes[-1] != ap.mode:
+                        modes.append(ap.mode)
+                    return ap.mode != "RTL"
+
+                await _wait(settled, 10)
                 assert modes[0] == "RTL" and "HOLD" not in modes and modes[-1] == "READY", modes
                 assert seen_landed[-2:] == [LandedState.LANDING, LandedState.ON_GROUND], seen_landed
                 assert LandedState.IN_AIR in seen_landed
