@@ -17,6 +17,15 @@ if ((${#need_apt[@]})); then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
 fi
 
+# No wheel cache: torch and its CUDA libraries are ~4 GB of wheels, and a cached copy beside the installed
+# ~9 GB venv is what fills a small disk.
+export PIP_NO_CACHE_DIR=1
+need_kb=$((11 * 1024 * 1024))
+free_kb=$(df -Pk . | awk 'NR == 2 {print $4}')
+if [[ ! -x .venv/bin/python && ${free_kb:-0} -lt $need_kb ]]; then
+  echo "[setup] warning: $((free_kb / 1024 / 1024)) GiB free here; a new .venv takes about 9 GiB (torch with its CUDA libraries)" >&2
+fi
+
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 if [[ ! -x .venv/bin/python ]]; then
