@@ -56,6 +56,9 @@ _register_all()
 
 
 def main() -> None:
+    from planner.threads import one_blas_thread
+
+    one_blas_thread()
     app()
 
 

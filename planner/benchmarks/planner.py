@@ -140,9 +140,8 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             # spawn: a forked copy of a process that already holds torch/Open3D thread pools can deadlock
             cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
             pin = len(cores) >= workers and options.get("pin", "1") != "0"
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                     initializer=pin_worker if pin else None,
-                                     initargs=(cores,) if pin else ()) as pool:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=pin_worker,
+                                     initargs=(cores if pin else set(),)) as pool:
                 progress.update(task, what=f"{len(specs)} scenes on {workers} workers")
                 for fut in as_completed([pool.submit(measure_scene, spec) for spec in specs]):
                     finished(fut.result())

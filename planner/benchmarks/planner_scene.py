@@ -62,6 +62,9 @@ def pin_worker(cores: Any) -> None:
     a 320×240 depth cast 95 ms of CPU unpinned vs 50 ms pinned, load 7)."""
     import os
 
+    from planner.threads import one_blas_thread
+
+    one_blas_thread()
     cores = sorted(cores)
     ident = mp_identity()
     if hasattr(os, "sched_setaffinity") and cores:

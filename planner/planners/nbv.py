@@ -174,23 +174,22 @@ class NBVPlanner(Planner):
         frame) has the point in its frame within the GSD range (and ≤ the incidence limit when normals are
         given). Line of sight is not tested here: it is the expensive part (``_sight``)."""
         intr = self.ctx.intrinsics
-        # every test as (points × cameras) matrix products: x, y, z in each camera, range, incidence
+        # every test as a (points × cameras) matrix: a few BLAS products and elementwise masks cost less than
+        # gathering the in-range pairs first (2× at 400 points × 648 cameras)
         p32 = pts.astype(np.float32)
         d2 = (p32 * p32).sum(1)[:, None] + (P * P).sum(1)[None, :] - 2.0 * (p32 @ P.T)
         z = p32 @ R[:, :, 2].T - off[:, 2]
-        # most (point, camera) pairs are out of range: the remaining tests run on the pairs left
-        c, r = np.nonzero((d2 <= self.max_range_m ** 2) & (z > 0.1))
-        zc = z[c, r]
-        x = (p32[c] * R[r, :, 0]).sum(1) - off[r, 0]
-        y = (p32[c] * R[r, :, 1]).sum(1) - off[r, 1]
-        u = intr.fx * x / zc + intr.cx
-        v = intr.fy * y / zc + intr.cy
-        ok = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-        if nrm is not None:
-            dist = np.sqrt(np.maximum(d2[c, r], 1e-12))
-            ndot = (nrm[c].astype(np.float32) * (p32[c] - P[r])).sum(1)  # n · (point − camera)
-            ok &= np.abs(ndot) >= self.min_cos * dist
-        return c[ok], r[ok]
+        ok = (d2 <= self.max_range_m ** 2) & (z > 0.1)
+        zi = np.divide(1.0, z, out=np.zeros_like(z), where=ok)
+        x = (p32 @ R[:, :, 0].T - off[:, 0]) * zi  # in the image as x/z: inside when 0 ≤ fx·x/z + cx < width
+        ok &= (x >= -intr.cx / intr.fx) & (x < (intr.width - intr.cx) / intr.fx)
+        y = (p32 @ R[:, :, 1].T - off[:, 1]) * zi
+        ok &= (y >= -intr.cy / intr.fy) & (y < (intr.height - intr.cy) / intr.fy)
+        if nrm is not None and self.min_cos > 0:  # (≤ 0: no incidence limit, the thesis envelope)
+            n32 = nrm.astype(np.float32)
+            ndot = (n32 * p32).sum(1)[:, None] - n32 @ P.T  # n · (point − camera), |·| ≥ cos · distance
+            ok &= ndot * ndot >= (self.min_cos ** 2) * np.maximum(d2, 1e-12)
+        return np.nonzero(ok)
 
     def _sight(self, origins: np.ndarray, pts: np.ndarray, slack: float | None) -> np.ndarray:
         return self.model.line_of_sight(origins.astype(np.float64), pts, slack)

@@ -137,10 +137,10 @@ class SACPlanner(Planner):
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch")}
         nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
-        # the maps are each over their own maximum: a few hundred samples a term draw them as well as 1 500, at a
-        # quarter of the line of sight cast
-        nbv_opts.setdefault("max_samples", 400)
-        nbv_opts.setdefault("max_frontier", 400)
+        # the maps are each over their own maximum: 200 samples a term draw them as well as 1 500 (flown AUC on
+        # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
+        nbv_opts.setdefault("max_samples", 200)
+        nbv_opts.setdefault("max_frontier", 200)
         if self.ctx.envelope.mode != "thesis" and not nbv_opts.get("range_m"):
             nbv_opts["range_m"] = CoverageCriterion(self.ctx.envelope.mode).max_range_m
         self.setcover = NBVPlanner(self.ctx, self.seed, **nbv_opts)

@@ -51,9 +51,11 @@ class GainMapFeatures(BaseFeaturesExtractor):
 
 
 class SetCoverSACPolicy(MultiInputPolicy):
-    """SB3's SAC policy with the gain-map actor and the privileged (asymmetric) critic."""
+    """SB3's SAC policy with the gain-map actor and the privileged (asymmetric) critic; ``privileged_critic=False``
+    gives the critic the actor's observation only (the ablation)."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, privileged_critic: bool = True, **kwargs: Any) -> None:
+        self.privileged_critic = bool(privileged_critic)
         kwargs.setdefault("net_arch", {"pi": [128], "qf": [256]})
         kwargs["share_features_extractor"] = False
         kwargs["features_extractor_class"] = GainMapFeatures
@@ -62,7 +64,8 @@ class SetCoverSACPolicy(MultiInputPolicy):
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None):
         from stable_baselines3.common.policies import ContinuousCritic
 
-        fe = GainMapFeatures(self.observation_space, privileged=True, **self.features_extractor_kwargs)
+        fe = GainMapFeatures(self.observation_space, privileged=self.privileged_critic,
+                             **self.features_extractor_kwargs)
         kw = self._update_features_extractor(self.critic_kwargs, fe)
         return ContinuousCritic(**kw).to(self.device)
 
@@ -167,6 +170,7 @@ class SetCoverSpec:
     resume: bool = False
     n_envs: int = 32
     path_weight: float = 0.02  # reward per half orbit flown, in coverage share (a half orbit = 2 % coverage)
+    privileged_critic: bool = True  # the asymmetric critic: it also sees the ground-truth gain maps
     reward_scale: float = 10.0
     batch_size: int = 128
     learning_rate: float = 3e-4
@@ -204,7 +208,9 @@ def save_setcover_policy(model: Any, spec: SetCoverSpec, out: Path, extra: dict 
     torch.save(state, out / "policy.pt")
     meta = {"env": spec.env_config(), "scenes": list(spec.families or []) or "all", "variants": list(spec.seeds),
             "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
-            "algorithm": "stable-baselines3 SAC (set-cover env, gain-map observation, asymmetric critic)",
+            "algorithm": "stable-baselines3 SAC (set-cover env, gain-map observation, "
+                         + ("asymmetric critic)" if spec.privileged_critic else "critic on the actor's observation)"),
+            "privileged_critic": spec.privileged_critic,
             **(extra or {})}
     (out / "policy.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
 
@@ -237,7 +243,8 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
         env.seed(spec.seed + int(model.num_timesteps))
         say(f"resumed at step {model.num_timesteps}")
     else:
-        model = SAC(SetCoverSACPolicy, env, learning_rate=spec.learning_rate, buffer_size=buffer,
+        model = SAC(SetCoverSACPolicy, env, policy_kwargs={"privileged_critic": spec.privileged_critic},
+                    learning_rate=spec.learning_rate, buffer_size=buffer,
                     learning_starts=spec.learning_starts, batch_size=spec.batch_size, tau=spec.tau,
                     gamma=spec.gamma, train_freq=1, gradient_steps=spec.gradient_steps, ent_coef=spec.ent_coef,
                     seed=spec.seed, device="cpu", verbose=0)

@@ -53,6 +53,11 @@ class TrainEnv(StrEnum):
     setcover = "setcover"
 
 
+class Critic(StrEnum):
+    asymmetric = "asymmetric"
+    symmetric = "symmetric"
+
+
 def _variants(s: str) -> list[int]:
     """'0', '0,1,2' or '0-4' (ranges inclusive) as the seeds; BadParameter names --variants."""
     out_v: list[int] = []
@@ -118,6 +123,12 @@ def train_policy(
     checkpoint_every: int = typer.Option(_D["checkpoint_every"], "--checkpoint-every", help="Steps between "
                                          "checkpoints."),
     threads: int = typer.Option(_D["threads"], "--threads", help="torch CPU threads."),
+    critic: Critic = typer.Option(Critic.asymmetric, "--critic", help="setcover only: asymmetric (the critic "
+                                  "also sees the ground-truth gain maps, the actor never) or symmetric (the "
+                                  "critic sees what the actor sees: the ablation)."),
+    demos: int | None = typer.Option(None, "--demos", help="setcover only: greedy demonstration episodes per "
+                                     "mission slot, put in the replay buffer and fitted by the actor before SAC "
+                                     "starts (default 30; 0 = SAC from scratch)."),
     env: TrainEnv = typer.Option(TrainEnv.render, "--env", help="render (planner.env: frames, the thesis "
                                  "observation) or setcover (planner.setcover_env: precomputed worlds, the "
                                  "model-based planner's gain maps as the observation; --scenes/--variants left "
@@ -140,6 +151,9 @@ def train_policy(
             seeds=d.seeds if seeds == list(_D["variants"]) else seeds, mode=envelope.value,
             budget_views=budget, steps=steps, seed=seed, out=d.out if out == _D["out"] else out, resume=resume,
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
+            privileged_critic=critic == Critic.asymmetric,
+            demo_episodes=d.demo_episodes if demos is None else demos,
+            bc_updates=d.bc_updates if demos is None or demos > 0 else 0,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
