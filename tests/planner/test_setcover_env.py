@@ -218,3 +218,26 @@ def test_tiny_training_run_resumes_and_flies(world, tmp_path):
     r = fly("sac", ctx, Sensor(bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)[0], ctx.intrinsics,
                                "dense", 0, cov, 0.0), seed=0, options={"weights": str(tmp_path / "p")})
     assert len(r["views"]) == 3 and all(f[2] is None for f in r["frames"])  # no frame rendered for it
+
+
+def test_symmetric_critic_ablation_sees_what_the_actor_sees(world, tmp_path):
+    """--critic symmetric: the critic's features take the actor's observation only, and the run says so."""
+    import json
+
+    from stable_baselines3 import SAC
+
+    from planner.policy.setcover_sb3 import SetCoverSpec, train_setcover
+
+    spec = SetCoverSpec(steps=192, out=tmp_path / "s", n_envs=8, learning_starts=96, batch_size=32,
+                        checkpoint_every=192, eval_every=0, seed=0, demo_episodes=0, bc_updates=0,
+                        privileged_critic=False)
+    train_setcover(spec, [world], say=lambda _s: None)
+    meta = json.loads((tmp_path / "s" / "policy.json").read_text())
+    assert meta["privileged_critic"] is False and "asymmetric" not in meta["algorithm"]
+    model = SAC.load(tmp_path / "s" / "ckpt" / "model.zip", device="cpu")
+    assert model.policy.critic.features_extractor.privileged is False
+    assert model.policy.actor.features_extractor.privileged is False
+    spec2 = SetCoverSpec(steps=192, out=tmp_path / "a", n_envs=8, learning_starts=96, batch_size=32,
+                         checkpoint_every=192, eval_every=0, seed=0, demo_episodes=0, bc_updates=0)
+    train_setcover(spec2, [world], say=lambda _s: None)
+    assert SAC.load(tmp_path / "a" / "ckpt" / "model.zip", device="cpu").policy.critic.features_extractor.privileged
