@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from conventions.wire import POSE_DET_TOL, POSE_LAST_ROW_BOUNDS, POSE_ROW_TOL
 from service.engines import available_planners, check_planner
-from service.records import JobState, MissionState
+from service.records import JobState, LinkState, MissionState
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf", ".off")
 _ANY_CASE = "|".join("".join(f"[{c}{c.upper()}]" for c in x[1:]) for x in MESH_SUFFIXES)
@@ -232,7 +232,7 @@ class ViewOut(_Model):
 
 class LinkOut(_Model):
     url: str | None = None
-    state: str = "none"
+    state: LinkState = LinkState.NONE
     detail: str = ""
     position: GeoOut | None = None
     position_enu: list[float] | None = Field(None, description="`position` in the mission's ENU frame (m), "

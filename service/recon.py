@@ -63,6 +63,20 @@ def _png_depth(files: MissionFiles, rel: str | None) -> np.ndarray | None:
     return png16_to_depth(read_png(files.path(rel)))
 
 
+class ReconFailed(ValueError):
+    """A reconstruction that cannot be made from the mission's data: its message is the client's to read."""
+
+
+def job_error(e: Exception) -> str:
+    """What a failed job's ``error`` tells the client: the reason when it is about the mission's data, a disk's
+    complaint when files failed, and otherwise only that the server's log has it (no internal text)."""
+    if isinstance(e, ReconFailed):
+        return str(e)[:1900]
+    if isinstance(e, OSError) and e.strerror:
+        return f"the server could not read or write the mission's files: {e.strerror}"
+    return "the reconstruction failed on the server; its log has the details (search for the job id)"
+
+
 def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, out_dir: Path,
                  references: ReferenceMeshes | None = None) -> dict:
     from perception.meshio import export_mesh, render_mesh
@@ -95,7 +109,7 @@ def fuse_mission(db: Database, data_dir: Path, mission_id: str, params: dict, ou
     mesh = rec.mesh()
     fuse_s = time.perf_counter() - t0
     if len(mesh.triangles) == 0:
-        raise ValueError(f"the reconstruction is empty: none of the {len(frames)} frames' {kind} depth fell "
+        raise ReconFailed(f"the reconstruction is empty: none of the {len(frames)} frames' {kind} depth fell "
                          "inside the target box")
     out_dir.mkdir(parents=True, exist_ok=True)
     export_mesh(mesh, out_dir / "mesh.ply")
@@ -216,7 +230,7 @@ class ReconService:
                          extra={"mission_id": mid})
         except Exception as e:  # reported on the job; the service stays up
             log.exception("mission %s: reconstruction %s %s", mid, job_id, JobState.FAILED, extra={"mission_id": mid})
-            self._set(job_id, state=JobState.FAILED, error=str(e)[:1900], finished_at=time.time())
+            self._set(job_id, state=JobState.FAILED, error=job_error(e), finished_at=time.time())
             if work != self.out_dir(mid, job_id):
                 shutil.rmtree(work, ignore_errors=True)
 

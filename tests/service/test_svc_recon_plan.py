@@ -144,3 +144,22 @@ def test_mission_from_detection_with_given_box(client):
     data.pop("box")
     r = client.post("/v1/missions/from-detection", files=files, data=data)
     assert r.status_code == 422 and "detection" in r.text
+
+
+def test_a_failed_job_says_why_without_internal_text(client, monkeypatch):
+    import service.recon as recon
+
+    assert recon.job_error(recon.ReconFailed("the reconstruction is empty: …")) == "the reconstruction is empty: …"
+    assert "No space left" in recon.job_error(OSError(28, "No space left on device"))
+    mid = client.post("/v1/missions", json=mission_body(budget={"max_views": 2, "max_path_m": 2000})).json()["id"]
+    client.post(f"/v1/missions/{mid}/start")
+    fly(client, mid, 2)
+
+    def broken(*_a, **_k):
+        raise TypeError("'NoneType' object is not subscriptable")
+
+    monkeypatch.setattr(recon, "fuse_mission", broken)
+    assert client.post(f"/v1/missions/{mid}/reconstruction").status_code == 202
+    j = wait_reconstruction(client, mid)
+    assert j["state"] == "failed"
+    assert "log" in j["error"] and "TypeError" not in j["error"] and "NoneType" not in j["error"], j["error"]

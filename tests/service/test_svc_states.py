@@ -16,7 +16,7 @@ from svc_helpers import mission_body
 from service.app import create_app
 from service.db import Database, ReconJob
 from service.openapi_doc import PATH
-from service.records import JobState, MissionState
+from service.records import JobState, LinkState, MissionState
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "service.md"
 
@@ -30,7 +30,8 @@ def test_a_job_succeeds_with_the_missions_word():
 def test_openapi_shows_both_vocabularies_as_enums():
     schemas = json.loads(PATH.read_text())["components"]["schemas"]
     for model, prop, enum in (("MissionOut", "state", MissionState), ("FrameResult", "mission_state", MissionState),
-                              ("NextView", "mission_state", MissionState), ("ReconOut", "state", JobState)):
+                              ("NextView", "mission_state", MissionState), ("ReconOut", "state", JobState),
+                              ("LinkOut", "state", LinkState)):
         ref = schemas[model]["properties"][prop]["$ref"]
         assert ref == f"#/components/schemas/{enum.__name__}", (model, prop)
         assert schemas[enum.__name__]["enum"] == [s.value for s in enum]
