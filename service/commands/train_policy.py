@@ -126,7 +126,7 @@ def train_policy(
     critic: Critic = typer.Option(Critic.asymmetric, "--critic", help="setcover only: asymmetric (the critic "
                                   "also sees the ground-truth gain maps, the actor never) or symmetric (the "
                                   "critic sees what the actor sees: the ablation)."),
-    demos: int | None = typer.Option(None, "--demos", help="setcover only: greedy demonstration episodes per "
+    demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
                                      "mission slot, put in the replay buffer and fitted by the actor before SAC "
                                      "starts (default 30; 0 = SAC from scratch)."),
     env: TrainEnv = typer.Option(TrainEnv.render, "--env", help="render (planner.env: frames, the thesis "
