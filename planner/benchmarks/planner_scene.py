@@ -57,9 +57,10 @@ def _pose_key(pose: np.ndarray) -> bytes:
 
 
 def pin_worker(cores: Any) -> None:
-    """Pool initializer: each scene worker on its own core. Open3D's ray casts and TSDF integration spread over
-    every core they see; two workers doing so on a loaded 2-core machine spent ~2× the CPU per frame (measured:
-    a 320×240 depth cast 95 ms of CPU unpinned vs 50 ms pinned, load 7)."""
+    """Pool initializer: numpy's BLAS on one thread (planner.threads), and each scene worker on its own core when
+    ``cores`` are given. Open3D's ray casts and TSDF integration spread over every core they see; two workers
+    doing so on a loaded 2-core machine spent ~2× the CPU per frame (measured: a 320×240 depth cast 95 ms of CPU
+    unpinned vs 50 ms pinned, load 7)."""
     import os
 
     from planner.threads import one_blas_thread

@@ -153,7 +153,6 @@ def train_policy(
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
             privileged_critic=critic == Critic.asymmetric,
             demo_episodes=d.demo_episodes if demos is None else demos,
-            bc_updates=d.bc_updates if demos is None or demos > 0 else 0,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
