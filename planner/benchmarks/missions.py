@@ -9,6 +9,7 @@ benchmark fuses 160×120: a quarter of the rays and of the TSDF integration, doc
 from __future__ import annotations
 
 import time
+import zlib
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,7 +35,7 @@ class Sensor:
         if depth_mode not in ("dense", "completed"):
             raise ValueError(f"depth must be dense or completed, got {depth_mode!r}")
         self.renderer = Renderer(scene, intr)
-        self.intr, self.depth_mode, self.coverage = intr, depth_mode, coverage
+        self.intr, self.depth_mode, self.coverage, self.seed = intr, depth_mode, coverage, int(seed)
         # completed depth is the network's output at the camera's resolution: fused as it comes
         self.fuse_intr = intr if fuse_intr is None or depth_mode == "completed" else fuse_intr
         self.gate = None
@@ -67,9 +68,14 @@ class Sensor:
             f = self.renderer.render(pose)
             rgb = f.rgb
             if self.depth_mode == "completed":
+                import torch
+
                 from perception.reconstruction import ReconFrame, gate_frame
 
                 sparse = self.sparse.sample(f.depth)
+                # the MC-dropout masks (drawn from torch's global generator) seeded by the scene's seed and the
+                # pose: a rerun completes every frame the same, so a figure on completed depth reproduces
+                torch.manual_seed(zlib.crc32(np.asarray(key[2:], np.float64).tobytes()) ^ self.seed)
                 pred = self.perceptor.predict(f.rgb, sparse, self.intr)
                 depth = pred.depth
                 # fused as the service fuses it: only what the network is sure of, weighted (gated here, at

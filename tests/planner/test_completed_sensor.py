@@ -40,3 +40,16 @@ def test_the_bench_fuses_through_the_gate_it_is_given():
         fused = Sensor(scene, intr, "completed", seed=0, coverage=None, gate=gate).capture(pose, True, False)[2]
         kept[name] = float((fused > 0).mean())
     assert kept["off"] > 0.9 > kept["default"] > kept["strict"] > 0.0
+
+
+def test_completed_depth_is_the_same_on_a_rerun():
+    """MC dropout draws fresh masks at every pass; the bench seeds them by the scene's seed and the pose, so a
+    figure on completed depth reproduces (and a different seed is a different draw)."""
+    scene = load_scene("tower", 0)
+    intr = Intrinsics.from_hfov(160, 120, 70)
+    c = np.asarray(scene.target_center, np.float64)
+    pose = look_at_pose(c + np.array([0.0, -30.0, 12.0]), c)
+    a, b = (Sensor(scene, intr, "completed", seed=3, coverage=None).capture(pose, True, False) for _ in range(2))
+    assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2]) and np.array_equal(a[4], b[4])
+    other = Sensor(scene, intr, "completed", seed=4, coverage=None).capture(pose, True, False)
+    assert not np.array_equal(a[1], other[1])
