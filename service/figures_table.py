@@ -207,6 +207,17 @@ def _planner_completed(r: Result, others: dict) -> tuple[str, str, str]:
         "best": None if full is None or best is None else full <= best[1]})
 
 
+def _nbv_completed(r: Result, others: dict) -> tuple[str, str, str]:
+    bar = "nbv ≥ 0.85× its dense-depth AUC"
+    auc = _get(r, "planners", "nbv", "auc")
+    dense = _get(others.get("planner") or {}, "planners", "nbv", "auc")
+    ratio = _ratio(auc, dense)
+    head = (f"completed depth (sparse sensor + the network, the mission's depth), {len(r.get('scenes') or [])} "
+            f"scenes: nbv AUC {_f(auc)} = **{_f(ratio, 2)}× its dense {_f(dense)}**; nbv − structure_scan "
+            f"{_ci(_get(r, 'paired_nbv', 'structure_scan'))}; decision {_f(_get(r, 'bars', 'nbv', 'decision_ms'), 0)} ms")
+    return head, bar, _met({"ratio": None if ratio is None else ratio >= 0.85})
+
+
 def _mission(r: Result, _: dict) -> tuple[str, str, str]:
     ps = r.get("planners") or {}
     b = r.get("bars") or {}
@@ -284,6 +295,7 @@ ROWS: list[tuple[str, Callable[[Result, dict], tuple[str, str, str]], str]] = [
     ("planner", _nbv, ": `nbv`"),
     ("planner_thesis", _planner_thesis, ""),
     ("planner_completed", _planner_completed, ""),
+    ("planner_inspection_completed", _nbv_completed, ""),
     ("mission", _mission, ""),
     ("service", _service, ""),
     ("voxel", _voxel, ""),

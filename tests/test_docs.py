@@ -4,6 +4,7 @@ reader can read, and every relative link resolves."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -50,6 +51,22 @@ def test_record_wraps_a_raw_result_and_the_table_shows_it(tmp_path):
     table = figures_table.table(tmp_path / "results")
     row = next(line for line in table.splitlines() if line.startswith("| `bench render`"))
     assert "12.5 fps" in row and "✘ fps" in row and "`abc1234` · test machine" in row
+
+
+def test_the_completed_depth_row_compares_nbv_with_its_dense_run(tmp_path):
+    results = tmp_path / "results"
+    for name, auc in (("planner", 0.40), ("planner_inspection_completed", 0.36)):
+        raw = tmp_path / f"{name}.txt"
+        raw.write_text(json.dumps({"scenes": ["a#1", "b#2"], "planners": {"nbv": {"auc": auc}},
+                                   "bars": {"nbv": {"decision_ms": 150.0}}}) + "\n")
+        figures_table.record(name, raw, "abc1234", "test machine", f"uavscan bench {name}", results=results)
+    row = next(line for line in figures_table.table(results).splitlines()
+               if line.startswith("| `bench planner_inspection_completed`"))
+    assert "0.90× its dense 0.400" in row and "| ✔ |" in row
+    raw.write_text(json.dumps({"scenes": ["a#1"], "planners": {"nbv": {"auc": 0.30}}}) + "\n")
+    figures_table.record("planner_inspection_completed", raw, "abc1234", "m", None, results=results)
+    row = next(line for line in figures_table.table(results).splitlines() if "its dense" in line)
+    assert "0.75× its dense" in row and "✘ ratio" in row
 
 
 def test_readme_is_short():
