@@ -66,12 +66,27 @@ class Viewpoint:
     r: float
     azimuth: float
     elevation: float
+    # the ENU point the camera faces, for a view aimed at one patch of surface; None: the envelope's rule
+    look: tuple[float, float, float] | None = None
 
     def normalised(self) -> Viewpoint:
-        return Viewpoint(self.r, self.azimuth % (2.0 * math.pi), self.elevation)
+        return Viewpoint(self.r, self.azimuth % (2.0 * math.pi), self.elevation, self.look)
 
     def as_array(self) -> np.ndarray:
+        """(r, azimuth, elevation): where the camera is (``to_list`` keeps where it looks too)."""
         return np.array([self.r, self.azimuth, self.elevation], dtype=np.float64)
+
+    def to_list(self) -> list[float]:
+        """[r, azimuth, elevation] or, for an aimed view, [r, azimuth, elevation, look x, y, z]."""
+        return [float(self.r), float(self.azimuth), float(self.elevation), *map(float, self.look or ())]
+
+    @classmethod
+    def from_list(cls, v: list[float] | np.ndarray) -> Viewpoint:
+        """The inverse of ``to_list``."""
+        v = [float(x) for x in v]
+        if len(v) not in (3, 6):
+            raise ValueError(f"a viewpoint is 3 numbers (r, azimuth, elevation) or 6 (+ look-at), got {len(v)}")
+        return cls(v[0], v[1], v[2], tuple(v[3:]) if len(v) == 6 else None)
 
 
 def viewpoint_position(center: np.ndarray, vp: Viewpoint) -> np.ndarray:

@@ -101,8 +101,10 @@ class Envelope:
         return np.array([c[0], c[1], float(np.clip(position[2], lo[2], hi[2]))])
 
     def pose(self, bbox: np.ndarray, center: np.ndarray, vp: Viewpoint) -> np.ndarray:
-        """world_from_camera of a viewpoint in this envelope."""
+        """world_from_camera of a viewpoint in this envelope: facing its own look-at point when it has one."""
         pos = viewpoint_position(center, vp)
+        if vp.look is not None:
+            return look_at_pose(pos, np.asarray(vp.look, np.float64))
         return look_at_pose(pos, self.look_at_point(bbox, center, pos))
 
     def initial_viewpoints(self, r_min: float, r_max: float, rng: np.random.Generator,

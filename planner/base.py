@@ -89,14 +89,15 @@ class PlanContext:
         [r_inner(direction), r_max]."""
         az = float(vp.azimuth % TWO_PI)
         el = float(np.clip(vp.elevation, self.el_min, self.el_max))
-        return Viewpoint(float(np.clip(vp.r, min(self.r_inner(az, el), self.r_max), self.r_max)), az, el)
+        return Viewpoint(float(np.clip(vp.r, min(self.r_inner(az, el), self.r_max), self.r_max)), az, el, vp.look)
 
     def contains(self, vp: Viewpoint, tol: float = 1e-6) -> bool:
         return (min(self.r_inner(vp.azimuth, vp.elevation), self.r_max) - tol <= vp.r <= self.r_max + tol
                 and self.el_min - tol <= vp.elevation <= self.el_max + tol)
 
     def pose(self, vp: Viewpoint) -> np.ndarray:
-        """world_from_camera of a viewpoint: where it looks is the envelope's rule (the centre in thesis mode)."""
+        """world_from_camera of a viewpoint: facing its look-at point when it has one, else where the envelope
+        points it (the centre in thesis mode, level at the wall in inspection mode)."""
         return self.envelope.pose(self.target_bbox, self.center, vp)
 
     def position(self, vp: Viewpoint) -> np.ndarray:
@@ -273,9 +274,9 @@ class Planner(ABC):
         extra_meta, extra_arrays = self._extra_state()
         meta = {
             "name": self.name, "seed": self.seed, "ctx": self.ctx.to_dict(), "options": _jsonable(self.options),
-            "initial": None if self._initial is None else [v.as_array().tolist() for v in self._initial],
-            "issued": [v.as_array().tolist() for v in self.issued],
-            "observed": [v.as_array().tolist() for v in self.observed],
+            "initial": None if self._initial is None else [v.to_list() for v in self._initial],
+            "issued": [v.to_list() for v in self.issued],
+            "observed": [v.to_list() for v in self.observed],
             "path_m": self.path_m, "done": self.done,
             "rng": self.rng.bit_generator.state, "extra": extra_meta,
         }
@@ -292,9 +293,9 @@ class Planner(ABC):
             raise ValueError(f"state belongs to planner {meta['name']!r}, not {self.name!r}")
         self.seed = int(meta["seed"])
         self.ctx = PlanContext.from_dict(meta["ctx"])
-        self._initial = None if meta["initial"] is None else [Viewpoint(*v) for v in meta["initial"]]
-        self.issued = [Viewpoint(*v) for v in meta["issued"]]
-        self.observed = [Viewpoint(*v) for v in meta["observed"]]
+        self._initial = None if meta["initial"] is None else [Viewpoint.from_list(v) for v in meta["initial"]]
+        self.issued = [Viewpoint.from_list(v) for v in meta["issued"]]
+        self.observed = [Viewpoint.from_list(v) for v in meta["observed"]]
         self.path_m = float(meta["path_m"])
         self.done = bool(meta["done"])
         self.rng.bit_generator.state = meta["rng"]

@@ -50,26 +50,31 @@ class Brain:
         return self.ctx.budget_spent(views, path_m)
 
     def init_views(self) -> None:
-        self.pending = [v.as_array().tolist() for v in self.planner.initial_views()]
+        self.pending = [v.to_list() for v in self.planner.initial_views()]
 
     @property
     def coverage_estimate(self) -> float | None:
         """A model-based planner's live estimate of the reachable surface covered (None for the others)."""
         return float(self.planner.coverage_estimate) if hasattr(self.planner, "estimate_views") else None
 
-    def view(self, seq: int, kind: str, pos: np.ndarray, verdict: SafetyVerdict) -> View:
-        vp = position_to_viewpoint(self.center, pos)
+    def view(self, seq: int, kind: str, pos: np.ndarray, verdict: SafetyVerdict,
+             look: tuple[float, float, float] | None = None) -> View:
+        """The view at ``pos``: facing ``look`` (a view aimed at one patch of surface), else where the envelope
+        points the camera — the centre (thesis) or level at the wall (inspection)."""
+        vp = Viewpoint(*position_to_viewpoint(self.center, pos).as_array(), look)
         lat, lon, alt = enu_to_geodetic(pos, self.origin)
-        # the camera looks where the envelope points it: the centre (thesis) or level at the wall (inspection)
         fwd = self.ctx.pose(vp)[:3, 2]
         pitch = math.degrees(math.atan2(float(fwd[2]), float(math.hypot(fwd[0], fwd[1]))))
+        # heading along the camera's axis; towards the centre when it points straight down (no heading)
+        yaw = math.atan2(fwd[1], fwd[0]) if math.hypot(fwd[0], fwd[1]) > 1e-6 else yaw_towards(pos, self.center)
         return View(
             seq=seq, kind=kind, r_m=vp.r, azimuth_rad=vp.azimuth, elevation_rad=vp.elevation,
             enu=[float(x) for x in pos], lat_deg=lat, lon_deg=lon, alt_m=alt,
-            rel_alt_m=float(pos[2] - self.home[2]), yaw_deg=yaw_to_heading_deg(yaw_towards(pos, self.center)),
+            rel_alt_m=float(pos[2] - self.home[2]), yaw_deg=yaw_to_heading_deg(yaw),
             gimbal_pitch_deg=pitch, via=[[float(x) for x in v] for v in verdict.via],
             safety={"ok": True, "adjusted": verdict.adjusted, "reasons": verdict.reasons},
-            coverage_estimate=self.coverage_estimate)
+            coverage_estimate=self.coverage_estimate,
+            look_enu=None if look is None else [float(x) for x in look])
 
     def propose(self, seq: int, current: np.ndarray | None, path_m: float) -> tuple[View | None, list, str | None]:
         """Next safe view from ``current`` (None: still at home) with ``path_m`` flown, the rejected proposals
@@ -77,7 +82,7 @@ class Brain:
         rejected = []
         for _ in range(MAX_PROPOSALS):
             if self.pending:
-                vp, kind = Viewpoint(*self.pending.pop(0)), "initial"
+                vp, kind = Viewpoint.from_list(self.pending.pop(0)), "initial"
             else:
                 try:
                     vp, kind = self.planner.next_view(), "planned"
@@ -88,7 +93,7 @@ class Brain:
             pos = viewpoint_position(self.center, vp)
             verdict = self.gate.check(current, pos, path_m, self.center)
             if verdict.ok:
-                return self.view(seq, kind, verdict.position, verdict), rejected, None
+                return self.view(seq, kind, verdict.position, verdict, vp.look), rejected, None
             rejected.append({"r": vp.r, "azimuth": vp.azimuth, "elevation": vp.elevation,
                              "reasons": verdict.reasons})
         return None, rejected, "no safe view: the planner kept proposing unsafe views"

@@ -220,14 +220,19 @@ class ViewOut(_Model):
     lon_deg: float
     alt_m: float = Field(..., description="AMSL.")
     rel_alt_m: float = Field(..., description="Above home (MAVLink mission item altitude).")
-    yaw_deg: float = Field(..., description="Heading towards the target, compass degrees (0 = north, CW).")
+    yaw_deg: float = Field(..., description="Heading of the camera, compass degrees (0 = north, CW): towards "
+                           "the target, or towards `look_enu` for an aimed view.")
     gimbal_pitch_deg: float = Field(..., description="Camera pitch, degrees (negative looks down): at the "
-                                    "target centre in the thesis envelope, level at the wall in the inspection one.")
+                                    "target centre in the thesis envelope, level at the wall in the inspection one, "
+                                    "at `look_enu` for an aimed view.")
     via: list[list[float]] = Field(default_factory=list, description="Detour waypoints (ENU) flown first.")
     safety: SafetyOut
     coverage_estimate: float | None = Field(None, description=(
         "The planner's own estimate (nbv: from its surface model) of the share of the reachable surface covered "
         "at the GSD before this view; null for planners that keep no model."))
+    look_enu: list[float] | None = Field(None, description=(
+        "ENU point (m) the camera faces, for a view nbv aimed at one patch of uncovered surface; null when it "
+        "looks where the envelope points it."))
 
 
 class LinkOut(_Model):

@@ -175,6 +175,7 @@ class View:
     via: list[list[float]]
     safety: dict[str, Any]
     coverage_estimate: float | None = None  # a model-based planner's own figure when it proposed the view
+    look_enu: list[float] | None = None  # the point an aimed view faces; None: where the envelope points it
 
     @classmethod
     def from_dict(cls, d: dict | None) -> View | None:

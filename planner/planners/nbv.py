@@ -2,8 +2,11 @@
 
 Every frame's depth and pose update a :class:`planner.surface_model.SurfaceModel` of the target (surface
 voxels with normals, free, unknown and examined space, and which surface some frame has already seen in
-detail). Each decision scores the envelope's candidate viewpoints (``planner.inspection.candidate_views``: the
-set the benchmark's oracle and full scan use) by what a view there would add, in surface voxels:
+detail). Each decision scores two kinds of candidate view by what a view there would add, in surface voxels:
+the envelope's spherical set (``planner.inspection.candidate_views``: the set the benchmark's oracle and full
+scan use, each looking level at the target's axis), and views *aimed* from the model — each facing one patch
+of uncovered surface along its normal at a share of the GSD range, kept only where the envelope allows the
+camera (outside the target box grown by the standoff, in its elevation band). The terms:
 
 - **gain**: model surface on the target not yet covered that the candidate would cover under the mission's
   criterion (within the ground-sampling-distance range, ≤ the incidence limit, line of sight through the
@@ -33,7 +36,9 @@ gives the range itself instead), ``incidence_deg`` (60), ``voxel`` (m; ``surface
 ``frontier_weight`` (1.0), ``prior_weight`` (0.3), ``travel_weight`` (0.2), ``stop_gain`` (0.003),
 ``initial`` (0 views before the first decision), ``max_samples`` (uncovered surface voxels scored per
 decision, 1500; more are subsampled with weights), ``max_frontier`` (800, the same for frontier and prior
-samples), ``depth_stride`` (4: every 4th pixel of a 320×240 depth image updates the model).
+samples), ``depth_stride`` (4: every 4th pixel of a 320×240 depth image updates the model), ``aimed_views``
+(48 views aimed from the model per decision at most; 0: the envelope's set only; none in the thesis envelope,
+whose views all face the centre).
 """
 
 from __future__ import annotations
@@ -43,11 +48,15 @@ from typing import Any
 
 import numpy as np
 
-from conventions.camera import Viewpoint
+from conventions.camera import Viewpoint, look_at_pose, position_to_viewpoint
 from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.inspection import GSD_MAX_M, INCIDENCE_MAX_DEG, candidate_views
 from planner.surface_model import SurfaceModel, default_voxel
 
+AIM_CELL_M = 2.0  # uncovered surface is grouped into patches on a grid this coarse; one aimed view per patch
+AIM_RANGES = (0.5, 0.8)  # an aimed view's distance from its patch, as a share of the GSD range
+AIM_TILTS_DEG = (0.0, 30.0)  # and its direction: along the patch's normal, and tilted up (above a low wall)
+AIM_ROOF_TILT_DEG = 10.0  # a roof patch is looked at from 10° off its normal: a gimbal straight down has no yaw
 LAZY_CHUNK = 24  # candidates whose line of sight is cast at a time, best bound first
 MAX_MISSES = 2  # views that should have covered a surface voxel and did not, before it stops counting
 
@@ -73,6 +82,7 @@ class NBVPlanner(Planner):
         self.max_samples = int(options.get("max_samples", 1500))
         self.max_frontier = int(options.get("max_frontier", 800))
         self.depth_stride = int(options.get("depth_stride", 4))
+        self.aimed_views = int(options.get("aimed_views", 48)) if ctx.envelope.mode == "inspection" else 0
         bbox = ctx.target_bbox
         voxel = float(options.get("voxel") or default_voxel(bbox))
         # the model spans the target box and the standoff about it: walls of the target, not the landscape
@@ -224,31 +234,85 @@ class NBVPlanner(Planner):
                           0.9 * self.model.voxel))
         return terms
 
-    def _legs(self) -> np.ndarray:
-        """The flight from the last view to every candidate (planner.base.travel_m, vectorised)."""
+    def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
+        """Views generated from the model: each faces one patch of uncovered surface (its points on a coarse
+        grid, their normals agreeing) from along its normal and tilted up, at fractions of the GSD range —
+        the envelope's spherical set looks level at the target's axis and sees a patch off that line only
+        obliquely, at the edge of its frame or not at all. Only those the envelope allows are kept (outside
+        the target box grown by the standoff, in the elevation band, within the far radius), largest patches
+        first, at most ``aimed_views``."""
+        if self.aimed_views <= 0 or len(pts) < 3:
+            return []
+        _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
+                                return_counts=True)
+        inv = inv.ravel()
+        ctx, out = self.ctx, []
+        for g in np.argsort(-cnt, kind="stable"):
+            if len(out) >= self.aimed_views or cnt[g] < 3:
+                break
+            m = inv == g
+            p, n = pts[m].mean(0), nrm[m].sum(0)
+            if np.linalg.norm(n) < 0.6 * cnt[g]:
+                continue  # the patch faces several ways (an edge, a corner): no one view faces it
+            n /= np.linalg.norm(n)
+            h = math.hypot(n[0], n[1])
+            if h < 0.3:  # a roof: from just off its normal, leaning away from the target's axis
+                out_az = math.atan2(p[1] - ctx.center[1], p[0] - ctx.center[0])
+                els, az = [math.radians(90.0 - AIM_ROOF_TILT_DEG)], out_az
+            else:
+                els, az = [math.atan2(n[2], h) + math.radians(t) for t in AIM_TILTS_DEG], math.atan2(n[1], n[0])
+            for el in els:
+                if el >= math.pi / 2:
+                    continue
+                d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+                for f in AIM_RANGES:
+                    vp = position_to_viewpoint(ctx.center, p + f * self.max_range_m * d)
+                    if ctx.contains(vp):
+                        out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
+        return out[:self.aimed_views]
+
+    def _legs(self, extra: list[Viewpoint] = ()) -> np.ndarray:
+        """The flight from the last view to every candidate, then to each of ``extra`` (planner.base.travel_m,
+        vectorised)."""
+        dirs, radii = self._dirs, self._radii
+        if extra:
+            az = np.array([v.azimuth for v in extra])
+            el = np.array([v.elevation for v in extra])
+            dirs = np.vstack([dirs, np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)])
+            radii = np.concatenate([radii, [v.r for v in extra]])
         if not self.issued:
-            return np.zeros(len(self.candidates))
+            return np.zeros(len(radii))
         last = self.issued[-1]
         d = np.array([math.cos(last.elevation) * math.cos(last.azimuth),
                       math.cos(last.elevation) * math.sin(last.azimuth), math.sin(last.elevation)])
-        ang = np.arccos(np.clip(self._dirs @ d, -1.0, 1.0))
-        return np.hypot(0.5 * (last.r + self._radii) * ang, last.r - self._radii)
+        ang = np.arccos(np.clip(dirs @ d, -1.0, 1.0))
+        return np.hypot(0.5 * (last.r + radii) * ang, last.r - radii)
 
     def _propose(self) -> Viewpoint | None:
-        n_c = len(self.candidates)
         terms = self._terms()
-        pairs = [self._pairs(p, n, self._p32, self._r32, self._off) if len(p) else
+        aimed = self._aimed_views(terms[0][0], terms[0][1])
+        cands, P, R, off = self.candidates, self._p32, self._r32, self._off
+        if aimed:
+            cands = [*cands, *aimed]
+            ap = np.array([self.ctx.position(v) for v in aimed])
+            ar = np.array([look_at_pose(q, np.asarray(v.look))[:3, :3] for q, v in zip(ap, aimed, strict=True)])
+            P, R = np.vstack([P, ap.astype(np.float32)]), np.concatenate([R, ar.astype(np.float32)])
+            off = np.einsum("ck,ckj->cj", P, R)
+        pos, n_c, n_env = P.astype(np.float64), len(cands), len(self.candidates)
+        pairs = [self._pairs(p, n, P, R, off) if len(p) else
                  (np.zeros(0, np.int64), np.zeros(0, np.int64)) for p, n, _, _ in terms]
         # without line of sight every count is an upper bound of the true one
         upper = sum(w * np.bincount(r, minlength=n_c) for (_, _, w, _), (_, r) in zip(terms, pairs, strict=True))
-        self._estimate(terms, pairs)
+        # what is reachable is judged from the envelope's fixed set, so the estimate does not move with the
+        # views generated this decision
+        self._estimate(terms, [(c[r < n_env], r[r < n_env]) for c, r in pairs])
         n_surface = max(self._target_surface, 1)
         if float(upper.max()) < self.stop_gain * n_surface:
             return None  # the model says what is reachable is covered
         half_orbit = math.pi * 0.5 * (self.ctx.r_min + self.ctx.r_max)
-        penalty = self.travel_weight * float(upper.max()) * self._legs() / half_orbit
+        penalty = self.travel_weight * float(upper.max()) * self._legs(aimed) / half_orbit
         flown = set(self.issued)  # a view flown before adds nothing the model has not integrated already
-        banned = np.array([v in flown for v in self.candidates])
+        banned = np.array([v in flown for v in cands])
         bound = np.where(banned, -np.inf, upper - penalty)
         # lazy greedy: exact scores (line of sight cast) for the candidates in order of their bound, until the
         # best exact score beats every bound left — the same argmax as casting every pair, at a fraction
@@ -262,7 +326,7 @@ class NBVPlanner(Planner):
             for (pts, _, w, slack), (c, r) in zip(terms, pairs, strict=True):
                 m = sel[r]
                 if m.any():
-                    vis = self._sight(self._pos[r[m]], pts[c[m]], slack)
+                    vis = self._sight(pos[r[m]], pts[c[m]], slack)
                     got += w * np.bincount(r[m][vis], minlength=n_c)
             exact[chunk] = got[chunk] - penalty[chunk]
             exact[banned] = -np.inf
@@ -271,8 +335,8 @@ class NBVPlanner(Planner):
                 break
         if float(exact.max() + penalty[int(np.argmax(exact))]) < self.stop_gain * n_surface:
             return None
-        self.last_scores = exact
-        return self.candidates[int(np.argmax(exact))]
+        self.last_scores = exact[:n_env]
+        return cands[int(np.argmax(exact))]
 
     def _estimate(self, terms: list[tuple], pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
         """The live coverage estimate: covered surface over covered + what is left that some candidate could

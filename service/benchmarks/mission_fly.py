@@ -197,9 +197,10 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
             comp.append((g.depth, cap.pose, cap.rgb, cap.pose, g.confidence))
         v = views_by_seq.get(f["view_seq"])
         if v is not None:
-            # where the envelope points the camera (the centre, or level at the wall), as the brain commands it
+            # where the brain commands the camera: the envelope's rule, or the patch an aimed view faces
             pos = np.asarray(v["enu"]) + shift
-            pose = look_at_pose(pos, env.look_at_point(bbox, center, pos))
+            look = np.asarray(v["look_enu"]) + shift if v.get("look_enu") else env.look_at_point(bbox, center, pos)
+            pose = look_at_pose(pos, look)
             rend = world.renderer.render(pose)
             tele.append((rend.depth.astype(np.float32), pose, rend.rgb, pose))
             tele_poses.append(pose)

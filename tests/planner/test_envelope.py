@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from conventions.camera import Intrinsics, Viewpoint
+from conventions.camera import Intrinsics, Viewpoint, viewpoint_position
 from conventions.envelope import DEFAULT, INSPECTION, THESIS, Envelope, envelope, safe_radius
 from planner.base import PlanContext
 from planner.env import ObservationBuilder, ViewPlanningEnv, box_world_factory
@@ -141,3 +141,21 @@ def test_sac_flies_the_shipped_policy_trained_in_the_missions_envelope(caplog: p
     for vp in adapted.initial_views():
         adapted.observe(_obs(vp))
     assert adapted.ctx.contains(adapted.next_view())
+
+
+def test_an_aimed_viewpoint_faces_its_own_point_and_round_trips() -> None:
+    bbox = np.array([[-5.0, -4.0, 0.0], [5.0, 4.0, 8.0]])
+    env = envelope("inspection")
+    center = bbox.mean(axis=0)
+    plain, aimed = Viewpoint(12.0, 0.3, 0.4), Viewpoint(12.0, 0.3, 0.4, (5.0, 1.0, 1.0))
+    pos = viewpoint_position(center, aimed)
+    axis = env.pose(bbox, center, aimed)[:3, 2]
+    assert np.allclose(axis, (np.array([5.0, 1.0, 1.0]) - pos) / np.linalg.norm([5.0, 1.0, 1.0] - pos))
+    assert np.allclose(env.pose(bbox, center, plain)[:3, 3], pos)  # same place, the envelope's own look
+    assert not np.allclose(env.pose(bbox, center, plain)[:3, 2], axis)
+    for vp in (plain, aimed):
+        assert Viewpoint.from_list(vp.to_list()) == vp
+        assert vp.normalised().look == vp.look
+    assert len(aimed.to_list()) == 6 and len(aimed.as_array()) == 3
+    with pytest.raises(ValueError, match="3 numbers"):
+        Viewpoint.from_list([1.0, 2.0, 3.0, 4.0])

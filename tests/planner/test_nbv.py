@@ -202,3 +202,33 @@ def test_line_of_sight_agrees_with_a_fine_march_through_the_grid() -> None:
     w.frames += 1
     assert not w.line_of_sight(np.array([[5.5, 0.0, 4.0]]), np.array([[0.0, 0.0, 4.0]]))[0]
     assert w.line_of_sight(np.array([[1.5, 0.0, 4.0]]), np.array([[0.0, 0.0, 4.0]]))[0]
+
+
+def test_nbv_aims_views_at_the_uncovered_wall_it_has_seen() -> None:
+    """Seen from beyond the GSD range, the +x face is known but not covered: the views aimed from the model face
+    patches of it along its normal, within range, inside the envelope; none with aiming off."""
+    ctx = _ctx(budget_views=6)
+    far, pose = _look(ctx, [BBOX[1, 0] + RANGE_M + 4.0, 0.0, 4.0])
+    planners = {}
+    for aimed in (48, 0):
+        p = make_planner("nbv", ctx, seed=0, range_m=RANGE_M, depth_stride=1, aimed_views=aimed)
+        p.initial_views()
+        p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, far))
+        planners[aimed] = p
+    p = planners[48]
+    idx, pts, nrm, has = p.model.surface()
+    assert has.sum() > 50 and not p.model.covered.any()
+    views = p._aimed_views(pts[has], nrm[has])
+    assert not planners[0]._aimed_views(pts[has], nrm[has])
+    assert 3 <= len(views) <= 48
+    for vp in views:
+        assert vp.look is not None and ctx.contains(vp)
+        look, cam = np.asarray(vp.look), ctx.position(vp)
+        assert abs(look[0] - BBOX[1, 0]) < 0.5 and BBOX[0, 2] < look[2] < BBOX[1, 2]  # a patch of the +x face
+        ray = cam - look
+        dist = np.linalg.norm(ray)
+        assert dist <= RANGE_M and ray[0] / dist > math.cos(math.radians(35))  # along its normal, tilted ≤ 30°
+        assert np.dot(ctx.pose(vp)[:3, 2], -ray / dist) > 0.9999  # the camera faces the patch
+    # a restart keeps where an issued aimed view looks
+    p._issue(views[0])
+    assert type(p).from_state(p.state_bytes()).issued[-1] == views[0]

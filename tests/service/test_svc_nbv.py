@@ -1,6 +1,6 @@
 """A mission created with the defaults flies the model-based nbv planner in the inspection envelope: its views
-keep the standoff, look level at the walls, go round the target from what its depth has shown, and report the
-planner's live coverage estimate."""
+keep the standoff, look level at the walls or face the patch of wall they were aimed at, go round the target
+from what its depth has shown, and report the planner's live coverage estimate."""
 
 from __future__ import annotations
 
@@ -64,8 +64,15 @@ def test_default_mission_flies_nbv_round_the_box_in_the_inspection_envelope(clie
     for v in views:
         p = np.asarray(v["enu"])
         assert _box_distance(p) >= standoff - 0.05, v
-        if p[2] <= BOX[1, 2]:  # beside the walls the camera looks level at them, not down at the centre
+        if v["look_enu"] is not None:
+            # aimed from the model at a patch of the box's surface, and the commanded camera faces it
+            q = np.asarray(v["look_enu"])
+            assert _box_distance(q) < 0.5 and np.all(q >= BOX[0] - 0.5) and np.all(q <= BOX[1] + 0.5), v
+            axis = _pose(v)[:3, 2]
+            assert np.dot(axis, (q - p) / np.linalg.norm(q - p)) > math.cos(math.radians(1.0)), v
+        elif p[2] <= BOX[1, 2]:  # beside the walls the camera looks level at them, not down at the centre
             assert abs(v["gimbal_pitch_deg"]) < 1.0, v
+    assert any(v["look_enu"] is not None for v in views)  # the planner aims some views from its model
     # it goes round: views on at least three sides of the box
     sides = {int(((math.degrees(v["azimuth_rad"]) + 45) % 360) // 90) for v in views}
     assert len(sides) >= 3
