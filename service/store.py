@@ -69,7 +69,8 @@ def captures_of(s: Session, mission_id: str) -> list[dict]:
         out.append({"frame_seq": f.seq, "view_seq": f.view_seq, "stale": bool(f.stale),
                     "capture_error_m": f.capture_error_m,
                     "taken": {**f.geo, "enu": [row[3] for row in f.pose[:3]]},
-                    "proposed": ({k: v[k] for k in ("lat_deg", "lon_deg", "alt_m", "enu")} if v else None)})
+                    "proposed": ({k: v.get(k) for k in ("lat_deg", "lon_deg", "alt_m", "enu", "yaw_deg",
+                                                         "gimbal_pitch_deg", "look_enu")} if v else None)})
     return out
 
 

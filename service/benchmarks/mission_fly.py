@@ -9,6 +9,7 @@ that ground truth view by view, and the flown track's minimum distance to the st
 from __future__ import annotations
 
 import json
+import math
 import socket
 import time
 from dataclasses import dataclass, field
@@ -17,9 +18,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from conventions.camera import Intrinsics, look_at_pose, viewpoint_pose
-from conventions.envelope import ENVELOPES
-from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, geodetic_to_enu
+from conventions.camera import Intrinsics, gimbal_camera_pose, viewpoint_pose
+from conventions.geo import DEFAULT_HOME, GeoPoint, enu_to_geodetic, geodetic_to_enu, heading_deg_to_yaw
 from perception.gate import DEFAULT_GATE
 from perception.reconstruction import ReconFrame, gate_frame
 from service.benchmarks.mission_world import RecordingSink, UdpRelay, VehicleThread
@@ -176,9 +176,6 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
     dense, comp, tele = [], [], []
     shift = geodetic_to_enu(m["target"]["origin"]["lat_deg"], m["target"]["origin"]["lon_deg"],
                             m["target"]["origin"]["alt_m"], world.origin)
-    center = np.asarray(m["target"]["center_enu"]) + shift  # what the service's views look at
-    bbox = np.asarray(m["target"]["bbox_enu"], np.float64) + shift
-    env = ENVELOPES[m.get("envelope", "thesis")]
     flown_poses, tele_poses, estimates = [], [], []
     for f in counted:
         cap = by_ts.get(f["timestamp"])
@@ -197,10 +194,9 @@ def fly_mission(svc, world: World, planner: str, views: int, cfg: dict, out_dir:
             comp.append((g.depth, cap.pose, cap.rgb, cap.pose, g.confidence))
         v = views_by_seq.get(f["view_seq"])
         if v is not None:
-            # where the brain commands the camera: the envelope's rule, or the patch an aimed view faces
+            # the camera as the brain commanded it: at the view's position, its heading and gimbal pitch
             pos = np.asarray(v["enu"]) + shift
-            look = np.asarray(v["look_enu"]) + shift if v.get("look_enu") else env.look_at_point(bbox, center, pos)
-            pose = look_at_pose(pos, look)
+            pose = gimbal_camera_pose(pos, heading_deg_to_yaw(v["yaw_deg"]), math.radians(v["gimbal_pitch_deg"]))
             rend = world.renderer.render(pose)
             tele.append((rend.depth.astype(np.float32), pose, rend.rgb, pose))
             tele_poses.append(pose)
