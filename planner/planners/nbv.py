@@ -234,27 +234,36 @@ class NBVPlanner(Planner):
                           0.9 * self.model.voxel))
         return terms
 
-    def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
-        """Views generated from the model: each faces one patch of uncovered surface (its points on a coarse
-        grid, their normals agreeing) from along its normal and tilted up, at fractions of the GSD range —
-        the envelope's spherical set looks level at the target's axis and sees a patch off that line only
-        obliquely, at the edge of its frame or not at all. Only those the envelope allows are kept (outside
-        the target box grown by the standoff, in the elevation band, within the far radius), largest patches
-        first, at most ``aimed_views``."""
-        if self.aimed_views <= 0 or len(pts) < 3:
+    def _patches(self, pts: np.ndarray, nrm: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Uncovered surface as patches — its points on a coarse grid, largest first — each with its mean point
+        and unit normal; a patch whose normals disagree (an edge, a corner) faces no one view and is left out."""
+        if len(pts) < 3:
             return []
         _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
                                 return_counts=True)
         inv = inv.ravel()
-        ctx, out = self.ctx, []
+        out = []
         for g in np.argsort(-cnt, kind="stable"):
-            if len(out) >= self.aimed_views or cnt[g] < 3:
+            if cnt[g] < 3:
                 break
             m = inv == g
-            p, n = pts[m].mean(0), nrm[m].sum(0)
-            if np.linalg.norm(n) < 0.6 * cnt[g]:
-                continue  # the patch faces several ways (an edge, a corner): no one view faces it
-            n /= np.linalg.norm(n)
+            n = nrm[m].sum(0)
+            if np.linalg.norm(n) >= 0.6 * cnt[g]:
+                out.append((pts[m].mean(0), n / np.linalg.norm(n)))
+        return out
+
+    def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
+        """Views generated from the model: each faces one patch of uncovered surface from along its normal and
+        tilted up, at fractions of the GSD range — the envelope's spherical set looks level at the target's
+        axis and sees a patch off that line only obliquely, at the edge of its frame or not at all. Only those
+        the envelope allows are kept (outside the target box grown by the standoff, in the elevation band,
+        within the far radius), largest patches first, at most ``aimed_views``."""
+        if self.aimed_views <= 0:
+            return []
+        ctx, out = self.ctx, []
+        for p, n in self._patches(pts, nrm):
+            if len(out) >= self.aimed_views:
+                break
             h = math.hypot(n[0], n[1])
             if h < 0.3:  # a roof: from just off its normal, leaning away from the target's axis
                 out_az = math.atan2(p[1] - ctx.center[1], p[0] - ctx.center[0])
@@ -270,6 +279,31 @@ class NBVPlanner(Planner):
                     if ctx.contains(vp):
                         out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
         return out[:self.aimed_views]
+
+    def aim_from(self, vp: Viewpoint) -> Viewpoint:
+        """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
+        uncovered patches in range of it within the incidence limit — what a planner that chooses only where to
+        fly (``sac``) uses to choose where to look. Line of sight is cast for every look."""
+        terms = self._terms(frontier=False)
+        q = self.ctx.position(vp)
+        looks = [vp]
+        for p, n in self._patches(terms[0][0], terms[0][1]):
+            ray = q - p
+            dist = float(np.linalg.norm(ray))
+            if 1.0 < dist <= self.max_range_m and float(n @ ray) >= self.min_cos * dist:
+                looks.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
+        if len(looks) == 1:
+            return vp
+        P = np.repeat(q[None].astype(np.float32), len(looks), axis=0)
+        R = np.array([self.ctx.pose(v)[:3, :3] for v in looks], np.float32)
+        off = np.einsum("ck,ckj->cj", P, R)
+        got = np.zeros(len(looks))
+        for pts, nrm, w, slack in terms:
+            if len(pts):
+                c, r = self._pairs(pts, nrm, P, R, off)
+                vis = self._sight(P[r].astype(np.float64), pts[c], slack)
+                got += w * np.bincount(r[vis], minlength=len(looks))
+        return looks[int(np.argmax(got))]
 
     def _legs(self, extra: list[Viewpoint] = ()) -> np.ndarray:
         """The flight from the last view to every candidate, then to each of ``extra`` (planner.base.travel_m,

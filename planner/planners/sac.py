@@ -20,7 +20,9 @@ A policy trained in the set-cover env (``uavscan train policy --env setcover``: 
 surface model of the mission's depth (its options pass through: ``range_m``, ``incidence_deg``, ``voxel``,
 …; ``range_m`` defaults to the criterion's range at the mission camera), observes its ``scores()`` as gain
 maps (``planner.setcover_env.nbv_observation``) and flies the grid candidate its action selects, from nbv's
-initial view, for the whole budget.
+initial view, for the whole budget. The policy chooses where to fly; where to look from there is the model's
+(``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
+more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training.
 """
 
 from __future__ import annotations
@@ -106,6 +108,7 @@ class SACPlanner(Planner):
         if self.weights == "auto":
             self.weights = auto_weights(ctx)
         self.deterministic = bool(options.get("deterministic", True))
+        self.aim = bool(int(options.get("aim", 1)))  # where to look at the policy's position: from nbv's model
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]
         self.setcover = None
@@ -135,7 +138,8 @@ class SACPlanner(Planner):
         from planner.planners.nbv import NBVPlanner
         from planner.setcover_env import FlightGrid
 
-        nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch")}
+        nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
+                                                                   "aim")}
         nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
         # the maps are each over their own maximum: 200 samples a term draw them as well as 1 500 (flown AUC on
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
@@ -200,7 +204,8 @@ class SACPlanner(Planner):
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
-        return self.grid.viewpoint(self.last_action, self.issued[-1])
+        vp = self.grid.viewpoint(self.last_action, self.issued[-1])
+        return self.setcover.aim_from(vp) if self.aim else vp
 
     def _propose(self) -> Viewpoint | None:
         import torch

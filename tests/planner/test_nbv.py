@@ -232,3 +232,20 @@ def test_nbv_aims_views_at_the_uncovered_wall_it_has_seen() -> None:
     # a restart keeps where an issued aimed view looks
     p._issue(views[0])
     assert type(p).from_state(p.state_bytes()).issued[-1] == views[0]
+
+
+def test_aim_from_keeps_the_position_and_faces_uncovered_surface_in_range() -> None:
+    """What ``sac`` uses to choose where to look: from a given position, the look that covers the most — here
+    the +x face, known and uncovered, seen from off to one side; from a side that face turns away from, the
+    envelope's own look stays."""
+    ctx = _ctx(budget_views=6)
+    far, pose = _look(ctx, [BBOX[1, 0] + RANGE_M + 4.0, 0.0, 4.0])
+    p = make_planner("nbv", ctx, seed=0, range_m=RANGE_M, depth_stride=1)
+    p.initial_views()
+    p.observe(Observation(np.zeros((4, 4, 3), np.uint8), _box_depth(pose), pose, far))
+    oblique = ctx.viewpoint_of(np.array([10.0, 9.0, 6.0]))
+    got = p.aim_from(oblique)
+    assert np.allclose(ctx.position(got), ctx.position(oblique))
+    assert got.look is not None and abs(got.look[0] - BBOX[1, 0]) < 0.5
+    beside = ctx.viewpoint_of(np.array([0.0, 10.0, 4.0]))  # the +x face is edge-on from here
+    assert p.aim_from(beside) == beside
