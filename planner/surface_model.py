@@ -34,7 +34,7 @@ GROUND_Z = 0.15  # returns below this (ENU, target ground at 0) are the ground, 
 
 class SurfaceModel:
     def __init__(self, bbox: np.ndarray, voxel: float, margin: float, max_range_m: float,
-                 min_cos: float) -> None:
+                 min_cos: float, normal_span: int = 1) -> None:
         bbox = np.asarray(bbox, np.float64).reshape(2, 3)
         self.voxel = float(voxel)
         self.lo = bbox[0] - margin
@@ -50,6 +50,7 @@ class SurfaceModel:
         self.covered = np.zeros(n, bool)
         self.examined = np.zeros(n, bool)  # unknown voxels some frame had in view: unobservable, not frontier
         self.max_range_m, self.min_cos = float(max_range_m), float(min_cos)
+        self.normal_span = max(1, int(normal_span))
         self.frames = 0
         self._frontier: np.ndarray | None = None  # flat indices, cached until the next frame
         self._pad: tuple | None = None  # (frames, padded surface mask, its shape): line of sight's grid
@@ -66,20 +67,24 @@ class SurfaceModel:
         cam = np.stack([(uu - K[0, 2]) / K[0, 0] * d, (vv - K[1, 2]) / K[1, 1] * d, d], axis=-1)
         pts = cam @ pose[:3, :3].T + pose[:3, 3]  # (gh, gw, 3) world points
         valid = np.isfinite(d) & (d > 0) & (d < depth_max)
-        # normals from the neighbouring returns (forward differences on the thinned grid); a depth jump is an
-        # occlusion edge, not a surface, so neighbours more than 5 % apart in depth give no normal
+        # normals from the neighbouring returns (forward differences ``normal_span`` steps apart on the thinned
+        # grid: completed depth is off by about a percent of the range, which over one step of 4 px tilts a
+        # normal by tens of degrees, over two by half as much); a depth jump is an occlusion edge, not a surface,
+        # so neighbours more than 5 % per step apart in depth give no normal
         nrm = np.zeros_like(pts)
-        du = pts[:, 1:] - pts[:, :-1]
-        dv = pts[1:] - pts[:-1]
-        cr = np.cross(du[:-1], dv[:, :-1])
-        ok = (valid[:-1, :-1] & valid[:-1, 1:] & valid[1:, :-1]
-              & (np.abs(d[:-1, 1:] - d[:-1, :-1]) < 0.05 * d[:-1, :-1])
-              & (np.abs(d[1:, :-1] - d[:-1, :-1]) < 0.05 * d[:-1, :-1]))
+        k = self.normal_span
+        du = pts[:, k:] - pts[:, :-k]
+        dv = pts[k:] - pts[:-k]
+        cr = np.cross(du[:-k], dv[:, :-k])
+        tol = 0.05 * k
+        ok = (valid[:-k, :-k] & valid[:-k, k:] & valid[k:, :-k]
+              & (np.abs(d[:-k, k:] - d[:-k, :-k]) < tol * d[:-k, :-k])
+              & (np.abs(d[k:, :-k] - d[:-k, :-k]) < tol * d[:-k, :-k]))
         ln = np.linalg.norm(cr, axis=-1)
         ok &= ln > 1e-12
-        nrm[:-1, :-1][ok] = cr[ok] / ln[ok, None]
+        nrm[:-k, :-k][ok] = cr[ok] / ln[ok, None]
         has_n = np.zeros(valid.shape, bool)
-        has_n[:-1, :-1] = ok
+        has_n[:-k, :-k] = ok
         origin = pose[:3, 3]
         view = origin - pts
         dist = np.linalg.norm(view, axis=-1)

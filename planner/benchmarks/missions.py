@@ -72,10 +72,13 @@ class Sensor:
 
                 from perception.reconstruction import ReconFrame, gate_frame
 
+                # the sensor's returns and the MC-dropout masks (torch's global generator) are drawn from the
+                # scene's seed and the pose: a frame completes the same in a rerun and whatever was flown before
+                # it, so two planners' figures on completed depth differ only by where they looked
+                pose_key = zlib.crc32(np.asarray(key[2:], np.float64).tobytes())
+                self.sparse.rng = np.random.default_rng([self.seed, pose_key])
                 sparse = self.sparse.sample(f.depth)
-                # the MC-dropout masks (drawn from torch's global generator) seeded by the scene's seed and the
-                # pose: a rerun completes every frame the same, so a figure on completed depth reproduces
-                torch.manual_seed(zlib.crc32(np.asarray(key[2:], np.float64).tobytes()) ^ self.seed)
+                torch.manual_seed(pose_key ^ self.seed)
                 pred = self.perceptor.predict(f.rgb, sparse, self.intr)
                 depth = pred.depth
                 # fused as the service fuses it: only what the network is sure of, weighted (gated here, at

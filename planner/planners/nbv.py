@@ -38,7 +38,8 @@ gives the range itself instead), ``incidence_deg`` (60), ``voxel`` (m; ``surface
 decision, 1500; more are subsampled with weights), ``max_frontier`` (800, the same for frontier and prior
 samples), ``depth_stride`` (4: every 4th pixel of a 320×240 depth image updates the model), ``aimed_views``
 (48 views aimed from the model per decision at most; 0: the envelope's set only; none in the thesis envelope,
-whose views all face the centre).
+whose views all face the centre), ``normal_span`` (2: a return's normal spans two thinned pixels each way,
+``planner.surface_model``).
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ class NBVPlanner(Planner):
         voxel = float(options.get("voxel") or default_voxel(bbox))
         # the model spans the target box and the standoff about it: walls of the target, not the landscape
         margin = max(2.0 * voxel, min(ctx.envelope.standoff_m, 3.0) if ctx.envelope.standoff_m else 1.0)
-        self.model = SurfaceModel(bbox, voxel, margin, self.max_range_m, self.min_cos)
+        self.model = SurfaceModel(bbox, voxel, margin, self.max_range_m, self.min_cos,
+                                  int(options.get("normal_span", 2)))
         self._prior_pts, self._prior_nrm, self._prior_area = box_faces(bbox, 2.0 * voxel, voxel)
         self._prior_live = np.ones(len(self._prior_pts), bool)
         self._prior_hidden = np.zeros(len(self._prior_pts), np.uint8)

@@ -53,3 +53,16 @@ def test_completed_depth_is_the_same_on_a_rerun():
     assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2]) and np.array_equal(a[4], b[4])
     other = Sensor(scene, intr, "completed", seed=4, coverage=None).capture(pose, True, False)
     assert not np.array_equal(a[1], other[1])
+
+
+def test_completed_depth_of_a_pose_does_not_depend_on_what_was_flown_before():
+    """The sparse returns are drawn per pose too: a planner that flew other views first gets the same frame."""
+    scene = load_scene("tower", 0)
+    intr = Intrinsics.from_hfov(160, 120, 70)
+    c = np.asarray(scene.target_center, np.float64)
+    pose = look_at_pose(c + np.array([0.0, -30.0, 12.0]), c)
+    fresh = Sensor(scene, intr, "completed", seed=3, coverage=None).capture(pose, True, False)
+    used = Sensor(scene, intr, "completed", seed=3, coverage=None)
+    used.capture(look_at_pose(c + np.array([25.0, 10.0, 8.0]), c), True, False)
+    after = used.capture(pose, True, False)
+    assert np.array_equal(fresh[1], after[1]) and np.array_equal(fresh[2], after[2])
