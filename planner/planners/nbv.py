@@ -282,21 +282,30 @@ class NBVPlanner(Planner):
                         out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
         return out[:self.aimed_views]
 
-    def aim_from(self, vp: Viewpoint) -> Viewpoint:
+    def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
         uncovered patches in range of it within the incidence limit — what a planner that chooses only where to
-        fly (``sac``) uses to choose where to look. Line of sight is cast for every look."""
+        fly (``sac``) uses to choose where to look. ``nudge_m`` > 0 also weighs the views generated from the
+        model (``_aimed_views``) within that distance of ``vp``'s position. Line of sight is cast for every
+        look."""
         terms = self._terms(frontier=False)
         q = self.ctx.position(vp)
-        looks = [vp]
+        looks, where = [vp], [q]
         for p, n in self._patches(terms[0][0], terms[0][1]):
             ray = q - p
             dist = float(np.linalg.norm(ray))
             if 1.0 < dist <= self.max_range_m and float(n @ ray) >= self.min_cos * dist:
                 looks.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
+                where.append(q)
+        if nudge_m > 0:
+            for a in self._aimed_views(terms[0][0], terms[0][1]):
+                qa = self.ctx.position(a)
+                if float(np.linalg.norm(qa - q)) <= nudge_m:
+                    looks.append(a)
+                    where.append(qa)
         if len(looks) == 1:
             return vp
-        P = np.repeat(q[None].astype(np.float32), len(looks), axis=0)
+        P = np.array(where, np.float32)
         R = np.array([self.ctx.pose(v)[:3, :3] for v in looks], np.float32)
         off = np.einsum("ck,ckj->cj", P, R)
         got = np.zeros(len(looks))

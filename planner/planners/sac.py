@@ -22,7 +22,9 @@ surface model of the mission's depth (its options pass through: ``range_m``, ``i
 maps (``planner.setcover_env.nbv_observation``) and flies the grid candidate its action selects, from nbv's
 initial view, for the whole budget. The policy chooses where to fly; where to look from there is the model's
 (``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
-more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training.
+more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
+also weighs the views ``nbv`` generates from its model within that distance of the policy's position
+(docs/planner.md: 8 m helps where walls face inwards and costs on open structures).
 """
 
 from __future__ import annotations
@@ -109,6 +111,7 @@ class SACPlanner(Planner):
             self.weights = auto_weights(ctx)
         self.deterministic = bool(options.get("deterministic", True))
         self.aim = bool(int(options.get("aim", 1)))  # where to look at the policy's position: from nbv's model
+        self.nudge_m = float(options.get("nudge_m", 0.0))  # and the model's own views this close to it
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         env_cfg = self.meta["env"]
         self.setcover = None
@@ -139,7 +142,7 @@ class SACPlanner(Planner):
         from planner.setcover_env import FlightGrid
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
-                                                                   "aim")}
+                                                                   "aim", "nudge_m")}
         nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
         # the maps are each over their own maximum: 200 samples a term draw them as well as 1 500 (flown AUC on
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
@@ -205,7 +208,7 @@ class SACPlanner(Planner):
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
         vp = self.grid.viewpoint(self.last_action, self.issued[-1])
-        return self.setcover.aim_from(vp) if self.aim else vp
+        return self.setcover.aim_from(vp, self.nudge_m) if self.aim else vp
 
     def _propose(self) -> Viewpoint | None:
         import torch

@@ -249,3 +249,10 @@ def test_aim_from_keeps_the_position_and_faces_uncovered_surface_in_range() -> N
     assert got.look is not None and abs(got.look[0] - BBOX[1, 0]) < 0.5
     beside = ctx.viewpoint_of(np.array([0.0, 10.0, 4.0]))  # the +x face is edge-on from here
     assert p.aim_from(beside) == beside
+    # ``nudge_m`` also weighs the model's own views that close: none within 12 m of here faces the +x face,
+    # one within 30 m does
+    assert p.aim_from(beside, nudge_m=12.0) == beside
+    moved = p.aim_from(beside, nudge_m=30.0)
+    shift = np.linalg.norm(ctx.position(moved) - ctx.position(beside))
+    assert 12.0 < shift <= 30.0 and ctx.contains(moved)
+    assert moved.look is not None and abs(moved.look[0] - BBOX[1, 0]) < 0.5

@@ -209,6 +209,13 @@ def test_tiny_training_run_resumes_and_flies(world, tmp_path):
         views.append(vp)
         p.observe(frame(vp))
     assert len(views) == 2 and all(ctx.contains(v) for v in views)
+    # nudged: the model's own views within 8 m of the policy's position are weighed too; still in the envelope
+    pn = SACPlanner(ctx, seed=0, weights=str(tmp_path / "p"), nudge_m=8.0)
+    assert pn.nudge_m == 8.0 and "nudge_m" not in pn.setcover.options
+    for vp in pn.initial_views():
+        pn.observe(frame(vp))
+    vp = pn.next_view()  # the same model and policy as the first proposal above: at most 8 m from it
+    assert ctx.contains(vp) and np.linalg.norm(ctx.position(vp) - ctx.position(views[0])) <= 8.0
     q = SACPlanner.from_state(p.state_bytes())
     assert q.issued == p.issued
     # what it reads: the depth into its model, not the frames — and the benchmark's flight hands it just that
