@@ -72,6 +72,7 @@ DEFAULT_SAMPLES = 1024
 PRIOR_SAMPLES = 1024  # box-face prior samples per world at most (nbv's box prior, coarser on big boxes)
 PRIOR_WORDS = PRIOR_SAMPLES // 64
 CACHE_DIR = Path("out/cache/setcover")
+AIM_LOOKS = 6  # per grid position, looks facing the largest surface patches in range (the flight's aim_from)
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------
@@ -148,6 +149,10 @@ class World:
     prior_look: np.ndarray  # (GRID, PRIOR_WORDS): those its frame looks at (retired once flown)
     init_prior_look: np.ndarray  # (GRID_A, PRIOR_WORDS)
     n_prior: int
+    # (GRID, AIM_LOOKS, W): at each grid position, looks that face a patch of the surface instead of the
+    # envelope's level look (zero rows where fewer patches are in range); None in worlds built without them
+    aim_cover: np.ndarray | None = None
+    aim_seen: np.ndarray | None = None
 
     @property
     def words(self) -> int:
@@ -157,6 +162,7 @@ class World:
         return {k: getattr(self, k) for k in ("cover", "seen", "init_cover", "init_seen",
                                               "vp", "init_vp", "r_lo", "prior_in", "prior_look",
                                               "init_prior_look")} | {
+            k: getattr(self, k) for k in ("aim_cover", "aim_seen") if getattr(self, k) is not None} | {
             "meta": np.array(json.dumps({"name": self.name, "seed": self.seed, "r_min": self.r_min,
                                          "r_max": self.r_max, "n_ref": self.n_ref, "budget": self.budget,
                                          "n_prior": self.n_prior}))}
@@ -167,7 +173,8 @@ class World:
         return cls(cover=a["cover"], seen=a["seen"], init_cover=a["init_cover"],
                    init_seen=a["init_seen"], vp=a["vp"], init_vp=a["init_vp"],
                    r_lo=a["r_lo"], prior_in=a["prior_in"], prior_look=a["prior_look"],
-                   init_prior_look=a["init_prior_look"], **meta)
+                   init_prior_look=a["init_prior_look"], aim_cover=a.get("aim_cover"),
+                   aim_seen=a.get("aim_seen"), **meta)
 
 
 # ---- the observation (shared by training and flight) ---------------------------------------------------------
@@ -259,9 +266,11 @@ class SetCoverBatch:
     from the pool; ``step(actions)`` advances all; ``observe()`` gives the actor's and the critic's inputs."""
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
-                 budget: int | None = None) -> None:
+                 budget: int | None = None, aim: bool = False) -> None:
         if not worlds:
             raise ValueError("no worlds")
+        if aim and any(w.aim_cover is None for w in worlds):
+            raise ValueError("aim needs worlds built with their aimed looks (planner.benchmarks.setcover)")
         w0 = worlds[0].words
         if any(w.words != w0 for w in worlds):
             raise ValueError("worlds of different sample counts cannot share a batch")
@@ -274,6 +283,12 @@ class SetCoverBatch:
         for k in ("cover", "seen"):
             stack[k + "_t"] = np.ascontiguousarray(np.stack([getattr(w, k).T for w in worlds]))
         stack["coverable"] = np.bitwise_or.reduce(np.stack([w.cover for w in worlds]), axis=1)
+        # aim: each step's view takes, at the chosen position, the look that covers the most known surface not
+        # yet covered — the level look or one of the world's aimed looks — as the flown sac's aim_from does
+        self.aim = bool(aim)
+        if self.aim:
+            for k in ("aim_cover", "aim_seen"):
+                stack[k] = np.stack([getattr(w, k) for w in worlds])
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
@@ -326,10 +341,15 @@ class SetCoverBatch:
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
         vp = p["vp"][self.wid, cells]
         leg = travel(self.cur, vp)
-        cv = self.cover[ar, :, cells]
+        cv, sv = self.cover[ar, :, cells], self.seen[ar, :, cells]
+        if self.aim:
+            looks = np.concatenate([cv[:, None], p["aim_cover"][self.wid, cells]], axis=1)  # (B, 1 + K, W)
+            sees = np.concatenate([sv[:, None], p["aim_seen"][self.wid, cells]], axis=1)
+            pick = np.argmax(popcount(looks & (self.known & ~self.covered)[:, None]), axis=1)  # ties: level
+            cv, sv = looks[ar, pick], sees[ar, pick]
         gained = popcount(cv & ~self.covered) / self.pool_nref[self.wid]
         self.covered |= cv
-        self.known |= self.seen[ar, :, cells]
+        self.known |= sv
         self.prior_live &= ~p["prior_look"][self.wid, cells]
         self.visits[ar, cells // GRID_R] += 1
         self.cur = vp
@@ -413,8 +433,9 @@ class SetCoverEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None) -> None:
-        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget)
+    def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None,
+                 aim: bool = False) -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim)
         self.observation_space = observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 

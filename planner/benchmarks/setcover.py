@@ -28,6 +28,7 @@ import numpy as np
 
 from conventions.camera import Viewpoint
 from planner.setcover_env import (
+    AIM_LOOKS,
     CACHE_DIR,
     DEFAULT_SAMPLES,
     GRID_A,
@@ -55,6 +56,7 @@ def _source_digest() -> str:
     h.update(inspect.getsource(build_world).encode())
     h.update(inspect.getsource(grid_viewpoints).encode())
     h.update(inspect.getsource(prior_bits).encode())
+    h.update(inspect.getsource(aimed_bits).encode())
     import planner.planners.nbv
     import planner.surface_model
 
@@ -70,7 +72,7 @@ def _source_digest() -> str:
 
 def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None) -> str:
     h = hashlib.sha256(json.dumps([name, int(seed), mode, int(n_samples), budget, GRID_ELEVATIONS_DEG,
-                                   GRID_OFFSETS_M, GRID_A]).encode())
+                                   GRID_OFFSETS_M, GRID_A, AIM_LOOKS]).encode())
     h.update(_source_digest().encode())
     return h.hexdigest()[:24]
 
@@ -116,6 +118,7 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
         return p[rows], p[len(uniq):]
 
     (gc, ic), (gs, is_) = bits(cover), bits(seen & ref)
+    aim_cover, aim_seen = aimed_bits(ctx, cov, uniq, rows, cols, words)
     pin, plook = prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)
     prior_in, prior_look = _pack(pin, PRIOR_WORDS), _pack(plook, PRIOR_WORDS)
     r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
@@ -126,7 +129,56 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
                  vp=np.array([v.as_array() for v in grid]), init_vp=np.array([v.as_array() for v in init]),
                  r_lo=r_lo, r_min=float(ctx.r_min), r_max=float(ctx.r_max), n_ref=int(ref.sum()),
                  budget=int(ctx.budget_views), prior_in=prior_in[rows], prior_look=prior_look[rows],
-                 init_prior_look=prior_look[len(uniq):], n_prior=int(pin.shape[1]))
+                 init_prior_look=prior_look[len(uniq):], n_prior=int(pin.shape[1]),
+                 aim_cover=aim_cover, aim_seen=aim_seen)
+
+
+def aimed_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], rows: np.ndarray, cols: np.ndarray,
+               words: int) -> tuple[np.ndarray, np.ndarray]:
+    """(GRID, AIM_LOOKS, words) cover and seen bits of the looks a flown ``sac`` may take at each grid
+    position (``NBVPlanner.aim_from``): facing the centre of one of the reference surface's patches (the
+    planner's AIM_CELL_M grid) in range and within the incidence limit, the largest patches first. The flight
+    picks among those of its model not yet covered; the env picks among these by the same rule."""
+    from planner.benchmarks.coverage import CoverageCriterion
+    from planner.planners.nbv import AIM_CELL_M
+
+    if ctx.envelope.mode == "thesis":  # the shell's looks are fixed at the centre
+        z = np.zeros((len(rows), AIM_LOOKS, words), np.uint64)
+        return z, z.copy()
+    pts, nrm = cov.points[cov.reference], cov.normals[cov.reference]
+    _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
+                            return_counts=True)
+    inv = inv.reshape(-1)
+    centre = np.zeros((len(cnt), 3))
+    np.add.at(centre, inv, pts)
+    centre /= cnt[:, None]
+    normal = np.zeros((len(cnt), 3))
+    first = nrm[np.unique(inv, return_index=True)[1]]
+    np.add.at(normal, inv, nrm * np.sign((nrm * first[inv]).sum(1, keepdims=True) + 1e-12))
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
+    crit = cov.criterion
+    q = np.array([ctx.position(v) for v in uniq])
+    ray = q[:, None] - centre[None]  # (views, patches, 3)
+    dist = np.linalg.norm(ray, axis=2)
+    ok = (dist > 1.0) & (dist <= crit.max_range_m) & (
+        np.abs((ray * normal[None]).sum(2)) >= crit.min_cos * dist)
+    score = np.where(ok, cnt[None].astype(float), -1.0)
+    best = np.argsort(-score, axis=1, kind="stable")[:, :AIM_LOOKS]
+    looks, where = [], []
+    for i, v in enumerate(uniq):
+        for k, j in enumerate(best[i]):
+            if ok[i, j]:
+                c = centre[j]
+                looks.append(ctx.pose(Viewpoint(v.r, v.azimuth, v.elevation, (float(c[0]), float(c[1]),
+                                                                            float(c[2])))))
+                where.append((i, k))
+    ac = np.zeros((len(uniq), AIM_LOOKS, words), np.uint64)
+    as_ = np.zeros_like(ac)
+    if looks:
+        i, k = np.array(where).T
+        ac[i, k] = _pack(cov.covered(looks)[:, cols], words)
+        as_[i, k] = _pack(cov.covered(looks, CoverageCriterion("thesis"))[:, cols], words)
+    return ac[rows], as_[rows]
 
 
 def prior_bits(ctx: Any, poses: Sequence[np.ndarray], range_m: float, rs: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -126,6 +126,9 @@ def train_policy(
     critic: Critic = typer.Option(Critic.asymmetric, "--critic", help="setcover only: asymmetric (the critic "
                                   "also sees the ground-truth gain maps, the actor never) or symmetric (the "
                                   "critic sees what the actor sees: the ablation)."),
+    aim: bool = typer.Option(False, "--aim/--no-aim", help="setcover only: each view looks where the flown sac "
+                             "looks (at its position, the level look or one facing a surface patch in range, "
+                             "whichever covers the most known surface not yet covered) instead of level."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
                                      "mission slot, put in the replay buffer and fitted by the actor before SAC "
                                      "starts (default 30; 0 = SAC from scratch)."),
@@ -151,7 +154,7 @@ def train_policy(
             seeds=d.seeds if seeds == list(_D["variants"]) else seeds, mode=envelope.value,
             budget_views=budget, steps=steps, seed=seed, out=d.out if out == _D["out"] else out, resume=resume,
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
-            privileged_critic=critic == Critic.asymmetric,
+            privileged_critic=critic == Critic.asymmetric, aim=aim,
             demo_episodes=d.demo_episodes if demos is None else demos,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,

@@ -38,7 +38,7 @@ def test_cache_roundtrip(world, tmp_path_factory):
     t = time.perf_counter()
     b = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=d)
     assert time.perf_counter() - t < 1.0  # served from the cache
-    for k in ("cover", "seen", "init_cover", "vp", "r_lo", "prior_in", "prior_look"):
+    for k in ("cover", "seen", "init_cover", "vp", "r_lo", "prior_in", "prior_look", "aim_cover", "aim_seen"):
         assert np.array_equal(getattr(a, k), getattr(b, k)), k
         assert np.array_equal(getattr(a, k), getattr(world, k)), k  # deterministic build
 
@@ -61,6 +61,39 @@ def test_coverage_bits_equal_scene_coverage(world):
     from planner.inspection import candidate_views
 
     assert set(uniq) == set(candidate_views(ctx))
+
+
+def test_aimed_looks_face_surface_and_the_step_takes_the_best_known_one(world):
+    """Each grid position's aimed looks are real views of the reference (what they cover they see; the
+    cluster's walls off the level look's line give most positions some); with ``aim`` a step takes, at the
+    chosen position, the look covering the most known surface not yet covered — the flown sac's rule — and
+    without it the level look, as before."""
+    ac, as_ = world.aim_cover, world.aim_seen
+    assert ac.shape == (sc.GRID, sc.AIM_LOOKS, world.words)
+    assert not (ac & ~as_).any()  # covered implies seen
+    assert (sc.popcount(ac) > 0).any(axis=1).mean() > 0.3
+    rng = np.random.default_rng(3)
+    acts = rng.uniform(-1, 1, (12, 3)).astype(np.float32)
+    plain, aimed = sc.SetCoverBatch([world], 1, 0, 0.0), sc.SetCoverBatch([world], 1, 0, 0.0, aim=True)
+    for b in (plain, aimed):
+        b.reset(0, world=0, init_az=0)
+    for a in acts:
+        known, covered = aimed.known.copy(), aimed.covered.copy()
+        _, caz = sc.direction_cell(aimed.cur[:, 1], aimed.cur[:, 2])
+        cell = sc.action_cells(a[None], caz, world.r_lo[None], np.array([world.r_max]), world.vp[None, :, 0])[0]
+        looks = np.concatenate([world.cover[cell][None], ac[cell]])
+        best = sc.popcount(looks & known[0] & ~covered[0]).max()
+        aimed.step(a[None])
+        assert sc.popcount((aimed.covered[0] & ~covered[0]) & known[0]) == best
+        before = plain.covered.copy()
+        _, caz = sc.direction_cell(plain.cur[:, 1], plain.cur[:, 2])
+        cell = sc.action_cells(a[None], caz, world.r_lo[None], np.array([world.r_max]), world.vp[None, :, 0])[0]
+        plain.step(a[None])
+        assert np.array_equal(plain.covered[0], before[0] | world.cover[cell])
+    assert aimed.coverage()[0] > plain.coverage()[0]
+    bare = sc.World(**{**world.__dict__, "aim_cover": None, "aim_seen": None})
+    with pytest.raises(ValueError, match="aimed looks"):
+        sc.SetCoverBatch([bare], 1, aim=True)
 
 
 def test_reward_is_coverage_increase_minus_path_cost(world):
