@@ -101,3 +101,38 @@ def dissimilarity_png(path: Path, views: Sequence[dict], title: str = "") -> Pat
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def training_curve_png(path: Path, curve_csv: Path, title: str = "", baseline_csv: Path | None = None,
+                       baseline_label: str = "") -> Path:
+    """A set-cover training run's curve.csv: the training episodes' coverage after the budget and the
+    deterministic policy's on the held-out worlds; ``baseline_csv`` adds another run's held-out curve."""
+    import csv
+
+    def read(p: Path) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:
+        ep, ev = [], []
+        with Path(p).open() as f:
+            for row in csv.DictReader(f):
+                ep.append((int(row["steps"]), float(row["ep_coverage"])))
+                if row.get("eval_coverage"):
+                    ev.append((int(row["steps"]), float(row["eval_coverage"])))
+        return ep, ev
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    ep, ev = read(curve_csv)
+    ax.plot(*zip(*ep, strict=True), "-", label="training episodes (coverage after the budget)")
+    ax.plot(*zip(*ev, strict=True), "o-", label="held-out worlds (the benchmark's seeds)")
+    if baseline_csv is not None:
+        _, bev = read(baseline_csv)
+        ax.plot(*zip(*bev, strict=True), "s--", ms=4, alpha=0.7, label=baseline_label or "baseline, held-out")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("coverage at the GSD")
+    ax.set_ylim(0, 0.8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
