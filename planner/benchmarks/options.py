@@ -80,3 +80,5 @@ class SetcoverOptions(BenchOptions):
     samples: int = option(1024, "surface samples per world")
     mode: str = option("inspection", "mission envelope", choices=("inspection", "thesis"))
     cache_dir: str = option("out/cache/setcover", "world cache directory")
+    aim: bool = option(False, "each view takes the look the flown sac's aim picks, as `train policy --aim` "
+                       "trains (0: the envelope's level look)")
