@@ -23,10 +23,12 @@ def client(settings):
         yield c
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def ray_head(tmp_path_factory):
     """`ray start --head --block` on 127.0.0.1 with 2 CPUs and a fresh token (service/benchmarks/local_cluster.py),
     stopped by signalling that process: never `ray stop`, which would stop every Ray cluster on the machine.
+    One head per test process for the whole session: Ray reads its token once per process, so a second head
+    with another token in the same process (the next module's) refused every connection.
     2 CPUs: a bench-mission task reserves both (its default ray_cpus), so two scenes fly one after the other
     as locally; at once on these 2 cores they landed up to 3.6 m off the pad (bar 3 m)."""
     from service.benchmarks.local_cluster import ray_head as head
