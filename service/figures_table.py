@@ -179,6 +179,13 @@ def _nbv(r: Result, _: dict) -> tuple[str, str, str]:
                             "path": a.get("path_ok"), "decision": nb.get("decision_ok")})
 
 
+def _nbv_mesh(r: Result, others: dict) -> tuple[str, str, str]:
+    head, _, met = _nbv(r, others)
+    what = (f"meshes of `scripts/make_meshes.py` (stepped block, broken ring with a mast), {len(r.get('scenes') or [])}"
+            " scenes: ")
+    return what + head, "the `nbv` bars above", met
+
+
 def _planner_thesis(r: Result, _: dict) -> tuple[str, str, str]:
     m, b = r.get("planners") or {}, r.get("bars") or {}
     head = (f"{r.get('budget', '—')} views, {len(r.get('scenes') or [])} families, dense depth: coverage sac "
@@ -293,6 +300,7 @@ ROWS: list[tuple[str, Callable[[Result, dict], tuple[str, str, str]], str]] = [
     ("refine", _refine, ""),
     ("planner", _planner, ""),
     ("planner", _nbv, ": `nbv`"),
+    ("planner_mesh", _nbv_mesh, ": `nbv`"),
     ("planner_thesis", _planner_thesis, ""),
     ("planner_completed", _planner_completed, ""),
     ("planner_inspection_completed", _nbv_completed, ""),
