@@ -73,6 +73,9 @@ PRIOR_SAMPLES = 1024  # box-face prior samples per world at most (nbv's box prio
 PRIOR_WORDS = PRIOR_SAMPLES // 64
 CACHE_DIR = Path("out/cache/setcover")
 AIM_LOOKS = 6  # per grid position, looks facing the largest surface patches in range (the flight's aim_from)
+NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid position (sac's nudge_m)
+NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
+NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------
@@ -127,6 +130,9 @@ def popcount(words: np.ndarray) -> np.ndarray:
     return np.bitwise_count(words).sum(axis=-1, dtype=np.int32)
 
 
+NUDGE_KEYS = ("nudge_cover", "nudge_seen", "nudge_vp", "nudge_prior_look", "nudge_near")
+
+
 # ---- worlds --------------------------------------------------------------------------------------------------
 @dataclass
 class World:
@@ -153,6 +159,14 @@ class World:
     # envelope's level look (zero rows where fewer patches are in range); None in worlds built without them
     aim_cover: np.ndarray | None = None
     aim_seen: np.ndarray | None = None
+    # aimed positions (``planner.planners.nbv.aimed_views_of`` on the reference surface's patches), NUDGE_VIEWS
+    # + 1 rows (the last one empty, what ``nudge_near``'s padding points at): their bits, viewpoints and box-face
+    # prior looks, and per grid cell the rows within NUDGE_M of its position, nearest first; None: built without
+    nudge_cover: np.ndarray | None = None  # (NUDGE_VIEWS + 1, W)
+    nudge_seen: np.ndarray | None = None
+    nudge_vp: np.ndarray | None = None  # (NUDGE_VIEWS + 1, 3)
+    nudge_prior_look: np.ndarray | None = None  # (NUDGE_VIEWS + 1, PRIOR_WORDS)
+    nudge_near: np.ndarray | None = None  # (GRID, NUDGE_K) int32
 
     @property
     def words(self) -> int:
@@ -162,7 +176,7 @@ class World:
         return {k: getattr(self, k) for k in ("cover", "seen", "init_cover", "init_seen",
                                               "vp", "init_vp", "r_lo", "prior_in", "prior_look",
                                               "init_prior_look")} | {
-            k: getattr(self, k) for k in ("aim_cover", "aim_seen") if getattr(self, k) is not None} | {
+            k: getattr(self, k) for k in ("aim_cover", "aim_seen", *NUDGE_KEYS) if getattr(self, k) is not None} | {
             "meta": np.array(json.dumps({"name": self.name, "seed": self.seed, "r_min": self.r_min,
                                          "r_max": self.r_max, "n_ref": self.n_ref, "budget": self.budget,
                                          "n_prior": self.n_prior}))}
@@ -174,7 +188,7 @@ class World:
                    init_seen=a["init_seen"], vp=a["vp"], init_vp=a["init_vp"],
                    r_lo=a["r_lo"], prior_in=a["prior_in"], prior_look=a["prior_look"],
                    init_prior_look=a["init_prior_look"], aim_cover=a.get("aim_cover"),
-                   aim_seen=a.get("aim_seen"), **meta)
+                   aim_seen=a.get("aim_seen"), **{k: a.get(k) for k in NUDGE_KEYS}, **meta)
 
 
 # ---- the observation (shared by training and flight) ---------------------------------------------------------
@@ -266,11 +280,13 @@ class SetCoverBatch:
     from the pool; ``step(actions)`` advances all; ``observe()`` gives the actor's and the critic's inputs."""
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
-                 budget: int | None = None, aim: bool = False) -> None:
+                 budget: int | None = None, aim: bool = False, nudge: bool = False) -> None:
         if not worlds:
             raise ValueError("no worlds")
         if aim and any(w.aim_cover is None for w in worlds):
             raise ValueError("aim needs worlds built with their aimed looks (planner.benchmarks.setcover)")
+        if nudge and any(w.nudge_cover is None for w in worlds):
+            raise ValueError("nudge needs worlds built with their aimed positions (planner.benchmarks.setcover)")
         w0 = worlds[0].words
         if any(w.words != w0 for w in worlds):
             raise ValueError("worlds of different sample counts cannot share a batch")
@@ -289,6 +305,15 @@ class SetCoverBatch:
         if self.aim:
             for k in ("aim_cover", "aim_seen"):
                 stack[k] = np.stack([getattr(w, k) for w in worlds])
+        # nudge: the step's view may also be one of the world's aimed positions within NUDGE_M of the chosen grid
+        # position, the one that covers the most known surface not yet covered (the flown sac's nudge_m); the
+        # gain maps then show, per grid cell, what its best such view would gain
+        self.nudge = bool(nudge)
+        if self.nudge:
+            for k in ("nudge_seen", "nudge_vp", "nudge_prior_look", "nudge_near"):
+                stack[k] = np.stack([getattr(w, k) for w in worlds])
+            stack["nudge_cover"] = np.stack([w.nudge_cover for w in worlds])
+            stack["nudge_cover_t"] = np.ascontiguousarray(stack["nudge_cover"].transpose(0, 2, 1))
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
@@ -340,18 +365,33 @@ class SetCoverBatch:
         p = self.pool
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
         vp = p["vp"][self.wid, cells]
-        leg = travel(self.cur, vp)
         cv, sv = self.cover[ar, :, cells], self.seen[ar, :, cells]
-        if self.aim:
-            looks = np.concatenate([cv[:, None], p["aim_cover"][self.wid, cells]], axis=1)  # (B, 1 + K, W)
-            sees = np.concatenate([sv[:, None], p["aim_seen"][self.wid, cells]], axis=1)
+        plook = p["prior_look"][self.wid, cells]
+        if self.aim or self.nudge:
+            looks, sees, where, plooks = [cv[:, None]], [sv[:, None]], [vp[:, None]], [plook[:, None]]
+            if self.aim:  # other looks from the same position
+                looks.append(p["aim_cover"][self.wid, cells])
+                sees.append(p["aim_seen"][self.wid, cells])
+                where.append(np.repeat(vp[:, None], AIM_LOOKS, axis=1))
+                plooks.append(np.repeat(plook[:, None], AIM_LOOKS, axis=1))
+            if self.nudge:  # the aimed positions near it
+                rows = p["nudge_near"][self.wid, cells]  # (B, NUDGE_K)
+                w = self.wid[:, None]
+                looks.append(p["nudge_cover"][w, rows])
+                sees.append(p["nudge_seen"][w, rows])
+                where.append(p["nudge_vp"][w, rows])
+                plooks.append(p["nudge_prior_look"][w, rows])
+            looks, sees = np.concatenate(looks, axis=1), np.concatenate(sees, axis=1)  # (B, 1 + K, W)
             pick = np.argmax(popcount(looks & (self.known & ~self.covered)[:, None]), axis=1)  # ties: level
             cv, sv = looks[ar, pick], sees[ar, pick]
+            vp = np.concatenate(where, axis=1)[ar, pick]
+            plook = np.concatenate(plooks, axis=1)[ar, pick]
+        leg = travel(self.cur, vp)
         gained = popcount(cv & ~self.covered) / self.pool_nref[self.wid]
         self.covered |= cv
         self.known |= sv
-        self.prior_live &= ~p["prior_look"][self.wid, cells]
-        self.visits[ar, cells // GRID_R] += 1
+        self.prior_live &= ~plook
+        self.visits[ar, direction_cell(vp[:, 1], vp[:, 2])[0]] += 1
         self.cur = vp
         self.path += leg
         self.t += 1
@@ -383,7 +423,24 @@ class SetCoverBatch:
             gain[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
         pin = self.pool["prior_in_t"][self.wid]  # (B, PRIOR_WORDS, GRID)
         front[:] = np.bitwise_count(pin & self.prior_live[:, :, None]).sum(axis=1, dtype=np.int32)
+        if self.nudge:
+            gain, true = self._nudged_scores(gain, true)
         return gain, front, true
+
+    def _nudged_scores(self, gain: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per grid cell the gain and true gain of the view a step there takes: the level look or the best of
+        the aimed positions near it, by known surface not yet covered (as ``step`` picks)."""
+        nt = self.pool["nudge_cover_t"][self.wid]  # (B, W, NUDGE_VIEWS + 1)
+        unc = (~self.covered)[:, :, None]
+        t = nt & unc
+        ntrue = np.bitwise_count(t).sum(axis=1, dtype=np.int32)
+        ngain = np.bitwise_count(t & self.known[:, :, None]).sum(axis=1, dtype=np.int32)
+        near = self.pool["nudge_near"][self.wid]  # (B, GRID, NUDGE_K)
+        ar = np.arange(self.n)[:, None, None]
+        g = np.concatenate([gain[:, :, None], ngain[ar, near]], axis=2)
+        tr = np.concatenate([true[:, :, None], ntrue[ar, near]], axis=2)
+        pick = np.argmax(g, axis=2)[:, :, None]  # ties: the level look
+        return (np.take_along_axis(g, pick, 2)[:, :, 0], np.take_along_axis(tr, pick, 2)[:, :, 0])
 
     def prior_share(self, front: np.ndarray) -> np.ndarray:
         """The prior counts of ``scores`` as a share of the world's box-face samples (the flight's scale)."""
@@ -434,8 +491,8 @@ class SetCoverEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None,
-                 aim: bool = False) -> None:
-        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim)
+                 aim: bool = False, nudge: bool = False) -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge)
         self.observation_space = observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 
@@ -505,14 +562,32 @@ class FlightGrid:
             self.r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
                                   for a in np.arange(GRID_A) * 2 * math.pi / GRID_A])
         self.half_orbit = math.pi * 0.5 * (ctx.r_min + ctx.r_max)
+        self.positions = np.array([ctx.position(v) for v in self.grid])
+
+    def nudged_gain(self, gain: np.ndarray, where: np.ndarray, aimed_gain: np.ndarray, nudge_m: float) -> np.ndarray:
+        """Per grid cell (``gain`` over the grid) the larger of its own gain and that of the aimed views at
+        ``where`` (A, 3) within ``nudge_m`` of it, the NUDGE_K nearest: what the env's nudged step would take."""
+        if not len(where):
+            return gain
+        d = np.linalg.norm(self.positions[:, None] - np.asarray(where)[None], axis=2)  # (GRID, A)
+        k = min(NUDGE_K, d.shape[1])
+        order = np.argsort(d, axis=1, kind="stable")[:, :k]
+        near = np.take_along_axis(d, order, 1) <= nudge_m
+        best = np.where(near, np.asarray(aimed_gain, np.float64)[order], 0.0).max(axis=1)
+        return np.maximum(gain, best)
 
     def observation(self, gain: np.ndarray, frontier: np.ndarray, n_surface: float, estimate: float,
-                    issued: Sequence[Viewpoint], path_m: float, budget: int) -> dict[str, np.ndarray]:
+                    issued: Sequence[Viewpoint], path_m: float, budget: int,
+                    nudged: tuple[np.ndarray, np.ndarray, float] | None = None) -> dict[str, np.ndarray]:
         """The actor's observation (``SetCoverBatch.observe``'s ``maps`` and ``state``; the critic's keys
         zero) from per-candidate ``gain`` (model surface it would cover) and ``frontier`` (the share of the
         box-face prior it would look at: ``nbv_observation``), the model's surface size and coverage estimate,
-        the views issued so far and the path flown."""
-        g = np.asarray(gain, np.float64)[self.cand_index][None]
+        the views issued so far and the path flown; ``nudged`` (aimed views' positions, their gains, the
+        radius): each grid cell's gain is its best nudged view's where that is more (``nudged_gain``)."""
+        g = np.asarray(gain, np.float64)[self.cand_index]
+        if nudged is not None:
+            g = self.nudged_gain(g, *nudged)
+        g = g[None]
         f = np.asarray(frontier, np.float64)[self.cand_index][None]
         visits = np.zeros((1, GRID_E * GRID_A), np.int32)
         for v in issued:
@@ -541,16 +616,25 @@ class FlightGrid:
 
 
 def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_m: float,
-                    budget: int) -> dict[str, np.ndarray]:
+                    budget: int, nudge_m: float = 0.0) -> dict[str, np.ndarray]:
     """The gain-map observation of an ``NBVPlanner``'s current model: the new surface each candidate would
     cover and its box-face prior as a share of the box's samples (``score_terms()``: the env's ``scores``
     counts the same two), its target surface and the covered share of it (the training env's estimate
-    counts only what some candidate can cover: this one runs a little lower)."""
-    terms = nbv.score_terms(frontier=False)  # the observation has no frontier channel: not cast
-    gain = np.asarray(terms[0], np.float64)
-    prior = np.asarray(terms[2], np.float64) if len(terms) > 2 else np.zeros_like(gain)
+    counts only what some candidate can cover: this one runs a little lower). ``nudge_m`` > 0 (a policy
+    trained with ``--nudge``): a grid cell's gain is the best of its own and the model's aimed views within
+    that distance (``NBVPlanner.gain_terms``), as the env's maps show it."""
+    nudged = None
+    if nudge_m > 0:
+        gain, prior, aimed, aimed_gain = nbv.gain_terms()
+        where = np.array([nbv.ctx.position(v) for v in aimed]).reshape(-1, 3)
+        nudged = (where, aimed_gain, float(nudge_m))
+    else:
+        terms = nbv.score_terms(frontier=False)  # the observation has no frontier channel: not cast
+        gain = np.asarray(terms[0], np.float64)
+        prior = np.asarray(terms[2], np.float64) if len(terms) > 2 else np.zeros_like(gain)
     if nbv.prior_weight > 0:  # the prior term counts prior_weight × voxels per sample: back to samples
         prior = prior / (nbv.prior_weight * nbv._prior_area * max(len(nbv._prior_pts), 1))
     surface = float(getattr(nbv, "_target_surface", 0))
     covered = float(getattr(nbv, "_target_covered", 0))
-    return fg.observation(gain, prior, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget)
+    return fg.observation(gain, prior, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget,
+                          nudged)

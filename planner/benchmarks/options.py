@@ -82,3 +82,5 @@ class SetcoverOptions(BenchOptions):
     cache_dir: str = option("out/cache/setcover", "world cache directory")
     aim: bool = option(False, "each view takes the look the flown sac's aim picks, as `train policy --aim` "
                        "trains (0: the envelope's level look)")
+    nudge: bool = option(False, "a view may move to the world's aimed positions near the chosen grid cell, as "
+                         "`train policy --nudge` trains")

@@ -34,6 +34,9 @@ from planner.setcover_env import (
     GRID_A,
     GRID_ELEVATIONS_DEG,
     GRID_OFFSETS_M,
+    NUDGE_K,
+    NUDGE_M,
+    NUDGE_VIEWS,
     PRIOR_SAMPLES,
     PRIOR_WORDS,
     TRAIN_SEED0,
@@ -57,10 +60,13 @@ def _source_digest() -> str:
     h.update(inspect.getsource(grid_viewpoints).encode())
     h.update(inspect.getsource(prior_bits).encode())
     h.update(inspect.getsource(aimed_bits).encode())
+    h.update(inspect.getsource(nudge_bits).encode())
     import planner.planners.nbv
     import planner.surface_model
 
     h.update(inspect.getsource(planner.planners.nbv.box_faces).encode())
+    h.update(inspect.getsource(planner.planners.nbv.aimed_views_of).encode())
+    h.update(inspect.getsource(planner.planners.nbv.surface_patches).encode())
     h.update(inspect.getsource(planner.surface_model.default_voxel).encode())
     for mod in (planner.benchmarks.coverage, planner.inspection):
         h.update(Path(mod.__file__).read_bytes())
@@ -72,7 +78,7 @@ def _source_digest() -> str:
 
 def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None) -> str:
     h = hashlib.sha256(json.dumps([name, int(seed), mode, int(n_samples), budget, GRID_ELEVATIONS_DEG,
-                                   GRID_OFFSETS_M, GRID_A, AIM_LOOKS]).encode())
+                                   GRID_OFFSETS_M, GRID_A, AIM_LOOKS, NUDGE_M, NUDGE_VIEWS, NUDGE_K]).encode())
     h.update(_source_digest().encode())
     return h.hexdigest()[:24]
 
@@ -119,6 +125,7 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
 
     (gc, ic), (gs, is_) = bits(cover), bits(seen & ref)
     aim_cover, aim_seen = aimed_bits(ctx, cov, uniq, rows, cols, words)
+    nudge = nudge_bits(ctx, cov, uniq, seen[:len(uniq)], rows, cols, words)
     pin, plook = prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)
     prior_in, prior_look = _pack(pin, PRIOR_WORDS), _pack(plook, PRIOR_WORDS)
     r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
@@ -130,7 +137,7 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
                  r_lo=r_lo, r_min=float(ctx.r_min), r_max=float(ctx.r_max), n_ref=int(ref.sum()),
                  budget=int(ctx.budget_views), prior_in=prior_in[rows], prior_look=prior_look[rows],
                  init_prior_look=prior_look[len(uniq):], n_prior=int(pin.shape[1]),
-                 aim_cover=aim_cover, aim_seen=aim_seen)
+                 aim_cover=aim_cover, aim_seen=aim_seen, **nudge)
 
 
 def aimed_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], rows: np.ndarray, cols: np.ndarray,
@@ -179,6 +186,45 @@ def aimed_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], rows: np.ndarray, 
         ac[i, k] = _pack(cov.covered(looks)[:, cols], words)
         as_[i, k] = _pack(cov.covered(looks, CoverageCriterion("thesis"))[:, cols], words)
     return ac[rows], as_[rows]
+
+
+def nudge_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], seen: np.ndarray, rows: np.ndarray,
+               cols: np.ndarray, words: int) -> dict[str, np.ndarray]:
+    """The world's aimed positions (World.nudge_*): ``nbv``'s generator (``aimed_views_of``) on the reference
+    surface's patches — the flight generates them on its model's uncovered patches, largest first — with their
+    cover / seen / box-prior bits and, per grid cell, the ones within NUDGE_M of it. A reference normal is a
+    triangle's, of either sign: each is turned towards the grid views that see its sample (``seen``: unique
+    views × samples), so a view aimed along it stands outside the wall."""
+    from planner.benchmarks.coverage import CoverageCriterion
+    from planner.planners.nbv import aimed_views_of, surface_patches
+
+    a = NUDGE_VIEWS + 1  # the last row stays empty: the padding of nudge_near
+    out = {"nudge_cover": np.zeros((a, words), np.uint64), "nudge_seen": np.zeros((a, words), np.uint64),
+           "nudge_vp": np.zeros((a, 3)), "nudge_prior_look": np.zeros((a, PRIOR_WORDS), np.uint64),
+           "nudge_near": np.full((len(rows), NUDGE_K), NUDGE_VIEWS, np.int32)}
+    if ctx.envelope.mode == "thesis":  # the shell's views all face the centre
+        return out
+    ref = cov.reference
+    pts, nrm = cov.points[ref], cov.normals[ref].copy()
+    q = np.array([ctx.position(v) for v in uniq])
+    s = seen[:, ref].astype(np.float64)
+    towards = s.T @ q / np.maximum(s.sum(0), 1.0)[:, None] - pts
+    nrm[(towards * nrm).sum(1) < 0] *= -1.0
+    views = aimed_views_of(ctx, surface_patches(pts, nrm, min_count=2), cov.criterion.max_range_m, NUDGE_VIEWS)
+    if not views:
+        return out
+    n = len(views)
+    poses = [ctx.pose(v) for v in views]
+    out["nudge_cover"][:n] = _pack(cov.covered(poses)[:, cols], words)
+    out["nudge_seen"][:n] = _pack(cov.covered(poses, CoverageCriterion("thesis"))[:, cols], words)
+    out["nudge_vp"][:n] = [v.as_array() for v in views]
+    out["nudge_prior_look"][:n] = _pack(prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)[1], PRIOR_WORDS)
+    where = np.array([ctx.position(v) for v in views])
+    d = np.linalg.norm(q[rows][:, None] - where[None], axis=2)  # (GRID, n)
+    order = np.argsort(d, axis=1, kind="stable")[:, :NUDGE_K]
+    near = np.take_along_axis(d, order, 1) <= NUDGE_M
+    out["nudge_near"][:, :order.shape[1]] = np.where(near, order, NUDGE_VIEWS)
+    return out
 
 
 def prior_bits(ctx: Any, poses: Sequence[np.ndarray], range_m: float, rs: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -305,13 +351,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     if hasattr(os, "sched_setaffinity"):  # one core, as the issue states the target
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     seconds = float(o.seconds if o.seconds is not None else (1.5 if quick else 10.0))
-    aim = bool(o.aim)
-    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim)
+    aim, nudge = bool(o.aim), bool(o.nudge)
+    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge)
     cpu_rate, wall_rate, steps = _rate(batch, seconds, 0)
-    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim), seconds / 3, 1)
+    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge), seconds / 3, 1)
     covs = {}
     for rule in ("greedy", "random"):
-        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim)
+        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim, nudge=nudge)
         for i in range(b.n):
             b.reset(i, world=i, init_az=0)
         rng = np.random.default_rng(0)
@@ -324,4 +370,4 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             "worlds": len(worlds), "families": fams, "samples": o.samples, "words": int(worlds[0].words),
             "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R], "prepare_s": round(prep, 2),
             "coverage_greedy": round(covs["greedy"], 4), "coverage_random": round(covs["random"], 4),
-            "budget": int(worlds[0].budget), "aim": aim}
+            "budget": int(worlds[0].budget), "aim": aim, "nudge": nudge}

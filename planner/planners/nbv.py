@@ -45,6 +45,7 @@ whose views all face the centre), ``normal_span`` (2: a return's normal spans tw
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -237,50 +238,14 @@ class NBVPlanner(Planner):
         return terms
 
     def _patches(self, pts: np.ndarray, nrm: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Uncovered surface as patches — its points on a coarse grid, largest first — each with its mean point
-        and unit normal; a patch whose normals disagree (an edge, a corner) faces no one view and is left out."""
-        if len(pts) < 3:
-            return []
-        _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
-                                return_counts=True)
-        inv = inv.ravel()
-        out = []
-        for g in np.argsort(-cnt, kind="stable"):
-            if cnt[g] < 3:
-                break
-            m = inv == g
-            n = nrm[m].sum(0)
-            if np.linalg.norm(n) >= 0.6 * cnt[g]:
-                out.append((pts[m].mean(0), n / np.linalg.norm(n)))
-        return out
+        return surface_patches(pts, nrm)
 
     def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
-        """Views generated from the model: each faces one patch of uncovered surface from along its normal and
-        tilted up, at fractions of the GSD range — the envelope's spherical set looks level at the target's
-        axis and sees a patch off that line only obliquely, at the edge of its frame or not at all. Only those
-        the envelope allows are kept (outside the target box grown by the standoff, in the elevation band,
-        within the far radius), largest patches first, at most ``aimed_views``."""
+        """Views generated from the model: each faces one patch of uncovered surface (``aimed_views_of``),
+        largest patches first, at most ``aimed_views``."""
         if self.aimed_views <= 0:
             return []
-        ctx, out = self.ctx, []
-        for p, n in self._patches(pts, nrm):
-            if len(out) >= self.aimed_views:
-                break
-            h = math.hypot(n[0], n[1])
-            if h < 0.3:  # a roof: from just off its normal, leaning away from the target's axis
-                out_az = math.atan2(p[1] - ctx.center[1], p[0] - ctx.center[0])
-                els, az = [math.radians(90.0 - AIM_ROOF_TILT_DEG)], out_az
-            else:
-                els, az = [math.atan2(n[2], h) + math.radians(t) for t in AIM_TILTS_DEG], math.atan2(n[1], n[0])
-            for el in els:
-                if el >= math.pi / 2:
-                    continue
-                d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-                for f in AIM_RANGES:
-                    vp = position_to_viewpoint(ctx.center, p + f * self.max_range_m * d)
-                    if ctx.contains(vp):
-                        out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
-        return out[:self.aimed_views]
+        return aimed_views_of(self.ctx, self._patches(pts, nrm), self.max_range_m, self.aimed_views)
 
     def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
@@ -417,6 +382,31 @@ class NBVPlanner(Planner):
             out.append(got)
         return out
 
+    def gain_terms(self) -> tuple[np.ndarray, np.ndarray, list[Viewpoint], np.ndarray]:
+        """(gain, box prior) per envelope candidate as ``score_terms(frontier=False)`` gives them, the views
+        aimed from the model (``_aimed_views``) and the gain of each — from one draw of the terms, so the two
+        gains count the same subsample: the set-cover policy's eyes when it was trained with nudged views."""
+        terms = self._terms(frontier=False)
+        n_c = len(self.candidates)
+        gain, prior = np.zeros(n_c), np.zeros(n_c)
+        for k, out in ((0, gain), (2, prior)):
+            if k < len(terms) and len(terms[k][0]):
+                pts, nrm, w, slack = terms[k]
+                c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)
+                vis = self._sight(self._pos[r], pts[c], slack)
+                out[:] = w * np.bincount(r[vis], minlength=n_c)
+        aimed = self._aimed_views(terms[0][0], terms[0][1])
+        ag = np.zeros(len(aimed))
+        if aimed and len(terms[0][0]):
+            pts, nrm, w, _ = terms[0]
+            ap = np.array([self.ctx.position(v) for v in aimed], np.float32)
+            ar = np.array([look_at_pose(q, np.asarray(v.look))[:3, :3] for q, v in zip(ap, aimed, strict=True)],
+                          np.float32)
+            c, r = self._pairs(pts, nrm, ap, ar, np.einsum("ck,ckj->cj", ap, ar))
+            vis = self._sight(ap[r].astype(np.float64), pts[c], None)
+            ag = w * np.bincount(r[vis], minlength=len(aimed))
+        return gain, prior, aimed, ag
+
     def scores(self) -> tuple[np.ndarray, np.ndarray]:
         """(new model surface covered, frontier + prior bonus) per candidate, line of sight cast on every pair
         (for inspection and tests: ``_propose`` finds the same best view lazily)."""
@@ -443,6 +433,54 @@ class NBVPlanner(Planner):
         self._prior_hidden = arrays["prior_hidden"].astype(np.uint8)
         self._misses[:] = 0
         self._misses[arrays["missed_idx"].astype(np.int64)] = arrays["missed_n"]
+
+
+def surface_patches(pts: np.ndarray, nrm: np.ndarray, min_count: int = 3) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Surface points as patches — on a grid AIM_CELL_M coarse, largest first — each with its mean point and
+    unit normal; a patch of fewer than ``min_count`` points, or whose normals disagree (an edge, a corner:
+    it faces no one view), is left out."""
+    if len(pts) < max(min_count, 1):
+        return []
+    _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
+                            return_counts=True)
+    inv = inv.ravel()
+    out = []
+    for g in np.argsort(-cnt, kind="stable"):
+        if cnt[g] < min_count:
+            break
+        m = inv == g
+        n = nrm[m].sum(0)
+        if np.linalg.norm(n) >= 0.6 * cnt[g]:
+            out.append((pts[m].mean(0), n / np.linalg.norm(n)))
+    return out
+
+
+def aimed_views_of(ctx: PlanContext, patches: Sequence[tuple[np.ndarray, np.ndarray]], range_m: float,
+                   most: int) -> list[Viewpoint]:
+    """Views facing each patch (mean point, unit normal) from along its normal and tilted up, at fractions of
+    the GSD range ``range_m`` — the envelope's spherical set looks level at the target's axis and sees a patch
+    off that line only obliquely, at the edge of its frame or not at all. Only those the envelope allows are
+    kept (outside the target box grown by the standoff, in the elevation band, within the far radius), in the
+    patches' order, at most ``most``. The set-cover env generates its aimed positions with this too."""
+    out: list[Viewpoint] = []
+    for p, n in patches:
+        if len(out) >= most:
+            break
+        h = math.hypot(n[0], n[1])
+        if h < 0.3:  # a roof: from just off its normal, leaning away from the target's axis
+            out_az = math.atan2(p[1] - ctx.center[1], p[0] - ctx.center[0])
+            els, az = [math.radians(90.0 - AIM_ROOF_TILT_DEG)], out_az
+        else:
+            els, az = [math.atan2(n[2], h) + math.radians(t) for t in AIM_TILTS_DEG], math.atan2(n[1], n[0])
+        for el in els:
+            if el >= math.pi / 2:
+                continue
+            d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+            for f in AIM_RANGES:
+                vp = position_to_viewpoint(ctx.center, p + f * range_m * d)
+                if ctx.contains(vp):
+                    out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
+    return out[:most]
 
 
 def box_faces(bbox: np.ndarray, spacing: float, voxel: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -24,7 +24,9 @@ initial view, for the whole budget. The policy chooses where to fly; where to lo
 (``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
 more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
 also weighs the views ``nbv`` generates from its model within that distance of the policy's position
-(docs/planner.md: 8 m helps where walls face inwards and costs on open structures).
+(docs/planner.md: 8 m helps where walls face inwards and costs on open structures); a policy trained with
+nudged views (``train policy --nudge``: policy.json's ``env.nudge_m``) defaults to its training radius and
+observes each grid cell's gain as the best of its own and the aimed views near it, as in training.
 """
 
 from __future__ import annotations
@@ -111,8 +113,10 @@ class SACPlanner(Planner):
             self.weights = auto_weights(ctx)
         self.deterministic = bool(options.get("deterministic", True))
         self.aim = bool(int(options.get("aim", 1)))  # where to look at the policy's position: from nbv's model
-        self.nudge_m = float(options.get("nudge_m", 0.0))  # and the model's own views this close to it
         self.policy, self.meta = load_policy(str(weights_path(self.weights)))
+        # and the model's own views this close to it: by default what the policy was trained with
+        self.trained_nudge_m = float(self.meta["env"].get("nudge_m", 0.0))
+        self.nudge_m = float(options.get("nudge_m", self.trained_nudge_m))
         env_cfg = self.meta["env"]
         self.setcover = None
         if env_cfg.get("kind") == "setcover":
@@ -202,7 +206,7 @@ class SACPlanner(Planner):
 
         if not self.issued:
             raise RuntimeError("the SAC planner needs the initial view flown before it can propose")
-        obs = nbv_observation(self.setcover, self.grid, self.issued, self.path_m, self.budget)
+        obs = nbv_observation(self.setcover, self.grid, self.issued, self.path_m, self.budget, self.trained_nudge_m)
         if not self.deterministic:
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)

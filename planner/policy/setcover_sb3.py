@@ -83,8 +83,9 @@ class SetCoverVecEnv(VecEnv):
     """``n`` set-cover missions as one SB3 VecEnv (auto-reset; ``info["episode"]`` at each end)."""
 
     def __init__(self, worlds: Sequence[sc.World], n: int = 32, seed: int = 0, path_weight: float = 0.02,
-                 budget: int | None = None, reward_scale: float = 10.0, aim: bool = False) -> None:
-        self.batch = sc.SetCoverBatch(worlds, n, seed, path_weight, budget, aim)
+                 budget: int | None = None, reward_scale: float = 10.0, aim: bool = False,
+                 nudge: bool = False) -> None:
+        self.batch = sc.SetCoverBatch(worlds, n, seed, path_weight, budget, aim, nudge)
         self.reward_scale = float(reward_scale)  # SAC's entropy target is per step: rewards of ~0.02 drown in it
         super().__init__(n, half_observation_space(), spaces.Box(-1.0, 1.0, (3,), np.float32))
         self._actions: np.ndarray | None = None
@@ -172,6 +173,7 @@ class SetCoverSpec:
     path_weight: float = 0.02  # reward per half orbit flown, in coverage share (a half orbit = 2 % coverage)
     privileged_critic: bool = True  # the asymmetric critic: it also sees the ground-truth gain maps
     aim: bool = False  # each view's look chosen as the flown sac's aim does (setcover_env.SetCoverBatch)
+    nudge: bool = False  # and its position may move to an aimed one within NUDGE_M, as the flown sac's nudge_m
     reward_scale: float = 10.0
     batch_size: int = 128
     learning_rate: float = 3e-4
@@ -197,7 +199,8 @@ class SetCoverSpec:
                 "budget_views": env.budget_views if self.budget_views is None else int(self.budget_views),
                 "path_weight": self.path_weight, "reward_scale": self.reward_scale, "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R],
                 "elevations_deg": list(sc.GRID_ELEVATIONS_DEG), "offsets_m": list(sc.GRID_OFFSETS_M),
-                "action_mode": "relative", "termination": "budget", "aim": bool(self.aim)}
+                "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
+                "nudge_m": sc.NUDGE_M if self.nudge else 0.0}
 
 
 def _per_transition_bytes(space: spaces.Dict) -> int:
@@ -236,7 +239,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
     say(f"{len(worlds)} worlds")
     resumed = spec.resume and (ckpt / "model.zip").exists()
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed, spec.path_weight, spec.budget_views, spec.reward_scale,
-                         spec.aim)
+                         spec.aim, spec.nudge)
     buffer = int(min(spec.steps + spec.n_envs, spec.buffer_bytes // _per_transition_bytes(env.observation_space)))
     if resumed:
         model = SAC.load(ckpt / "model.zip", env=env, device="cpu")
@@ -290,7 +293,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
                 if eval_every and eval_worlds and n - self.last_eval >= eval_every:
                     self.last_eval = n
                     r = evaluate_policy(self.model.policy, eval_worlds, spec.path_weight, spec.budget_views,
-                                        aim=spec.aim)
+                                        aim=spec.aim, nudge=spec.nudge)
                     ev, evp = round(r["coverage"], 4), round(r["path_m"], 1)
                 wall = wall0 + time.perf_counter() - t_start
                 curve.writerow([n, round(wall, 1), round(ret, 4), round(cov, 4), ev, evp])
@@ -324,7 +327,7 @@ def warm_start(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec, say: 
     SAC then starts from the rule instead of from uniform noise (100k steps of SAC from scratch on two shared
     cores had not moved its mean action)."""
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed + 7919, spec.path_weight, spec.budget_views,
-                         spec.reward_scale, spec.aim)
+                         spec.reward_scale, spec.aim, spec.nudge)
     obs = env.reset()
     keep: dict[str, list] = {"maps": [], "state": [], "action": []}
     episodes = 0
@@ -383,12 +386,13 @@ def actor_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def evaluate_policy(policy: Any | None, worlds: Sequence[sc.World], path_weight: float = 0.02,
-                    budget: int | None = None, rule: str = "policy", seed: int = 0, aim: bool = False) -> dict:
+                    budget: int | None = None, rule: str = "policy", seed: int = 0, aim: bool = False,
+                    nudge: bool = False) -> dict:
     """One mission per world and initial azimuth column 0, 12, 24 (deterministic): mean final coverage, AUC
     (mean coverage over the views) and path. ``rule``: policy, greedy (the model-based rule on the env's
-    maps) or random; ``aim``: each view's look as the flown sac's aim chooses it."""
+    maps) or random; ``aim`` / ``nudge``: each view's look / position as the flown sac's aim / nudge_m choose it."""
     starts = (0, 12, 24)
-    b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim)
+    b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim, nudge)
     for i in range(b.n):
         b.reset(i, world=i // len(starts), init_az=starts[i % len(starts)])
     rng = np.random.default_rng(seed)

@@ -129,6 +129,11 @@ def train_policy(
     aim: bool = typer.Option(False, "--aim/--no-aim", help="setcover only: each view looks where the flown sac "
                              "looks (at its position, the level look or one facing a surface patch in range, "
                              "whichever covers the most known surface not yet covered) instead of level."),
+    nudge: bool = typer.Option(False, "--nudge/--no-nudge", help="setcover only: a view may also move to one of "
+                               "the world's aimed positions (nbv's generator on the surface's patches) within "
+                               "8 m of the chosen grid position, the one that covers the most known surface "
+                               "not yet covered, as the flown sac's nudge_m; the gain maps show what each grid "
+                               "cell's best such view would gain, and the flown policy gets nudge_m 8."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
                                      "mission slot, put in the replay buffer and fitted by the actor before SAC "
                                      "starts (default 30; 0 = SAC from scratch)."),
@@ -154,7 +159,7 @@ def train_policy(
             seeds=d.seeds if seeds == list(_D["variants"]) else seeds, mode=envelope.value,
             budget_views=budget, steps=steps, seed=seed, out=d.out if out == _D["out"] else out, resume=resume,
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
-            privileged_critic=critic == Critic.asymmetric, aim=aim,
+            privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,

@@ -38,7 +38,8 @@ def test_cache_roundtrip(world, tmp_path_factory):
     t = time.perf_counter()
     b = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=d)
     assert time.perf_counter() - t < 1.0  # served from the cache
-    for k in ("cover", "seen", "init_cover", "vp", "r_lo", "prior_in", "prior_look", "aim_cover", "aim_seen"):
+    for k in ("cover", "seen", "init_cover", "vp", "r_lo", "prior_in", "prior_look", "aim_cover", "aim_seen",
+              *sc.NUDGE_KEYS):
         assert np.array_equal(getattr(a, k), getattr(b, k)), k
         assert np.array_equal(getattr(a, k), getattr(world, k)), k  # deterministic build
 
@@ -94,6 +95,58 @@ def test_aimed_looks_face_surface_and_the_step_takes_the_best_known_one(world):
     bare = sc.World(**{**world.__dict__, "aim_cover": None, "aim_seen": None})
     with pytest.raises(ValueError, match="aimed looks"):
         sc.SetCoverBatch([bare], 1, aim=True)
+
+
+def test_nudged_positions_are_aimed_views_and_the_step_takes_the_best_near_one(world):
+    """The world's aimed positions are real views of the reference, in the envelope, listed per grid cell
+    only within NUDGE_M of it; with ``nudge`` a step takes the level look or the near aimed view covering the
+    most known surface not yet covered, the gain maps show that view's gain per cell, and the flight's
+    ``FlightGrid.nudged_gain`` computes the same maps from the same gains."""
+    _, ctx, _ = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    n = int((world.nudge_vp[:, 0] > 0).sum())
+    assert 10 < n <= sc.NUDGE_VIEWS and world.nudge_cover.shape == (sc.NUDGE_VIEWS + 1, world.words)
+    assert not world.nudge_cover[sc.NUDGE_VIEWS].any()  # the padding row
+    assert not (world.nudge_cover & ~world.nudge_seen).any()
+    assert (sc.popcount(world.nudge_cover[:n]) > 0).mean() > 0.5
+    assert all(ctx.contains(Viewpoint(*map(float, v))) for v in world.nudge_vp[:n])
+    grid_pos = np.array([ctx.position(Viewpoint(*map(float, v))) for v in world.vp])
+    where = np.array([ctx.position(Viewpoint(*map(float, v))) for v in world.nudge_vp[:n]])
+    near = world.nudge_near
+    real = near < sc.NUDGE_VIEWS
+    assert real.any(axis=1).mean() > 0.5
+    rows, ks = np.nonzero(real)
+    assert np.linalg.norm(grid_pos[rows] - where[near[rows, ks]], axis=1).max() <= sc.NUDGE_M + 1e-6
+    b = sc.SetCoverBatch([world], 1, 0, 0.0, nudge=True)
+    b.reset(0, world=0, init_az=0)
+    rng = np.random.default_rng(4)
+    fg = sc.FlightGrid(ctx, sc.grid_viewpoints(ctx))
+    for a in rng.uniform(-1, 1, (10, 3)).astype(np.float32):
+        known, covered = b.known[0].copy(), b.covered[0].copy()
+        gain, _, _ = b.scores()
+        level = sc.popcount(world.cover & known & ~covered)
+        assert (gain[0] >= level).all()
+        ngain = sc.popcount(world.nudge_cover[:n] & known & ~covered)
+        assert np.array_equal(fg.nudged_gain(level.astype(float), where, ngain, sc.NUDGE_M), gain[0])
+        _, caz = sc.direction_cell(b.cur[:, 1], b.cur[:, 2])
+        cell = sc.action_cells(a[None], caz, world.r_lo[None], np.array([world.r_max]), world.vp[None, :, 0])[0]
+        b.step(a[None])
+        assert sc.popcount((b.covered[0] & ~covered) & known) == gain[0, cell]
+        moved = ctx.position(Viewpoint(*map(float, b.cur[0])))
+        assert np.linalg.norm(moved - grid_pos[cell]) <= sc.NUDGE_M + 1e-6
+    auc = {}
+    for nudge in (False, True):
+        g = sc.SetCoverBatch([world] * 6, 6, 0, 0.0, nudge=nudge)
+        for i in range(6):
+            g.reset(i, world=i, init_az=6 * i)
+        curve = [g.coverage()]
+        while not g.done().all():
+            g.step(sc.greedy_actions(g))
+            curve.append(g.coverage())
+        auc[nudge] = float(np.mean(curve))
+    assert auc[True] > auc[False]  # the cluster's walls off the grid's level looks: nearer, aimed views gain
+    bare = sc.World(**{**world.__dict__, **{k: None for k in sc.NUDGE_KEYS}})
+    with pytest.raises(ValueError, match="aimed positions"):
+        sc.SetCoverBatch([bare], 1, nudge=True)
 
 
 def test_reward_is_coverage_increase_minus_path_cost(world):
@@ -258,6 +311,45 @@ def test_tiny_training_run_resumes_and_flies(world, tmp_path):
     r = fly("sac", ctx, Sensor(bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)[0], ctx.intrinsics,
                                "dense", 0, cov, 0.0), seed=0, options={"weights": str(tmp_path / "p")})
     assert len(r["views"]) == 3 and all(f[2] is None for f in r["frames"])  # no frame rendered for it
+
+
+def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
+    """``nudge``: the policy's metadata carries the radius, the flown sac defaults to it and observes each
+    grid cell's gain as the best of its own and the model's aimed views near it; its views stay in the
+    envelope."""
+    from planner.base import Observation
+    from planner.planners.sac import SACPlanner
+    from planner.policy.setcover_sb3 import SetCoverSpec, evaluate_policy, load_setcover_actor, train_setcover
+
+    spec = SetCoverSpec(steps=160, out=tmp_path / "n", n_envs=4, learning_starts=80, batch_size=16,
+                        checkpoint_every=1000, eval_every=0, seed=0, demo_episodes=1, bc_updates=10, nudge=True)
+    train_setcover(spec, [world], say=lambda _s: None)
+    policy, meta = load_setcover_actor(tmp_path / "n")
+    assert meta["env"]["nudge_m"] == sc.NUDGE_M
+    assert 0.0 <= evaluate_policy(policy, [world], nudge=True)["coverage"] <= 1.0
+    _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    ctx.budget_views = 4
+    p = SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"))
+    assert p.nudge_m == p.trained_nudge_m == sc.NUDGE_M
+    assert SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), nudge_m=0).nudge_m == 0.0
+
+    def frame(vp):
+        pose = ctx.pose(vp)
+        return Observation(np.zeros((4, 4, 3), np.uint8), cov.depth(pose, ctx.intrinsics), pose, vp)
+
+    for vp in p.initial_views():
+        p.observe(frame(vp))
+    views = []
+    while (vp := p.next_view()) is not None:
+        views.append(vp)
+        p.observe(frame(vp))
+    assert len(views) == 3 and all(ctx.contains(v) for v in views)
+    # the observation's gain channels are never below the level looks' own
+    gain, prior, aimed, ag = p.setcover.gain_terms()
+    assert len(aimed) == len(ag) and (ag >= 0).all()
+    where = np.array([ctx.position(v) for v in aimed]).reshape(-1, 3)
+    level = gain[p.grid.cand_index]
+    assert (p.grid.nudged_gain(level, where, ag, sc.NUDGE_M) >= level).all()
 
 
 def test_symmetric_critic_ablation_sees_what_the_actor_sees(world, tmp_path):
