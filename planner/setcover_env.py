@@ -38,7 +38,12 @@ ground-truth new coverage per candidate, as a share of the reference) and the tr
 
 **The action** is the thesis's spherical waypoint in [−1, 1]³ — (r, azimuth relative to the current view,
 elevation), as ``planner.policy.observation.ObservationBuilder.action_to_viewpoint`` maps it — taken to the
-nearest candidate of the grid.
+nearest candidate of the grid. With ``aim`` the view at that position takes the look that covers the most known
+surface not yet covered (the level look or one of the world's looks at its largest surface patches); with
+``nudge`` it may also move to one of the world's *aimed positions* within NUDGE_M of it — the views ``nbv``
+generates facing a surface patch along its normal (``planner.planners.nbv.aimed_views_of``), here on the
+reference surface's patches — by the same rule, and the gain maps show per grid cell the gain of the view a step
+there would take: the flown ``sac``'s ``aim_from(vp, nudge_m)`` on the env's knowledge.
 
 An episode starts, as ``nbv`` does, with one view from the shell's far radius at the lowest elevation (random
 azimuth) and lasts the envelope's budget (that view included).
