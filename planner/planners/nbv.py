@@ -224,6 +224,8 @@ class NBVPlanner(Planner):
         unc = np.flatnonzero(has & on_target & ~self.model.covered[idx] & (self._misses[idx] < MAX_MISSES))
         self._target_surface = int((has & on_target).sum())
         self._target_covered = int((self.model.covered[idx] & on_target).sum())
+        # all of it: patches drawn from a subsample (sac's 200 points) are too few to aim views at
+        self._uncovered = (pts[unc], nrm[unc])
         pick, w = self._subsample(len(unc))
         terms = [(pts[unc[pick]], nrm[unc[pick]], w, None)]
         front = self.model.frontier() if frontier else np.zeros((0, 3))
@@ -256,14 +258,14 @@ class NBVPlanner(Planner):
         terms = self._terms(frontier=False)
         q = self.ctx.position(vp)
         looks, where = [vp], [q]
-        for p, n in self._patches(terms[0][0], terms[0][1]):
+        for p, n in self._patches(*self._uncovered):
             ray = q - p
             dist = float(np.linalg.norm(ray))
             if 1.0 < dist <= self.max_range_m and float(n @ ray) >= self.min_cos * dist:
                 looks.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
                 where.append(q)
         if nudge_m > 0:
-            for a in self._aimed_views(terms[0][0], terms[0][1]):
+            for a in self._aimed_views(*self._uncovered):
                 qa = self.ctx.position(a)
                 if float(np.linalg.norm(qa - q)) <= nudge_m:
                     looks.append(a)
@@ -395,7 +397,7 @@ class NBVPlanner(Planner):
                 c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)
                 vis = self._sight(self._pos[r], pts[c], slack)
                 out[:] = w * np.bincount(r[vis], minlength=n_c)
-        aimed = self._aimed_views(terms[0][0], terms[0][1])
+        aimed = self._aimed_views(*self._uncovered)
         ag = np.zeros(len(aimed))
         if aimed and len(terms[0][0]):
             pts, nrm, w, _ = terms[0]

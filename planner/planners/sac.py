@@ -111,9 +111,12 @@ class SACPlanner(Planner):
         self.weights = str(options.get("weights", "auto"))
         if self.weights == "auto":
             self.weights = auto_weights(ctx)
+        self.policy, self.meta = load_policy(str(weights_path(self.weights)))
+        # the policy's own flight options (policy.json's "flight": what its figures were flown with) under the
+        # mission's
+        options = {**self.meta.get("flight", {}), **options}
         self.deterministic = bool(options.get("deterministic", True))
         self.aim = bool(int(options.get("aim", 1)))  # where to look at the policy's position: from nbv's model
-        self.policy, self.meta = load_policy(str(weights_path(self.weights)))
         # and the model's own views this close to it: by default what the policy was trained with
         self.trained_nudge_m = float(self.meta["env"].get("nudge_m", 0.0))
         self.nudge_m = float(options.get("nudge_m", self.trained_nudge_m))
@@ -152,6 +155,10 @@ class SACPlanner(Planner):
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
         nbv_opts.setdefault("max_samples", 200)
         nbv_opts.setdefault("max_frontier", 200)
+        # a policy trained with nudged views met up to NUDGE_VIEWS aimed positions a world: 192 from the model
+        # rather than nbv's 48 (flown on the 33 benchmark scenes, 10⁶ steps: 0.422 against 0.413 AUC)
+        if self.trained_nudge_m > 0:
+            nbv_opts.setdefault("aimed_views", 192)
         if self.ctx.envelope.mode != "thesis" and not nbv_opts.get("range_m"):
             nbv_opts["range_m"] = CoverageCriterion(self.ctx.envelope.mode).max_range_m
         self.setcover = NBVPlanner(self.ctx, self.seed, **nbv_opts)

@@ -332,6 +332,18 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     p = SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"))
     assert p.nudge_m == p.trained_nudge_m == sc.NUDGE_M
     assert SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), nudge_m=0).nudge_m == 0.0
+    assert p.setcover.aimed_views == 192  # the model shows it more aimed views than nbv's own 48
+    # a policy's own flight options (policy.json "flight") are its defaults; the mission's options win
+    import json
+    import shutil
+
+    alt = tmp_path / "alt"
+    shutil.copytree(tmp_path / "n", alt)
+    meta_alt = json.loads((alt / "policy.json").read_text())
+    (alt / "policy.json").write_text(json.dumps({**meta_alt, "flight": {"nudge_m": 4.0, "aimed_views": 96}}))
+    q = SACPlanner(ctx, seed=0, weights=str(alt))
+    assert q.nudge_m == 4.0 and q.setcover.aimed_views == 96
+    assert SACPlanner(ctx, seed=0, weights=str(alt), nudge_m=6).nudge_m == 6.0
 
     def frame(vp):
         pose = ctx.pose(vp)
@@ -346,7 +358,7 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     assert len(views) == 3 and all(ctx.contains(v) for v in views)
     # the observation's gain channels are never below the level looks' own
     gain, prior, aimed, ag = p.setcover.gain_terms()
-    assert len(aimed) == len(ag) and (ag >= 0).all()
+    assert aimed and len(aimed) == len(ag) and (ag >= 0).all()  # patches of all the uncovered surface
     where = np.array([ctx.position(v) for v in aimed]).reshape(-1, 3)
     level = gain[p.grid.cand_index]
     assert (p.grid.nudged_gain(level, where, ag, sc.NUDGE_M) >= level).all()
