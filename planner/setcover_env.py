@@ -292,33 +292,43 @@ class SetCoverBatch:
             raise ValueError("aim needs worlds built with their aimed looks (planner.benchmarks.setcover)")
         if nudge and any(w.nudge_cover is None for w in worlds):
             raise ValueError("nudge needs worlds built with their aimed positions (planner.benchmarks.setcover)")
-        w0 = worlds[0].words
-        if any(w.words != w0 for w in worlds):
+        if any(w.words != worlds[0].words for w in worlds):
             raise ValueError("worlds of different sample counts cannot share a batch")
         self.worlds = list(worlds)
+        # a world's bits run over its reference samples, fewer than the samples drawn: the words past the
+        # largest reference of the pool are zero in every world, and every popcount skips them
+        w0 = max(1, -(-max(w.n_ref for w in worlds) // 64))
+
+        def bits(w: World, k: str) -> np.ndarray:
+            return getattr(w, k)[..., :w0]
+
         stack = {k: np.stack([getattr(w, k) for w in worlds]) for k in
-                 ("init_cover", "init_seen", "vp", "init_vp", "r_lo", "prior_in", "prior_look",
-                  "init_prior_look")}
+                 ("vp", "init_vp", "r_lo", "prior_in", "prior_look", "init_prior_look")}
+        for k in ("init_cover", "init_seen"):
+            stack[k] = np.stack([bits(w, k) for w in worlds])
         # the candidates' bits transposed, (world, word, cell): popcounts then sum over words with whole rows
         # of cells at a time (a reduction over a short last axis is numpy's slow case)
         for k in ("cover", "seen"):
-            stack[k + "_t"] = np.ascontiguousarray(np.stack([getattr(w, k).T for w in worlds]))
-        stack["coverable"] = np.bitwise_or.reduce(np.stack([w.cover for w in worlds]), axis=1)
+            stack[k + "_t"] = np.ascontiguousarray(np.stack([bits(w, k).T for w in worlds]))
+        stack["coverable"] = np.bitwise_or.reduce(np.stack([bits(w, "cover") for w in worlds]), axis=1)
         # aim: each step's view takes, at the chosen position, the look that covers the most known surface not
         # yet covered — the level look or one of the world's aimed looks — as the flown sac's aim_from does
         self.aim = bool(aim)
         if self.aim:
             for k in ("aim_cover", "aim_seen"):
-                stack[k] = np.stack([getattr(w, k) for w in worlds])
+                stack[k] = np.stack([bits(w, k) for w in worlds])
         # nudge: the step's view may also be one of the world's aimed positions within NUDGE_M of the chosen grid
         # position, the one that covers the most known surface not yet covered (the flown sac's nudge_m); the
         # gain maps then show, per grid cell, what its best such view would gain
         self.nudge = bool(nudge)
         if self.nudge:
-            for k in ("nudge_seen", "nudge_vp", "nudge_prior_look", "nudge_near"):
+            for k in ("nudge_vp", "nudge_prior_look", "nudge_near"):
                 stack[k] = np.stack([getattr(w, k) for w in worlds])
-            stack["nudge_cover"] = np.stack([w.nudge_cover for w in worlds])
-            stack["nudge_cover_t"] = np.ascontiguousarray(stack["nudge_cover"].transpose(0, 2, 1))
+            for k in ("nudge_cover", "nudge_seen"):
+                stack[k] = np.stack([bits(w, k) for w in worlds])
+            # the aimed positions' cover bits ride behind the grid's, so one popcount pass counts both
+            stack["cover_t"] = np.ascontiguousarray(np.concatenate(
+                [stack["cover_t"], stack["nudge_cover"].transpose(0, 2, 1)], axis=2))
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
@@ -330,11 +340,14 @@ class SetCoverBatch:
         self.path_weight = float(path_weight)
         self.rng = np.random.default_rng(seed)
         self.wid = np.zeros(self.n, np.int64)
-        self.cover = np.zeros((self.n, w0, GRID), np.uint64)  # (mission, word, cell)
-        self.seen = np.zeros_like(self.cover)
+        cols = GRID + (NUDGE_VIEWS + 1 if self.nudge else 0)
+        self.cover = np.zeros((self.n, w0, cols), np.uint64)  # (mission, word, cell [, aimed position])
+        # per mission, its world's neighbour lists as flat indices into a (mission, aimed position) array
+        self._near_flat = np.zeros((self.n, GRID, NUDGE_K) if self.nudge else (0,), np.int32)
+        self.seen = np.zeros((self.n, w0, GRID), np.uint64)
         self._chunk = 16  # missions per popcount pass: its temporaries stay in the cache
-        self._tmp = np.zeros((self._chunk, w0, GRID), np.uint64)
-        self._cnt = np.zeros((self._chunk, w0, GRID), np.uint8)
+        self._tmp = np.zeros((self._chunk, w0, cols), np.uint64)
+        self._cnt = np.zeros((self._chunk, w0, cols), np.uint8)
         self.covered = np.zeros((self.n, w0), np.uint64)
         self.known = np.zeros((self.n, w0), np.uint64)
         self.prior_live = np.zeros((self.n, PRIOR_WORDS), np.uint64)  # box-face prior no view has looked at
@@ -351,6 +364,8 @@ class SetCoverBatch:
         p = self.pool
         self.wid[i] = w
         self.cover[i], self.seen[i] = p["cover_t"][w], p["seen_t"][w]
+        if self.nudge:
+            self._near_flat[i] = p["nudge_near"][w] + i * (NUDGE_VIEWS + 1)
         self.covered[i] = p["init_cover"][w, a]
         self.known[i] = p["init_seen"][w, a]
         self.prior_live[i] = ~p["init_prior_look"][w, a]
@@ -417,8 +432,9 @@ class SetCoverBatch:
         planner weighs it) and the ground truth (reference not covered). The popcounts run a few missions at a
         time, so their temporaries stay in the cache."""
         unc = ~self.covered
-        gain = np.empty((self.n, GRID), np.int32)
-        front, true = np.empty_like(gain), np.empty_like(gain)
+        gain = np.empty((self.n, self.cover.shape[2]), np.int32)
+        true = np.empty_like(gain)
+        front = np.empty((self.n, GRID), np.int32)
         for s in range(0, self.n, self._chunk):
             k = min(self._chunk, self.n - s)
             tmp, cnt = self._tmp[:k], self._cnt[:k]
@@ -434,18 +450,18 @@ class SetCoverBatch:
 
     def _nudged_scores(self, gain: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per grid cell the gain and true gain of the view a step there takes: the level look or the best of
-        the aimed positions near it, by known surface not yet covered (as ``step`` picks)."""
-        nt = self.pool["nudge_cover_t"][self.wid]  # (B, W, NUDGE_VIEWS + 1)
-        unc = (~self.covered)[:, :, None]
-        t = nt & unc
-        ntrue = np.bitwise_count(t).sum(axis=1, dtype=np.int32)
-        ngain = np.bitwise_count(t & self.known[:, :, None]).sum(axis=1, dtype=np.int32)
-        near = self.pool["nudge_near"][self.wid]  # (B, GRID, NUDGE_K)
-        ar = np.arange(self.n)[:, None, None]
-        g = np.concatenate([gain[:, :, None], ngain[ar, near]], axis=2)
-        tr = np.concatenate([true[:, :, None], ntrue[ar, near]], axis=2)
-        pick = np.argmax(g, axis=2)[:, :, None]  # ties: the level look
-        return (np.take_along_axis(g, pick, 2)[:, :, 0], np.take_along_axis(tr, pick, 2)[:, :, 0])
+        the aimed positions near it, by known surface not yet covered (as ``step`` picks; ties: the level
+        look, then the nearer). ``gain`` / ``true``: (B, GRID + NUDGE_VIEWS + 1), the grid's then the aimed
+        positions' counts (``scores``); the neighbours through one flat gather."""
+        ngain, ntrue = gain[:, GRID:].astype(np.int16), true[:, GRID:]  # counts ≤ the samples: 16 bits
+        gain, true = gain[:, :GRID], true[:, :GRID]
+        flat = self._near_flat  # (B, GRID, K)
+        g = np.take(ngain, flat)
+        k = np.argmax(g, axis=2)[:, :, None]
+        best = np.take_along_axis(g, k, 2)[:, :, 0]
+        use = best > gain
+        row = np.take_along_axis(flat, k, 2)[:, :, 0]
+        return np.where(use, best, gain), np.where(use, np.take(ntrue, row), true)
 
     def prior_share(self, front: np.ndarray) -> np.ndarray:
         """The prior counts of ``scores`` as a share of the world's box-face samples (the flight's scale)."""

@@ -249,6 +249,14 @@ class NBVPlanner(Planner):
             return []
         return aimed_views_of(self.ctx, self._patches(pts, nrm), self.max_range_m, self.aimed_views)
 
+    def _aimed_of_uncovered(self) -> list[Viewpoint]:
+        """``_aimed_views`` of all the uncovered model surface as of the last ``_terms``; the model only changes
+        with a frame, so one decision's observation and look share them."""
+        key = (len(self.observed), len(self._uncovered[0]))
+        if getattr(self, "_aimed_cache", (None,))[0] != key:
+            self._aimed_cache = (key, self._aimed_views(*self._uncovered))
+        return self._aimed_cache[1]
+
     def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
         uncovered patches in range of it within the incidence limit — what a planner that chooses only where to
@@ -265,7 +273,7 @@ class NBVPlanner(Planner):
                 looks.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
                 where.append(q)
         if nudge_m > 0:
-            for a in self._aimed_views(*self._uncovered):
+            for a in self._aimed_of_uncovered():
                 qa = self.ctx.position(a)
                 if float(np.linalg.norm(qa - q)) <= nudge_m:
                     looks.append(a)
@@ -397,13 +405,12 @@ class NBVPlanner(Planner):
                 c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)
                 vis = self._sight(self._pos[r], pts[c], slack)
                 out[:] = w * np.bincount(r[vis], minlength=n_c)
-        aimed = self._aimed_views(*self._uncovered)
+        aimed = self._aimed_of_uncovered()
         ag = np.zeros(len(aimed))
         if aimed and len(terms[0][0]):
             pts, nrm, w, _ = terms[0]
             ap = np.array([self.ctx.position(v) for v in aimed], np.float32)
-            ar = np.array([look_at_pose(q, np.asarray(v.look))[:3, :3] for q, v in zip(ap, aimed, strict=True)],
-                          np.float32)
+            ar = look_rotations(ap.astype(np.float64), np.array([v.look for v in aimed])).astype(np.float32)
             c, r = self._pairs(pts, nrm, ap, ar, np.einsum("ck,ckj->cj", ap, ar))
             vis = self._sight(ap[r].astype(np.float64), pts[c], None)
             ag = w * np.bincount(r[vis], minlength=len(aimed))
@@ -435,6 +442,18 @@ class NBVPlanner(Planner):
         self._prior_hidden = arrays["prior_hidden"].astype(np.uint8)
         self._misses[:] = 0
         self._misses[arrays["missed_idx"].astype(np.int64)] = arrays["missed_n"]
+
+
+def look_rotations(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations of ``look_at_pose`` for N cameras at once (its per-view loop cost more than the
+    line of sight of a decision's aimed views)."""
+    z = np.asarray(targets, np.float64) - positions
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    x = np.cross(z, np.array([0.0, 0.0, 1.0]))
+    flat = np.linalg.norm(x, axis=1) < 1e-6  # looking straight up/down: any horizontal x will do
+    x[flat] = np.cross(z[flat], np.array([0.0, 1.0, 0.0]))
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=2)
 
 
 def surface_patches(pts: np.ndarray, nrm: np.ndarray, min_count: int = 3) -> list[tuple[np.ndarray, np.ndarray]]:

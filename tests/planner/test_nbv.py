@@ -256,3 +256,14 @@ def test_aim_from_keeps_the_position_and_faces_uncovered_surface_in_range() -> N
     shift = np.linalg.norm(ctx.position(moved) - ctx.position(beside))
     assert 12.0 < shift <= 30.0 and ctx.contains(moved)
     assert moved.look is not None and abs(moved.look[0] - BBOX[1, 0]) < 0.5
+
+
+def test_look_rotations_are_look_at_poses() -> None:
+    from conventions.camera import look_at_pose
+    from planner.planners.nbv import look_rotations
+
+    rng = np.random.default_rng(0)
+    pos, tgt = rng.normal(size=(40, 3)) * 10, rng.normal(size=(40, 3))
+    tgt[0] = pos[0] + [0.0, 0.0, 5.0]  # straight up: the fallback axis
+    want = np.array([look_at_pose(p, t)[:3, :3] for p, t in zip(pos, tgt, strict=True)])
+    assert np.array_equal(look_rotations(pos, tgt), want)
