@@ -135,6 +135,8 @@ def popcount(words: np.ndarray) -> np.ndarray:
     return np.bitwise_count(words).sum(axis=-1, dtype=np.int32)
 
 
+_NEAR_RANK = np.arange(NUDGE_K - 1, -1, -1, dtype=np.int32)  # the nearer neighbour ranks higher in a tie
+assert NUDGE_K <= 32  # the rank rides in five low bits of the gain
 NUDGE_KEYS = ("nudge_cover", "nudge_seen", "nudge_vp", "nudge_prior_look", "nudge_near")
 
 
@@ -343,7 +345,7 @@ class SetCoverBatch:
         cols = GRID + (NUDGE_VIEWS + 1 if self.nudge else 0)
         self.cover = np.zeros((self.n, w0, cols), np.uint64)  # (mission, word, cell [, aimed position])
         # per mission, its world's neighbour lists as flat indices into a (mission, aimed position) array
-        self._near_flat = np.zeros((self.n, GRID, NUDGE_K) if self.nudge else (0,), np.int32)
+        self._near_flat = np.zeros((self.n, GRID, NUDGE_K) if self.nudge else (0,), np.intp)
         self.seen = np.zeros((self.n, w0, GRID), np.uint64)
         self._chunk = 16  # missions per popcount pass: its temporaries stay in the cache
         self._tmp = np.zeros((self._chunk, w0, cols), np.uint64)
@@ -453,12 +455,14 @@ class SetCoverBatch:
         the aimed positions near it, by known surface not yet covered (as ``step`` picks; ties: the level
         look, then the nearer). ``gain`` / ``true``: (B, GRID + NUDGE_VIEWS + 1), the grid's then the aimed
         positions' counts (``scores``); the neighbours through one flat gather."""
-        ngain, ntrue = gain[:, GRID:].astype(np.int16), true[:, GRID:]  # counts ≤ the samples: 16 bits
+        # one max over the neighbours gives the best gain and, in the low bits, the nearest of the best ones
+        key = gain[:, GRID:] * 32
+        ntrue = true[:, GRID:]
         gain, true = gain[:, :GRID], true[:, :GRID]
         flat = self._near_flat  # (B, GRID, K)
-        g = np.take(ngain, flat)
-        k = np.argmax(g, axis=2)[:, :, None]
-        best = np.take_along_axis(g, k, 2)[:, :, 0]
+        mx = (np.take(key, flat) + _NEAR_RANK).max(axis=2)
+        best = mx >> 5
+        k = (NUDGE_K - 1 - (mx & 31))[:, :, None]
         use = best > gain
         row = np.take_along_axis(flat, k, 2)[:, :, 0]
         return np.where(use, best, gain), np.where(use, np.take(ntrue, row), true)
