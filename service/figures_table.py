@@ -186,6 +186,19 @@ def _nbv_mesh(r: Result, others: dict) -> tuple[str, str, str]:
     return what + head, "the `nbv` bars above", met
 
 
+def _sac_vs_nbv(r: Result, _: dict) -> tuple[str, str, str]:
+    bar = "sac − nbv CI low ≥ −0.01; path to 0.95× ≤ 0.85× nbv's; ≤ 50 ms"
+    v = _get(r, "bars", "vs_nbv")
+    if not v:
+        return "not measured at this commit (`uavscan bench planner` flies both by default)", bar, "—"
+    path = v.get("path_to_95_m") or {}
+    ratio = (path["sac"] / path["nbv"]) if path.get("sac") and path.get("nbv") else None
+    head = (f"sac {_f(_get(r, 'planners', 'sac', 'auc'))} vs nbv {_f(_get(r, 'planners', 'nbv', 'auc'))}: "
+            f"sac − nbv {_ci(v.get('paired_auc'))}; path to 0.95× {_f(path.get('sac'), 0)} vs "
+            f"{_f(path.get('nbv'), 0)} m ({_f(ratio, 2)}×); decision {_f(v.get('decision_ms'), 0)} ms")
+    return head, bar, _met({"AUC": v.get("auc_ok"), "path": v.get("path_ok"), "decision": v.get("decision_ok")})
+
+
 def _planner_thesis(r: Result, _: dict) -> tuple[str, str, str]:
     m, b = r.get("planners") or {}, r.get("bars") or {}
     head = (f"{r.get('budget', '—')} views, {len(r.get('scenes') or [])} families, dense depth: coverage sac "
@@ -300,7 +313,9 @@ ROWS: list[tuple[str, Callable[[Result, dict], tuple[str, str, str]], str]] = [
     ("refine", _refine, ""),
     ("planner", _planner, ""),
     ("planner", _nbv, ": `nbv`"),
+    ("planner", _sac_vs_nbv, ": `sac` against `nbv`"),
     ("planner_mesh", _nbv_mesh, ": `nbv`"),
+    ("planner_mesh", _sac_vs_nbv, ": `sac` against `nbv`"),
     ("planner_thesis", _planner_thesis, ""),
     ("planner_completed", _planner_completed, ""),
     ("planner_inspection_completed", _nbv_completed, ""),
