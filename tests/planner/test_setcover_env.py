@@ -258,6 +258,26 @@ def test_the_env_prior_is_the_one_a_flight_computes(world):
     assert np.corrcoef(env, flight)[0, 1] > 0.8
 
 
+def _frame(ctx, cov, vp):
+    """What the flown sac reads of a view: the depth, at the context's camera (the frame's colours unused)."""
+    from planner.base import Observation
+
+    pose = ctx.pose(vp)
+    return Observation(np.zeros((ctx.intrinsics.height, ctx.intrinsics.width, 3), np.uint8),
+                       cov.depth(pose, ctx.intrinsics), pose, vp)
+
+
+def _fly(p, ctx, cov) -> list:
+    """Flies planner ``p`` to its end on the scene's depth; the views it proposed after its initial ones."""
+    for vp in p.initial_views():
+        p.observe(_frame(ctx, cov, vp))
+    views = []
+    while (vp := p.next_view()) is not None:
+        views.append(vp)
+        p.observe(_frame(ctx, cov, vp))
+    return views
+
+
 def test_tiny_training_run_resumes_and_flies(world, tmp_path):
     from planner.policy.setcover_sb3 import SetCoverSpec, evaluate_policy, load_setcover_actor, train_setcover
 
@@ -281,25 +301,14 @@ def test_tiny_training_run_resumes_and_flies(world, tmp_path):
     _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
     ctx.budget_views = 3
     p = SACPlanner(ctx, seed=0, weights=str(tmp_path / "p"))
-    from planner.base import Observation
 
-    def frame(vp):
-        pose = ctx.pose(vp)
-        return Observation(np.zeros((ctx.intrinsics.height, ctx.intrinsics.width, 3), np.uint8),
-                           cov.depth(pose, ctx.intrinsics), pose, vp)
-
-    for vp in p.initial_views():
-        p.observe(frame(vp))
-    views = []
-    while (vp := p.next_view()) is not None:
-        views.append(vp)
-        p.observe(frame(vp))
+    views = _fly(p, ctx, cov)
     assert len(views) == 2 and all(ctx.contains(v) for v in views)
     # nudged: the model's own views within 8 m of the policy's position are weighed too; still in the envelope
     pn = SACPlanner(ctx, seed=0, weights=str(tmp_path / "p"), nudge_m=8.0)
     assert pn.nudge_m == 8.0 and "nudge_m" not in pn.setcover.options
     for vp in pn.initial_views():
-        pn.observe(frame(vp))
+        pn.observe(_frame(ctx, cov, vp))
     vp = pn.next_view()  # the same model and policy as the first proposal above: at most 8 m from it
     assert ctx.contains(vp) and np.linalg.norm(ctx.position(vp) - ctx.position(views[0])) <= 8.0
     q = SACPlanner.from_state(p.state_bytes())
@@ -317,7 +326,6 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     """``nudge``: the policy's metadata carries the radius, the flown sac defaults to it and observes each
     grid cell's gain as the best of its own and the model's aimed views near it; its views stay in the
     envelope."""
-    from planner.base import Observation
     from planner.planners.sac import SACPlanner
     from planner.policy.setcover_sb3 import SetCoverSpec, evaluate_policy, load_setcover_actor, train_setcover
 
@@ -345,16 +353,7 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     assert q.nudge_m == 4.0 and q.setcover.aimed_views == 96
     assert SACPlanner(ctx, seed=0, weights=str(alt), nudge_m=6).nudge_m == 6.0
 
-    def frame(vp):
-        pose = ctx.pose(vp)
-        return Observation(np.zeros((4, 4, 3), np.uint8), cov.depth(pose, ctx.intrinsics), pose, vp)
-
-    for vp in p.initial_views():
-        p.observe(frame(vp))
-    views = []
-    while (vp := p.next_view()) is not None:
-        views.append(vp)
-        p.observe(frame(vp))
+    views = _fly(p, ctx, cov)
     assert len(views) == 3 and all(ctx.contains(v) for v in views)
     # the observation's gain channels are never below the level looks' own
     gain, prior, aimed, ag = p.setcover.gain_terms()
