@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from conventions.camera import Viewpoint, look_at_pose, position_to_viewpoint
+from conventions.camera import Viewpoint, position_to_viewpoint
 from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.inspection import GSD_MAX_M, INCIDENCE_MAX_DEG, candidate_views
 from planner.surface_model import SurfaceModel, default_voxel
@@ -96,6 +96,8 @@ class NBVPlanner(Planner):
         self._prior_hidden = np.zeros(len(self._prior_pts), np.uint8)
         self._misses = np.zeros(len(self.model.state), np.uint8)
         self._target_surface = self._target_covered = 0  # of the model surface on the target, as of _terms
+        self._uncovered: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))  # as of _terms
+        self._aimed_cache: tuple[tuple[int, int] | None, list[Viewpoint]] = (None, [])
         self.candidates = candidate_views(ctx)
         self._pos = np.array([ctx.position(v) for v in self.candidates])
         self._rot = np.array([ctx.pose(v)[:3, :3] for v in self.candidates])
@@ -239,21 +241,18 @@ class NBVPlanner(Planner):
                           0.9 * self.model.voxel))
         return terms
 
-    def _patches(self, pts: np.ndarray, nrm: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        return surface_patches(pts, nrm)
-
     def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
         """Views generated from the model: each faces one patch of uncovered surface (``aimed_views_of``),
         largest patches first, at most ``aimed_views``."""
         if self.aimed_views <= 0:
             return []
-        return aimed_views_of(self.ctx, self._patches(pts, nrm), self.max_range_m, self.aimed_views)
+        return aimed_views_of(self.ctx, surface_patches(pts, nrm), self.max_range_m, self.aimed_views)
 
     def _aimed_of_uncovered(self) -> list[Viewpoint]:
         """``_aimed_views`` of all the uncovered model surface as of the last ``_terms``; the model only changes
         with a frame, so one decision's observation and look share them."""
         key = (len(self.observed), len(self._uncovered[0]))
-        if getattr(self, "_aimed_cache", (None,))[0] != key:
+        if self._aimed_cache[0] != key:
             self._aimed_cache = (key, self._aimed_views(*self._uncovered))
         return self._aimed_cache[1]
 
@@ -266,7 +265,7 @@ class NBVPlanner(Planner):
         terms = self._terms(frontier=False)
         q = self.ctx.position(vp)
         looks, where = [vp], [q]
-        for p, n in self._patches(*self._uncovered):
+        for p, n in surface_patches(*self._uncovered):
             ray = q - p
             dist = float(np.linalg.norm(ray))
             if 1.0 < dist <= self.max_range_m and float(n @ ray) >= self.min_cos * dist:
@@ -315,7 +314,7 @@ class NBVPlanner(Planner):
         if aimed:
             cands = [*cands, *aimed]
             ap = np.array([self.ctx.position(v) for v in aimed])
-            ar = np.array([look_at_pose(q, np.asarray(v.look))[:3, :3] for q, v in zip(ap, aimed, strict=True)])
+            ar = look_rotations(ap, np.array([v.look for v in aimed]))
             P, R = np.vstack([P, ap.astype(np.float32)]), np.concatenate([R, ar.astype(np.float32)])
             off = np.einsum("ck,ckj->cj", P, R)
         pos, n_c, n_env = P.astype(np.float64), len(cands), len(self.candidates)
@@ -378,12 +377,13 @@ class NBVPlanner(Planner):
         self.estimate = covered / total if total > 0 else 0.0
         self.estimate_views = len(self.observed)
 
-    def score_terms(self, frontier: bool = True) -> list[np.ndarray]:
+    def score_terms(self, frontier: bool = True, terms: list[tuple] | None = None) -> list[np.ndarray]:
         """Each term of a candidate's score (gain, frontier — zeros unless ``frontier`` —, and the box prior
-        while some face is unseen), per candidate, line of sight cast on every pair."""
+        while some face is unseen), per candidate, line of sight cast on every pair; ``terms``: those of a
+        ``_terms`` call already made (its subsample) instead of a new draw."""
         n_c = len(self.candidates)
         out = []
-        for pts, nrm, w, slack in self._terms(frontier):
+        for pts, nrm, w, slack in (self._terms(frontier) if terms is None else terms):
             got = np.zeros(n_c)
             if len(pts):
                 c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)
@@ -397,14 +397,8 @@ class NBVPlanner(Planner):
         aimed from the model (``_aimed_views``) and the gain of each — from one draw of the terms, so the two
         gains count the same subsample: the set-cover policy's eyes when it was trained with nudged views."""
         terms = self._terms(frontier=False)
-        n_c = len(self.candidates)
-        gain, prior = np.zeros(n_c), np.zeros(n_c)
-        for k, out in ((0, gain), (2, prior)):
-            if k < len(terms) and len(terms[k][0]):
-                pts, nrm, w, slack = terms[k]
-                c, r = self._pairs(pts, nrm, self._p32, self._r32, self._off)
-                vis = self._sight(self._pos[r], pts[c], slack)
-                out[:] = w * np.bincount(r[vis], minlength=n_c)
+        got = self.score_terms(terms=terms)
+        gain, prior = got[0], (got[2] if len(got) > 2 else np.zeros(len(self.candidates)))
         aimed = self._aimed_of_uncovered()
         ag = np.zeros(len(aimed))
         if aimed and len(terms[0][0]):
