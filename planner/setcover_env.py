@@ -63,6 +63,7 @@ import numpy as np
 from gymnasium import spaces
 
 from conventions.camera import Viewpoint
+from planner.setcover_kernels import candidate_counts, nudged_best, pooled_counts
 
 GRID_ELEVATIONS_DEG = (5.0, 20.0, 35.0, 50.0, 65.0, 80.0)
 GRID_OFFSETS_M = (0.0, 3.0, 7.0)
@@ -135,8 +136,6 @@ def popcount(words: np.ndarray) -> np.ndarray:
     return np.bitwise_count(words).sum(axis=-1, dtype=np.int32)
 
 
-_NEAR_RANK = np.arange(NUDGE_K - 1, -1, -1, dtype=np.int32)  # the nearer neighbour ranks higher in a tie
-assert NUDGE_K <= 32  # the rank rides in five low bits of the gain
 NUDGE_KEYS = ("nudge_cover", "nudge_seen", "nudge_vp", "nudge_prior_look", "nudge_near")
 
 
@@ -344,12 +343,9 @@ class SetCoverBatch:
         self.wid = np.zeros(self.n, np.int64)
         cols = GRID + (NUDGE_VIEWS + 1 if self.nudge else 0)
         self.cover = np.zeros((self.n, w0, cols), np.uint64)  # (mission, word, cell [, aimed position])
-        # per mission, its world's neighbour lists as flat indices into a (mission, aimed position) array
-        self._near_flat = np.zeros((self.n, GRID, NUDGE_K) if self.nudge else (0,), np.intp)
+        # per mission, its world's neighbour lists (rows of the aimed positions)
+        self._near = np.zeros((self.n, GRID, NUDGE_K) if self.nudge else (0, GRID, NUDGE_K), np.int32)
         self.seen = np.zeros((self.n, w0, GRID), np.uint64)
-        self._chunk = 16  # missions per popcount pass: its temporaries stay in the cache
-        self._tmp = np.zeros((self._chunk, w0, cols), np.uint64)
-        self._cnt = np.zeros((self._chunk, w0, cols), np.uint8)
         self.covered = np.zeros((self.n, w0), np.uint64)
         self.known = np.zeros((self.n, w0), np.uint64)
         self.prior_live = np.zeros((self.n, PRIOR_WORDS), np.uint64)  # box-face prior no view has looked at
@@ -367,7 +363,7 @@ class SetCoverBatch:
         self.wid[i] = w
         self.cover[i], self.seen[i] = p["cover_t"][w], p["seen_t"][w]
         if self.nudge:
-            self._near_flat[i] = p["nudge_near"][w] + i * (NUDGE_VIEWS + 1)
+            self._near[i] = p["nudge_near"][w]
         self.covered[i] = p["init_cover"][w, a]
         self.known[i] = p["init_seen"][w, a]
         self.prior_live[i] = ~p["init_prior_look"][w, a]
@@ -433,19 +429,11 @@ class SetCoverBatch:
         surface not covered; the box-face prior no view has looked at, in reference-sample units as the
         planner weighs it) and the ground truth (reference not covered). The popcounts run a few missions at a
         time, so their temporaries stay in the cache."""
-        unc = ~self.covered
         gain = np.empty((self.n, self.cover.shape[2]), np.int32)
         true = np.empty_like(gain)
         front = np.empty((self.n, GRID), np.int32)
-        for s in range(0, self.n, self._chunk):
-            k = min(self._chunk, self.n - s)
-            tmp, cnt = self._tmp[:k], self._cnt[:k]
-            np.bitwise_and(self.cover[s:s + k], unc[s:s + k, :, None], out=tmp)
-            true[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
-            np.bitwise_and(tmp, self.known[s:s + k, :, None], out=tmp)
-            gain[s:s + k] = np.bitwise_count(tmp, out=cnt).sum(axis=1, dtype=np.uint16)
-        pin = self.pool["prior_in_t"][self.wid]  # (B, PRIOR_WORDS, GRID)
-        front[:] = np.bitwise_count(pin & self.prior_live[:, :, None]).sum(axis=1, dtype=np.int32)
+        candidate_counts(self.cover, ~self.covered, self.known, gain, true)
+        pooled_counts(self.pool["prior_in_t"], self.wid, self.prior_live, front)
         if self.nudge:
             gain, true = self._nudged_scores(gain, true)
         return gain, front, true
@@ -454,18 +442,10 @@ class SetCoverBatch:
         """Per grid cell the gain and true gain of the view a step there takes: the level look or the best of
         the aimed positions near it, by known surface not yet covered (as ``step`` picks; ties: the level
         look, then the nearer). ``gain`` / ``true``: (B, GRID + NUDGE_VIEWS + 1), the grid's then the aimed
-        positions' counts (``scores``); the neighbours through one flat gather."""
-        # one max over the neighbours gives the best gain and, in the low bits, the nearest of the best ones
-        key = gain[:, GRID:] * 32
-        ntrue = true[:, GRID:]
-        gain, true = gain[:, :GRID], true[:, :GRID]
-        flat = self._near_flat  # (B, GRID, K)
-        mx = (np.take(key, flat) + _NEAR_RANK).max(axis=2)
-        best = mx >> 5
-        k = (NUDGE_K - 1 - (mx & 31))[:, :, None]
-        use = best > gain
-        row = np.take_along_axis(flat, k, 2)[:, :, 0]
-        return np.where(use, best, gain), np.where(use, np.take(ntrue, row), true)
+        positions' counts (``scores``)."""
+        g, t = np.empty((self.n, GRID), np.int32), np.empty((self.n, GRID), np.int32)
+        nudged_best(gain, true, self._near, GRID, g, t)
+        return g, t
 
     def prior_share(self, front: np.ndarray) -> np.ndarray:
         """The prior counts of ``scores`` as a share of the world's box-face samples (the flight's scale)."""
