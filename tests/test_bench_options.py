@@ -311,13 +311,17 @@ def test_train_policy_choices_are_the_librarys() -> None:
     if action_modes is None:
         action_modes = importlib.import_module("planner.policy.observation").ACTION_MODES
     assert [e.value for e in tp.Envelope] == list(ENVELOPES)
-    assert [e.value for e in tp.Reward] == list(env.REWARDS)
+    from planner.policy.setcover_sb3 import REWARDS as SETCOVER_REWARDS
+
+    assert [e.value for e in tp.Reward] == list(dict.fromkeys([*env.REWARDS, *SETCOVER_REWARDS]))
     assert [e.value for e in tp.Termination] == list(env.TERMINATIONS)
     assert [e.value for e in tp.ActionMode] == list(action_modes)
 
 
 @pytest.mark.parametrize(("args", "named"), [
     (["--reward", "bogus"], "--reward"),
+    (["--reward", "auc"], "--reward"),  # the set-cover env's reward: the render env has no AUC weighting
+    (["--env", "setcover", "--reward", "surface"], "--reward"),
     (["--envelope", "orbit"], "--envelope"),
     (["--variants", "1-x"], "--variants"),
     (["--render-size", "160"], "--render-size"),

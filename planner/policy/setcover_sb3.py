@@ -79,13 +79,24 @@ def half_observation_space() -> spaces.Dict:
                         for k, s in base.spaces.items()})
 
 
+REWARDS = ("coverage", "auc")
+
+
 class SetCoverVecEnv(VecEnv):
-    """``n`` set-cover missions as one SB3 VecEnv (auto-reset; ``info["episode"]`` at each end)."""
+    """``n`` set-cover missions as one SB3 VecEnv (auto-reset; ``info["episode"]`` at each end).
+
+    ``reward`` "coverage": the newly covered share minus the path cost (the episode's return: final coverage
+    minus path); "auc": the newly covered share weighted by the views it counts in (budget − views flown
+    before it) / budget, minus the same path cost — the episode's undiscounted return is then the benchmark's
+    AUC over the budget (less the initial view's constant share) minus path."""
 
     def __init__(self, worlds: Sequence[sc.World], n: int = 32, seed: int = 0, path_weight: float = 0.02,
                  budget: int | None = None, reward_scale: float = 10.0, aim: bool = False,
-                 nudge: bool = False) -> None:
+                 nudge: bool = False, reward: str = "coverage") -> None:
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
         self.batch = sc.SetCoverBatch(worlds, n, seed, path_weight, budget, aim, nudge)
+        self.reward = reward
         self.reward_scale = float(reward_scale)  # SAC's entropy target is per step: rewards of ~0.02 drown in it
         super().__init__(n, half_observation_space(), spaces.Box(-1.0, 1.0, (3,), np.float32))
         self._actions: np.ndarray | None = None
@@ -106,7 +117,10 @@ class SetCoverVecEnv(VecEnv):
         self._actions = np.asarray(actions, np.float32)
 
     def step_wait(self):
+        weight = (self.batch.budget - self.batch.t) / self.batch.budget  # views this one counts in, over the budget
         r, gained, leg = self.batch.step(self._actions)
+        if self.reward == "auc":
+            r = r - (1.0 - weight) * gained
         r = r * self.reward_scale
         self._ret += r
         done = self.batch.done()
@@ -174,6 +188,7 @@ class SetCoverSpec:
     privileged_critic: bool = True  # the asymmetric critic: it also sees the ground-truth gain maps
     aim: bool = False  # each view's look chosen as the flown sac's aim does (setcover_env.SetCoverBatch)
     nudge: bool = False  # and its position may move to an aimed one within NUDGE_M, as the flown sac's nudge_m
+    reward: str = "coverage"  # REWARDS: "auc" weighs each view's new coverage by the views it counts in
     reward_scale: float = 10.0
     batch_size: int = 128
     learning_rate: float = 3e-4
@@ -197,7 +212,7 @@ class SetCoverSpec:
         env = envelope(self.mode)
         return {"kind": "setcover", "envelope": env.to_dict(), "samples": self.samples,
                 "budget_views": env.budget_views if self.budget_views is None else int(self.budget_views),
-                "path_weight": self.path_weight, "reward_scale": self.reward_scale, "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R],
+                "path_weight": self.path_weight, "reward": self.reward, "reward_scale": self.reward_scale, "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R],
                 "elevations_deg": list(sc.GRID_ELEVATIONS_DEG), "offsets_m": list(sc.GRID_OFFSETS_M),
                 "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
                 "nudge_m": sc.NUDGE_M if self.nudge else 0.0}
@@ -239,7 +254,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
     say(f"{len(worlds)} worlds")
     resumed = spec.resume and (ckpt / "model.zip").exists()
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed, spec.path_weight, spec.budget_views, spec.reward_scale,
-                         spec.aim, spec.nudge)
+                         spec.aim, spec.nudge, spec.reward)
     buffer = int(min(spec.steps + spec.n_envs, spec.buffer_bytes // _per_transition_bytes(env.observation_space)))
     if resumed:
         model = SAC.load(ckpt / "model.zip", env=env, device="cpu")
@@ -327,7 +342,7 @@ def warm_start(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec, say: 
     SAC then starts from the rule instead of from uniform noise (100k steps of SAC from scratch on two shared
     cores had not moved its mean action)."""
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed + 7919, spec.path_weight, spec.budget_views,
-                         spec.reward_scale, spec.aim, spec.nudge)
+                         spec.reward_scale, spec.aim, spec.nudge, spec.reward)
     obs = env.reset()
     keep: dict[str, list] = {"maps": [], "state": [], "action": []}
     episodes = 0

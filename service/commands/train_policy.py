@@ -41,6 +41,7 @@ class Reward(StrEnum):
     bov = "bov"
     surface = "surface"
     coverage = "coverage"
+    auc = "auc"
 
 
 class Termination(StrEnum):
@@ -109,7 +110,9 @@ def train_policy(
     path_weight: float = typer.Option(_D["path_weight"], "--path-weight", help="Optional travel penalty per half "
                                       "orbit (0 = the thesis reward, eq. 4.23)."),
     reward: Reward = typer.Option(Reward(_D["reward"]), "--reward", help="bov (eq. 4.23, the thesis), surface "
-                                  "(depth-hit voxels) or coverage (ground-truth surface samples newly covered)."),
+                                  "(depth-hit voxels) or coverage (ground-truth surface samples newly covered); "
+                                  "setcover: coverage (the default there) or auc (each view's new coverage "
+                                  "weighed by the views it counts in: the return is the benchmark's AUC)."),
     memory: bool = typer.Option(_D["memory"], "--memory/--no-memory", help="Observe the mission memory (every "
                                 "view so far, planner.policy.memory), not only the last 5 views."),
     termination: Termination = typer.Option(Termination(_D["termination"]), "--termination", help="pass (the "
@@ -134,6 +137,8 @@ def train_policy(
                                "8 m of the chosen grid position, the one that covers the most known surface "
                                "not yet covered, as the flown sac's nudge_m; the gain maps show what each grid "
                                "cell's best such view would gain, and the flown policy gets nudge_m 8."),
+    gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
+                                       "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
                                      "mission slot, put in the replay buffer and fitted by the actor before SAC "
                                      "starts (default 30; 0 = SAC from scratch)."),
@@ -141,7 +146,7 @@ def train_policy(
                                  "observation) or setcover (planner.setcover_env: precomputed worlds, the "
                                  "model-based planner's gain maps as the observation; --scenes/--variants left "
                                  "at their defaults mean all 11 families at seeds 5000-5015; --samples, "
-                                 "--frame-size, --render-size, --reward, --memory and --action-mode do not "
+                                 "--frame-size, --render-size, --memory and --action-mode do not "
                                  "apply)."),
 ) -> None:
     """Train; prints the final scalars as one JSON line."""
@@ -150,6 +155,8 @@ def train_policy(
     if not scene_names:
         raise typer.BadParameter("no scenes given", param_hint="--scenes")
     if env == TrainEnv.setcover:
+        if reward == Reward.surface:
+            raise typer.BadParameter("the setcover env's rewards are coverage and auc", param_hint="--reward")
         from planner.benchmarks.setcover import eval_worlds, training_worlds
         from planner.policy.setcover_sb3 import SetCoverSpec, train_setcover
 
@@ -161,12 +168,15 @@ def train_policy(
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
+            reward="auc" if reward == Reward.auc else "coverage", gamma=d.gamma if gamma is None else gamma,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
         held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
+    if reward == Reward.auc or gamma is not None:
+        raise typer.BadParameter("--reward auc and --gamma apply to --env setcover only", param_hint="--reward")
     from planner.train_policy import train
 
     spec = TrainSpec(scenes=scene_names, variants=seeds, steps=steps, seed=seed, out=out, resume=resume,

@@ -384,3 +384,31 @@ def test_symmetric_critic_ablation_sees_what_the_actor_sees(world, tmp_path):
                          checkpoint_every=192, eval_every=0, seed=0, demo_episodes=0, bc_updates=0)
     train_setcover(spec2, [world], say=lambda _s: None)
     assert SAC.load(tmp_path / "a" / "ckpt" / "model.zip", device="cpu").policy.critic.features_extractor.privileged
+
+
+def test_auc_reward_returns_the_missions_auc_less_path(world):
+    """``reward="auc"``: an episode's undiscounted return is its coverage AUC over the budget (less the initial
+    view's share, which no action earns) minus the path cost; "coverage": the final coverage minus it."""
+    from planner.policy.setcover_sb3 import SetCoverVecEnv
+
+    pw, scale = 0.02, 10.0
+    for reward in ("auc", "coverage"):
+        env = SetCoverVecEnv([world], 3, seed=4, path_weight=pw, reward_scale=scale, reward=reward)
+        env.reset()
+        b = env.batch
+        rng = np.random.default_rng(0)
+        curve, ret = [b.coverage()], np.zeros(3)
+        for _ in range(b.budget - 1):
+            env.step_async(rng.uniform(-1, 1, (3, 3)).astype(np.float32))
+            _, r, done, infos = env.step_wait()
+            ret += r
+            # the last step's coverage and path come in the infos: the missions have reset by then
+            curve.append(np.array([i["coverage"] if d else c for i, d, c in zip(infos, done, b.coverage(),
+                                                                                 strict=True)]))
+            legs = np.array([i["path_m"] if d else p for i, d, p in zip(infos, done, b.path, strict=True)])
+        c = np.array(curve)  # (budget, missions)
+        cost = pw * legs / b.pool_half[b.wid]
+        want = (c.mean(axis=0) - c[0]) if reward == "auc" else (c[-1] - c[0])
+        assert np.allclose(ret / scale, want - cost, atol=1e-6), (reward, ret / scale, want - cost)
+    with pytest.raises(ValueError, match="reward"):
+        SetCoverVecEnv([world], 1, reward="bov")
