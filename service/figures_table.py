@@ -199,6 +199,15 @@ def _sac_vs_nbv(r: Result, _: dict) -> tuple[str, str, str]:
     return head, bar, _met({"AUC": v.get("auc_ok"), "path": v.get("path_ok"), "decision": v.get("decision_ok")})
 
 
+def _setcover(r: Result, _: dict) -> tuple[str, str, str]:
+    rate = r.get("steps_per_s")
+    views = " + ".join(k for k in ("aim", "nudge") if r.get(k)) or "level looks"
+    head = (f"**{_f(rate, 0)} steps per CPU-second** on one core ({r.get('n_envs', '—')} missions batched, "
+            f"{r.get('worlds', '—')} worlds, {views}); one mission at a time {_f(r.get('steps_per_s_single'), 0)}; "
+            f"coverage greedy {_f(r.get('coverage_greedy'))} vs random {_f(r.get('coverage_random'))}")
+    return head, "≥ 10⁴ steps/s on one core", _met({"rate": None if rate is None else rate >= 10_000})
+
+
 def _planner_thesis(r: Result, _: dict) -> tuple[str, str, str]:
     m, b = r.get("planners") or {}, r.get("bars") or {}
     head = (f"{r.get('budget', '—')} views, {len(r.get('scenes') or [])} families, dense depth: coverage sac "
@@ -316,6 +325,7 @@ ROWS: list[tuple[str, Callable[[Result, dict], tuple[str, str, str]], str]] = [
     ("planner", _sac_vs_nbv, ": `sac` against `nbv`"),
     ("planner_mesh", _nbv_mesh, ": `nbv`"),
     ("planner_mesh", _sac_vs_nbv, ": `sac` against `nbv`"),
+    ("setcover", _setcover, ""),
     ("planner_thesis", _planner_thesis, ""),
     ("planner_completed", _planner_completed, ""),
     ("planner_inspection_completed", _nbv_completed, ""),
