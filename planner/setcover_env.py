@@ -82,6 +82,7 @@ AIM_LOOKS = 6  # per grid position, looks facing the largest surface patches in 
 NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid position (sac's nudge_m)
 NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
 NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
+SNAP_PRIOR = 0.3  # the box prior's weight in the snap's score (greedy_actions' frontier_weight)
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------
@@ -274,6 +275,25 @@ def action_cells(action: np.ndarray, cur_az_idx: np.ndarray, r_lo: np.ndarray, r
     return d * GRID_R + k
 
 
+def snap_cells(cells: np.ndarray, score: np.ndarray, radius: int, banned: np.ndarray) -> np.ndarray:
+    """The cell (B,) of best ``score`` (B, GRID) within ``radius`` elevation rows and azimuth columns of each
+    of ``cells`` (B,), at any of the grid's radii, skipping ``banned`` (B, GRID) cells (those flown): the
+    policy says where, the maps pick the view there. Ties, and nothing allowed: the chosen cell first, then
+    the nearer directions."""
+    d = cells // GRID_R
+    e, a = d // GRID_A, d % GRID_A
+    offs = sorted(((de, da) for de in range(-radius, radius + 1) for da in range(-radius, radius + 1)),
+                  key=lambda o: (abs(o[0]) + abs(o[1]), o))
+    cand = [cells]
+    for de, da in offs:
+        dd = np.clip(e + de, 0, GRID_E - 1) * GRID_A + (a + da) % GRID_A
+        cand += [dd * GRID_R + k for k in range(GRID_R)]
+    c = np.stack(cand, axis=1)  # (B, M), the chosen cell first (and again among its radii)
+    sc = np.take_along_axis(np.asarray(score, np.float64), c, 1)
+    sc[np.take_along_axis(banned, c, 1)] = -np.inf
+    return c[np.arange(len(c)), np.argmax(sc, axis=1)]
+
+
 def travel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``planner.base.travel_m`` for arrays of (r, azimuth, elevation) rows."""
     ang = np.arccos(np.clip((_unit(a[:, 1], a[:, 2]) * _unit(b[:, 1], b[:, 2])).sum(1), -1.0, 1.0))
@@ -286,7 +306,7 @@ class SetCoverBatch:
     from the pool; ``step(actions)`` advances all; ``observe()`` gives the actor's and the critic's inputs."""
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
-                 budget: int | None = None, aim: bool = False, nudge: bool = False) -> None:
+                 budget: int | None = None, aim: bool = False, nudge: bool = False, snap: int = 0) -> None:
         if not worlds:
             raise ValueError("no worlds")
         if aim and any(w.aim_cover is None for w in worlds):
@@ -330,6 +350,9 @@ class SetCoverBatch:
             # the aimed positions' cover bits ride behind the grid's, so one popcount pass counts both
             stack["cover_t"] = np.ascontiguousarray(np.concatenate(
                 [stack["cover_t"], stack["nudge_cover"].transpose(0, 2, 1)], axis=2))
+        # snap: the step flies the best cell (gain + prior, as greedy_actions weighs them) within this many rows
+        # and columns of the one the action selects (snap_cells), never one flown before
+        self.snap = int(snap)
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
@@ -354,7 +377,9 @@ class SetCoverBatch:
         self.path = np.zeros(self.n)
         self.t = np.zeros(self.n, np.int64)  # views flown, the initial one included
         self.flown: list[list[int]] = [[] for _ in range(self.n)]
+        self.flown_mask = np.zeros((self.n, GRID), bool)
         self._obs: dict[str, np.ndarray] | None = None
+        self._scores: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self, i: int, world: int | None = None, init_az: int | None = None) -> None:
         w = int(self.rng.integers(len(self.worlds))) if world is None else int(world)
@@ -374,7 +399,8 @@ class SetCoverBatch:
         self.path[i] = 0.0
         self.t[i] = 1
         self.flown[i] = []
-        self._obs = None
+        self.flown_mask[i] = False
+        self._obs = self._scores = None
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(reward, newly covered share, leg in metres) per mission; ``done()`` says which ended."""
@@ -382,6 +408,10 @@ class SetCoverBatch:
         _, caz = direction_cell(self.cur[:, 1], self.cur[:, 2])
         p = self.pool
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
+        if self.snap:
+            gain, front, _ = self.scores()
+            score = gain + SNAP_PRIOR * self.prior_share(front) * self.pool_nref[self.wid][:, None]
+            cells = snap_cells(cells, score, self.snap, self.flown_mask)
         vp = p["vp"][self.wid, cells]
         cv, sv = self.cover[ar, :, cells], self.seen[ar, :, cells]
         plook = p["prior_look"][self.wid, cells]
@@ -415,7 +445,8 @@ class SetCoverBatch:
         self.t += 1
         for i, c in enumerate(cells):
             self.flown[i].append(int(c))
-        self._obs = None
+        self.flown_mask[ar, cells] = True
+        self._obs = self._scores = None
         return gained - self.path_weight * leg / self.pool_half[self.wid], gained, leg
 
     def done(self) -> np.ndarray:
@@ -427,8 +458,9 @@ class SetCoverBatch:
     def scores(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gain, prior, true gain) per grid cell (B, GRID): what the in-flight model would score (known
         surface not covered; the box-face prior no view has looked at, in reference-sample units as the
-        planner weighs it) and the ground truth (reference not covered). The popcounts run a few missions at a
-        time, so their temporaries stay in the cache."""
+        planner weighs it) and the ground truth (reference not covered); computed once a state."""
+        if self._scores is not None:
+            return self._scores
         gain = np.empty((self.n, self.cover.shape[2]), np.int32)
         true = np.empty_like(gain)
         front = np.empty((self.n, GRID), np.int32)
@@ -436,7 +468,8 @@ class SetCoverBatch:
         pooled_counts(self.pool["prior_in_t"], self.wid, self.prior_live, front)
         if self.nudge:
             gain, true = self._nudged_scores(gain, true)
-        return gain, front, true
+        self._scores = (gain, front, true)
+        return self._scores
 
     def _nudged_scores(self, gain: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per grid cell the gain and true gain of the view a step there takes: the level look or the best of
@@ -496,8 +529,8 @@ class SetCoverEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None,
-                 aim: bool = False, nudge: bool = False) -> None:
-        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge)
+                 aim: bool = False, nudge: bool = False, snap: int = 0) -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge, snap)
         self.observation_space = observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 
@@ -589,11 +622,25 @@ class FlightGrid:
         box-face prior it would look at: ``nbv_observation``), the model's surface size and coverage estimate,
         the views issued so far and the path flown; ``nudged`` (aimed views' positions, their gains, the
         radius): each grid cell's gain is its best nudged view's where that is more (``nudged_gain``)."""
+        return self.grid_observation(self.grid_scores(gain, frontier, n_surface, estimate, nudged), issued, path_m,
+                                     budget)
+
+    def grid_scores(self, gain: np.ndarray, frontier: np.ndarray, n_surface: float, estimate: float,
+                    nudged: tuple[np.ndarray, np.ndarray, float] | None = None,
+                    prior_scale: float | None = None) -> GridScores:
+        """Per-candidate ``gain`` / ``frontier`` (``observation``) taken onto the grid; ``prior_scale`` (default
+        ``n_surface``): what turns a prior share into surface units."""
         g = np.asarray(gain, np.float64)[self.cand_index]
         if nudged is not None:
             g = self.nudged_gain(g, *nudged)
-        g = g[None]
-        f = np.asarray(frontier, np.float64)[self.cand_index][None]
+        return GridScores(g, np.asarray(frontier, np.float64)[self.cand_index], float(n_surface), float(estimate),
+                          float(n_surface if prior_scale is None else prior_scale))
+
+    def grid_observation(self, scores: GridScores, issued: Sequence[Viewpoint], path_m: float,
+                         budget: int) -> dict[str, np.ndarray]:
+        """``observation`` from scores already on the grid."""
+        g, f = scores.gain[None], scores.prior[None]
+        n_surface, estimate = scores.surface, scores.estimate
         visits = np.zeros((1, GRID_E * GRID_A), np.int32)
         for v in issued:
             visits[0, direction_cell(v.azimuth, v.elevation)[0]] += 1
@@ -614,15 +661,47 @@ class FlightGrid:
 
     def viewpoint(self, action: np.ndarray, cur: Viewpoint) -> Viewpoint:
         """The grid viewpoint the action selects from the current view (``action_cells``)."""
+        return self.grid[self.cell(action, cur)]
+
+    def cell(self, action: np.ndarray, cur: Viewpoint) -> int:
+        """The grid cell the action selects from the current view (``action_cells``)."""
         _, caz = direction_cell(np.array([cur.azimuth]), np.array([cur.elevation]))
-        cell = action_cells(np.asarray(action, np.float64).reshape(1, 3), caz, self.r_lo[None],
-                            np.array([self.ctx.r_max]), self.radii[None])
-        return self.grid[int(cell[0])]
+        return int(action_cells(np.asarray(action, np.float64).reshape(1, 3), caz, self.r_lo[None],
+                                np.array([self.ctx.r_max]), self.radii[None])[0])
+
+    def snap(self, cell: int, scores: GridScores, radius: int, flown: Sequence[int]) -> int:
+        """``snap_cells`` on the flight's maps: the best cell around ``cell`` no earlier decision chose."""
+        banned = np.zeros((1, GRID), bool)
+        banned[0, list(flown)] = True
+        return int(snap_cells(np.array([cell]), scores.snap_score()[None], radius, banned)[0])
+
+
+@dataclass
+class GridScores:
+    """What the flown policy's maps are drawn from, per grid cell (GRID,): the model surface a step there would
+    cover (its best nudged view's, for a nudge-trained policy) and the share of the box-face prior it would
+    look at; the model's surface size, its coverage estimate, and the surface one share of the prior stands for
+    (the env: its reference's samples; the flight: the box's face area in model voxels, as ``nbv`` counts it)."""
+
+    gain: np.ndarray
+    prior: np.ndarray
+    surface: float
+    estimate: float
+    prior_scale: float
+
+    def snap_score(self) -> np.ndarray:
+        """``snap_cells``' score, as the env weighs it: ``gain + SNAP_PRIOR × prior share × prior_scale``."""
+        return self.gain + SNAP_PRIOR * self.prior * self.prior_scale
 
 
 def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_m: float,
                     budget: int, nudge_m: float = 0.0) -> dict[str, np.ndarray]:
-    """The gain-map observation of an ``NBVPlanner``'s current model: the new surface each candidate would
+    """The gain-map observation of an ``NBVPlanner``'s current model (``nbv_grid_scores``)."""
+    return fg.grid_observation(nbv_grid_scores(nbv, fg, nudge_m), issued, path_m, budget)
+
+
+def nbv_grid_scores(nbv: Any, fg: FlightGrid, nudge_m: float = 0.0) -> GridScores:
+    """The grid scores of an ``NBVPlanner``'s current model: the new surface each candidate would
     cover and its box-face prior as a share of the box's samples (``score_terms()``: the env's ``scores``
     counts the same two), its target surface and the covered share of it (the training env's estimate
     counts only what some candidate can cover: this one runs a little lower). ``nudge_m`` > 0 (a policy
@@ -641,5 +720,6 @@ def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_
         prior = prior / (nbv.prior_weight * nbv._prior_area * max(len(nbv._prior_pts), 1))
     surface = float(getattr(nbv, "_target_surface", 0))
     covered = float(getattr(nbv, "_target_covered", 0))
-    return fg.observation(gain, prior, surface, covered / surface if surface > 0 else 0.0, issued, path_m, budget,
-                          nudged)
+    # nbv weighs a prior sample as the box area it stands for: the whole box, in its model's voxels
+    box = float(nbv._prior_area) * len(nbv._prior_pts)
+    return fg.grid_scores(gain, prior, surface, covered / surface if surface > 0 else 0.0, nudged, box)

@@ -322,6 +322,8 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--reward", "bogus"], "--reward"),
     (["--reward", "auc"], "--reward"),  # the set-cover env's reward: the render env has no AUC weighting
     (["--env", "setcover", "--reward", "surface"], "--reward"),
+    (["--snap", "1"], "--snap"),  # the render env has no grid to snap on
+    (["--env", "setcover", "--snap", "9"], "--snap"),
     (["--envelope", "orbit"], "--envelope"),
     (["--variants", "1-x"], "--variants"),
     (["--render-size", "160"], "--render-size"),

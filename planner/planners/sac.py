@@ -120,6 +120,12 @@ class SACPlanner(Planner):
         # and the model's own views this close to it: by default what the policy was trained with
         self.trained_nudge_m = float(self.meta["env"].get("nudge_m", 0.0))
         self.nudge_m = float(options.get("nudge_m", self.trained_nudge_m))
+        # the best cell this many rows / columns around the one the action selects (setcover_env.snap_cells):
+        # by default what the policy was trained with
+        self.snap = int(options.get("snap", self.meta["env"].get("snap", 0)))
+        if self.snap < 0:
+            raise ValueError(f"snap must be 0 (off) or a number of grid rows, got {self.snap}")
+        self.cells: list[int] = []  # the grid cells chosen so far (a snap never picks one again)
         env_cfg = self.meta["env"]
         self.setcover = None
         if env_cfg.get("kind") == "setcover":
@@ -209,16 +215,21 @@ class SACPlanner(Planner):
     def _propose_setcover(self) -> Viewpoint | None:
         import torch
 
-        from planner.setcover_env import nbv_observation
+        from planner.setcover_env import nbv_grid_scores
 
         if not self.issued:
             raise RuntimeError("the SAC planner needs the initial view flown before it can propose")
-        obs = nbv_observation(self.setcover, self.grid, self.issued, self.path_m, self.budget, self.trained_nudge_m)
+        scores = nbv_grid_scores(self.setcover, self.grid, self.trained_nudge_m)
+        obs = self.grid.grid_observation(scores, self.issued, self.path_m, self.budget)
         if not self.deterministic:
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
-        vp = self.grid.viewpoint(self.last_action, self.issued[-1])
+        cell = self.grid.cell(self.last_action, self.issued[-1])
+        if self.snap:
+            cell = self.grid.snap(cell, scores, self.snap, self.cells)
+        self.cells.append(cell)
+        vp = self.grid.grid[cell]
         return self.setcover.aim_from(vp, self.nudge_m) if self.aim else vp
 
     def _propose(self) -> Viewpoint | None:
@@ -241,7 +252,8 @@ class SACPlanner(Planner):
 
     def _extra_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         if self.setcover is not None:
-            return self.setcover._extra_state()
+            meta, arrays = self.setcover._extra_state()
+            return {**meta, "sac_cells": list(self.cells)}, arrays
         frames = np.stack(list(self.builder.frames)) if self.builder.frames else np.zeros((0, 1, 1), np.uint8)
         views = np.array([v.as_array() for v in self.builder.views]).reshape(-1, 3)
         history = np.array([v.as_array() for v in self.builder.history]).reshape(-1, 3)
@@ -250,6 +262,7 @@ class SACPlanner(Planner):
     def _load_extra_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
         if self.setcover is not None:
             self.setcover._load_extra_state(meta, arrays)
+            self.cells = [int(c) for c in meta.get("sac_cells", [])]
             return
         self._check_envelope(str(self.options.get("envelope_mismatch", "adapt")))
         self.builder = ObservationBuilder(self.policy_ctx, self.builder.frame_size, self.builder.action_mode,

@@ -137,6 +137,10 @@ def train_policy(
                                "8 m of the chosen grid position, the one that covers the most known surface "
                                "not yet covered, as the flown sac's nudge_m; the gain maps show what each grid "
                                "cell's best such view would gain, and the flown policy gets nudge_m 8."),
+    snap: int = typer.Option(0, "--snap", min=0, max=3, help="setcover only: a step flies the best grid cell "
+                             "(gain + box prior, as the model-based rule weighs them) within this many elevation "
+                             "rows and azimuth columns of the one the action selects, never one flown before (0: "
+                             "the cell itself); the flown sac snaps the same way."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
@@ -168,15 +172,17 @@ def train_policy(
             path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
-            reward="auc" if reward == Reward.auc else "coverage", gamma=d.gamma if gamma is None else gamma,
+            reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
         held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
-    if reward == Reward.auc or gamma is not None:
-        raise typer.BadParameter("--reward auc and --gamma apply to --env setcover only", param_hint="--reward")
+    if reward == Reward.auc or gamma is not None or snap:
+        raise typer.BadParameter("--reward auc, --gamma and --snap apply to --env setcover only",
+                                 param_hint="--reward" if reward == Reward.auc else "--gamma" if gamma is not None
+                                 else "--snap")
     from planner.train_policy import train
 
     spec = TrainSpec(scenes=scene_names, variants=seeds, steps=steps, seed=seed, out=out, resume=resume,

@@ -361,6 +361,15 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     where = np.array([ctx.position(v) for v in aimed]).reshape(-1, 3)
     level = gain[p.grid.cand_index]
     assert (p.grid.nudged_gain(level, where, ag, sc.NUDGE_M) >= level).all()
+    # snap: the flight takes the best cell around the action's, never one chosen before; a restart keeps them
+    with pytest.raises(ValueError, match="snap"):
+        SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), snap=-1)
+    ps = SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), snap=1)
+    assert ps.snap == 1 and p.snap == 0  # the policy was trained without one: off unless asked
+    snapped = _fly(ps, ctx, cov)
+    assert len(snapped) == 3 and all(ctx.contains(v) for v in snapped)
+    assert len(ps.cells) == 3 and len(set(ps.cells)) == 3
+    assert SACPlanner.from_state(ps.state_bytes()).cells == ps.cells
 
 
 def test_symmetric_critic_ablation_sees_what_the_actor_sees(world, tmp_path):
@@ -412,3 +421,46 @@ def test_auc_reward_returns_the_missions_auc_less_path(world):
         assert np.allclose(ret / scale, want - cost, atol=1e-6), (reward, ret / scale, want - cost)
     with pytest.raises(ValueError, match="reward"):
         SetCoverVecEnv([world], 1, reward="bov")
+
+
+def test_snap_cells_take_the_best_cell_around_the_chosen_one():
+    score = np.zeros((3, sc.GRID))
+    cell = lambda e, a, k: (e * sc.GRID_A + a % sc.GRID_A) * sc.GRID_R + k  # noqa: E731
+    banned = np.zeros((3, sc.GRID), bool)
+    chosen = np.array([cell(2, 0, 0), cell(0, 10, 1), cell(4, 20, 2)])
+    score[0, cell(3, -1, 2)] = 5.0  # one row up, one column back across azimuth 0, another radius
+    score[0, cell(2, 3, 0)] = 9.0  # three columns away: outside radius 1
+    score[1, cell(0, 10, 1)] = 1.0  # the chosen cell is best, but flown: the best other one
+    score[1, cell(1, 11, 0)] = 0.5
+    banned[1, cell(0, 10, 1)] = True
+    got = sc.snap_cells(chosen, score, 1, banned)
+    assert got[0] == cell(3, -1, 2) and got[1] == cell(1, 11, 0)
+    assert got[2] == chosen[2]  # all equal: the chosen cell stays
+    assert sc.snap_cells(chosen, score, 3, banned)[0] == cell(2, 3, 0)
+    banned[2] = True  # nothing allowed: the chosen cell
+    assert sc.snap_cells(chosen, score, 1, banned)[2] == chosen[2]
+
+
+def test_a_snapped_step_flies_the_best_cell_and_the_flight_snaps_alike(world):
+    """``snap``: the env flies the best cell (gain + prior) around the action's, never one flown; the flight's
+    ``FlightGrid.snap`` picks the same cell from the same scores."""
+    _, ctx, _ = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    plain, snapped = (sc.SetCoverBatch([world], 1, seed=3, path_weight=0.0, snap=s) for s in (0, 2))
+    for b in (plain, snapped):
+        b.reset(0, init_az=4)
+    a = np.array([[0.1, 0.5, -0.2]], np.float32)
+    gain, front, _ = snapped.scores()
+    score = gain + sc.SNAP_PRIOR * snapped.prior_share(front) * snapped.pool_nref[0]
+    fg = sc.FlightGrid(ctx, sc.grid_viewpoints(ctx))
+    cur = Viewpoint(*map(float, snapped.cur[0]))
+    raw = fg.cell(a[0], cur)
+    gs = sc.GridScores(gain[0].astype(float), snapped.prior_share(front)[0], 1.0, 0.0, float(snapped.pool_nref[0]))
+    want = fg.snap(raw, gs, 2, [])
+    plain.step(a)
+    snapped.step(a)
+    assert plain.flown[0] == [raw] and snapped.flown[0] == [want]
+    assert score[0, want] >= score[0, raw] and want != raw  # a better cell was within two rows / columns
+    assert snapped.coverage()[0] >= plain.coverage()[0]
+    for _ in range(12):  # never the same cell twice
+        snapped.step(a)
+    assert len(set(snapped.flown[0])) == len(snapped.flown[0])
