@@ -117,6 +117,14 @@ def test_policy_decisions_reproduced(path):
     np.testing.assert_allclose(got, POLICY_ACTIONS[path.parent.name], atol=2e-3)
 
 
+def test_the_inspection_policy_flies_with_its_snap():
+    """policy.json's ``flight`` options are the flown defaults: the inspection policy snaps by one row."""
+    import json
+
+    meta = json.loads((ROOT / "planner" / "weights" / "inspection" / "policy.json").read_text())
+    assert meta["flight"] == {"snap": 1} and meta["env"].get("snap", 0) == 0  # trained without, flown with
+
+
 def test_voxel_weights_reconstruct_unseen_objects():
     from planner.voxel.data import downsample, make_item, variant_seeds
     from planner.voxel.models import iou
