@@ -26,7 +26,12 @@ more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in train
 also weighs the views ``nbv`` generates from its model within that distance of the policy's position
 (docs/planner.md: 8 m helps where walls face inwards and costs on open structures); a policy trained with
 nudged views (``train policy --nudge``: policy.json's ``env.nudge_m``) defaults to its training radius and
-observes each grid cell's gain as the best of its own and the aimed views near it, as in training.
+observes each grid cell's gain as the best of its own and the aimed views near it, as in training. ``snap``
+(default: what the policy was trained with, or its ``policy.json`` ``flight`` options — 1 for the inspection
+policy; 0: off): the cell flown is the best grid cell (the model's gain + its box prior, as the model-based
+rule weighs them) within that many elevation rows and azimuth columns of the one the action selects, never one
+chosen before (``planner.setcover_env.snap_cells``): one output of an MLP lands near a good cell of 648 more
+often than on it.
 """
 
 from __future__ import annotations
