@@ -84,3 +84,5 @@ class SetcoverOptions(BenchOptions):
                        "trains (0: the envelope's level look)")
     nudge: bool = option(False, "a view may move to the world's aimed positions near the chosen grid cell, as "
                          "`train policy --nudge` trains")
+    snap: int = option(0, "a step flies the best grid cell within this many rows / columns of the action's, as "
+                       "`train policy --snap` trains (0: the action's own cell)")

@@ -351,13 +351,13 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     if hasattr(os, "sched_setaffinity"):  # one core, as the issue states the target
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     seconds = float(o.seconds if o.seconds is not None else (1.5 if quick else 10.0))
-    aim, nudge = bool(o.aim), bool(o.nudge)
-    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge)
+    aim, nudge, snap = bool(o.aim), bool(o.nudge), int(o.snap)
+    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge, snap=snap)
     cpu_rate, wall_rate, steps = _rate(batch, seconds, 0)
-    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge), seconds / 3, 1)
+    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge, snap=snap), seconds / 3, 1)
     covs = {}
     for rule in ("greedy", "random"):
-        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim, nudge=nudge)
+        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim, nudge=nudge, snap=snap)
         for i in range(b.n):
             b.reset(i, world=i, init_az=0)
         rng = np.random.default_rng(0)
@@ -370,4 +370,4 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             "worlds": len(worlds), "families": fams, "samples": o.samples, "words": int(worlds[0].words),
             "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R], "prepare_s": round(prep, 2),
             "coverage_greedy": round(covs["greedy"], 4), "coverage_random": round(covs["random"], 4),
-            "budget": int(worlds[0].budget), "aim": aim, "nudge": nudge}
+            "budget": int(worlds[0].budget), "aim": aim, "nudge": nudge, "snap": snap}
