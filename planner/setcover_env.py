@@ -409,9 +409,7 @@ class SetCoverBatch:
         p = self.pool
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
         if self.snap:
-            gain, front, _ = self.scores()
-            score = gain + SNAP_PRIOR * self.prior_share(front) * self.pool_nref[self.wid][:, None]
-            cells = snap_cells(cells, score, self.snap, self.flown_mask)
+            cells = snap_cells(cells, self.rule_score(SNAP_PRIOR), self.snap, self.flown_mask)
         vp = p["vp"][self.wid, cells]
         cv, sv = self.cover[ar, :, cells], self.seen[ar, :, cells]
         plook = p["prior_look"][self.wid, cells]
@@ -479,6 +477,13 @@ class SetCoverBatch:
         g, t = np.empty((self.n, GRID), np.int32), np.empty((self.n, GRID), np.int32)
         nudged_best(gain, true, self._near, GRID, g, t)
         return g, t
+
+    def rule_score(self, prior_weight: float) -> np.ndarray:
+        """The model-based rule's score per grid cell (B, GRID), travel aside: gain + ``prior_weight`` × prior.
+        nbv weighs a prior sample by prior_weight per voxel of box area; the reference samples cover the surface
+        about as densely as the box's prior samples cover the box: one share each."""
+        gain, front, _ = self.scores()
+        return gain + prior_weight * self.prior_share(front) * self.pool_nref[self.wid][:, None]
 
     def prior_share(self, front: np.ndarray) -> np.ndarray:
         """The prior counts of ``scores`` as a share of the world's box-face samples (the flight's scale)."""
@@ -555,18 +560,12 @@ class SetCoverEnv(gym.Env):
 def greedy_actions(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 0.3) -> np.ndarray:
     """The model-based planner's rule on the env's own maps (gain + prior − travel, no repeats): the
     reference the learned policy must beat inside the env. Returns actions that select the argmax cell."""
-    gain, front, _ = batch.scores()
-    # nbv weighs a prior sample by prior_weight per voxel of box area; the reference samples cover the surface
-    # about as densely as the box's prior samples cover the box: one share each
-    prior = batch.prior_share(front) * batch.pool_nref[batch.wid][:, None]
-    score = gain + frontier_weight * prior
+    score = batch.rule_score(frontier_weight)
     p = batch.pool
     vp = p["vp"][batch.wid]  # (B, GRID, 3)
     legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
     score = score - travel_weight * score.max(1, keepdims=True) * legs / batch.pool_half[batch.wid][:, None]
-    for i, f in enumerate(batch.flown):
-        if f:
-            score[i, f] = -np.inf
+    score[batch.flown_mask] = -np.inf
     return cell_actions(batch, np.argmax(score, axis=1))
 
 
@@ -619,7 +618,7 @@ class FlightGrid:
                     nudged: tuple[np.ndarray, np.ndarray, float] | None = None) -> dict[str, np.ndarray]:
         """The actor's observation (``SetCoverBatch.observe``'s ``maps`` and ``state``; the critic's keys
         zero) from per-candidate ``gain`` (model surface it would cover) and ``frontier`` (the share of the
-        box-face prior it would look at: ``nbv_observation``), the model's surface size and coverage estimate,
+        box-face prior it would look at: ``nbv_grid_scores``), the model's surface size and coverage estimate,
         the views issued so far and the path flown; ``nudged`` (aimed views' positions, their gains, the
         radius): each grid cell's gain is its best nudged view's where that is more (``nudged_gain``)."""
         return self.grid_observation(self.grid_scores(gain, frontier, n_surface, estimate, nudged), issued, path_m,
@@ -692,12 +691,6 @@ class GridScores:
     def snap_score(self) -> np.ndarray:
         """``snap_cells``' score, as the env weighs it: ``gain + SNAP_PRIOR × prior share × prior_scale``."""
         return self.gain + SNAP_PRIOR * self.prior * self.prior_scale
-
-
-def nbv_observation(nbv: Any, fg: FlightGrid, issued: Sequence[Viewpoint], path_m: float,
-                    budget: int, nudge_m: float = 0.0) -> dict[str, np.ndarray]:
-    """The gain-map observation of an ``NBVPlanner``'s current model (``nbv_grid_scores``)."""
-    return fg.grid_observation(nbv_grid_scores(nbv, fg, nudge_m), issued, path_m, budget)
 
 
 def nbv_grid_scores(nbv: Any, fg: FlightGrid, nudge_m: float = 0.0) -> GridScores:

@@ -19,7 +19,7 @@ A policy trained in the set-cover env (``uavscan train policy --env setcover``: 
 "setcover") flies on the model-based planner's eyes instead of frames: the planner keeps an ``nbv`` planner's
 surface model of the mission's depth (its options pass through: ``range_m``, ``incidence_deg``, ``voxel``,
 …; ``range_m`` defaults to the criterion's range at the mission camera), observes its ``scores()`` as gain
-maps (``planner.setcover_env.nbv_observation``) and flies the grid candidate its action selects, from nbv's
+maps (``planner.setcover_env.nbv_grid_scores``) and flies the grid candidate its action selects, from nbv's
 initial view, for the whole budget. The policy chooses where to fly; where to look from there is the model's
 (``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
 more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
