@@ -83,6 +83,46 @@ NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid
 NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
 NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
 SNAP_PRIOR = 0.3  # the box prior's weight in the snap's score (greedy_actions' frontier_weight)
+POSITIVE = 0.02  # a gain at or under this share of its map's maximum counts as none (the model's voxels are coarse)
+
+
+@dataclass(frozen=True)
+class GainNoise:
+    """How the in-flight model's gain map departs from the env's, as ``planner.benchmarks.gain_noise`` measures it
+    (``uavscan bench gain-noise``): ``SetCoverBatch`` applies it to the actor's gain maps (and so to the rule's
+    score, the snap and the demonstrations, which the flight also computes from its model); the critic's truth
+    stays exact.
+
+    - a positive gain is scaled by exp(``sigma`` · z), z a standard normal of which the share ``persist`` of the
+      variance is drawn once per cell and episode (the model's bias about a patch lasts) and the rest per step;
+    - a positive gain vanishes with probability ``p_miss`` (surface the model has not built);
+    - a gain of none turns into ``spurious_mean`` × the map's maximum × an exponential draw with probability
+      ``p_spurious`` (surface the model has that the targets do not: completed depth, the box's faces)."""
+
+    sigma: float = 0.0
+    persist: float = 0.0
+    p_spurious: float = 0.0
+    spurious_mean: float = 0.0
+    p_miss: float = 0.0
+
+    def __post_init__(self) -> None:
+        for k in ("persist", "p_spurious", "p_miss"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                raise ValueError(f"gain noise {k} must lie in [0, 1], got {getattr(self, k)}")
+        if self.sigma < 0 or self.spurious_mean < 0:
+            raise ValueError(f"gain noise sigma and spurious_mean must be >= 0, got {self.sigma}, {self.spurious_mean}")
+
+    @property
+    def off(self) -> bool:
+        return self.sigma == 0 and self.p_spurious == 0 and self.p_miss == 0
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> GainNoise:
+        """From ``to_dict`` or a ``gain_noise.json`` (its other keys ignored)."""
+        return cls(**{k: float(v) for k, v in (d or {}).items() if k in cls.__dataclass_fields__})
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------
@@ -306,7 +346,8 @@ class SetCoverBatch:
     from the pool; ``step(actions)`` advances all; ``observe()`` gives the actor's and the critic's inputs."""
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
-                 budget: int | None = None, aim: bool = False, nudge: bool = False, snap: int = 0) -> None:
+                 budget: int | None = None, aim: bool = False, nudge: bool = False, snap: int = 0,
+                 noise: GainNoise | None = None) -> None:
         if not worlds:
             raise ValueError("no worlds")
         if aim and any(w.aim_cover is None for w in worlds):
@@ -353,6 +394,7 @@ class SetCoverBatch:
         # snap: the step flies the best cell (gain + prior, as greedy_actions weighs them) within this many rows
         # and columns of the one the action selects (snap_cells), never one flown before
         self.snap = int(snap)
+        self.noise = None if noise is None or noise.off else noise
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
         self.pool_nref = np.array([max(w.n_ref, 1) for w in worlds], np.float64)
@@ -378,6 +420,7 @@ class SetCoverBatch:
         self.t = np.zeros(self.n, np.int64)  # views flown, the initial one included
         self.flown: list[list[int]] = [[] for _ in range(self.n)]
         self.flown_mask = np.zeros((self.n, GRID), bool)
+        self._field = np.zeros((self.n, GRID))  # the gain noise's lasting part, per mission and cell
         self._obs: dict[str, np.ndarray] | None = None
         self._scores: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -400,6 +443,8 @@ class SetCoverBatch:
         self.t[i] = 1
         self.flown[i] = []
         self.flown_mask[i] = False
+        if self.noise is not None:
+            self._field[i] = self.rng.standard_normal(GRID)
         self._obs = self._scores = None
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -466,8 +511,23 @@ class SetCoverBatch:
         pooled_counts(self.pool["prior_in_t"], self.wid, self.prior_live, front)
         if self.nudge:
             gain, true = self._nudged_scores(gain, true)
+        if self.noise is not None:
+            gain = self._noisy(gain)
         self._scores = (gain, front, true)
         return self._scores
+
+    def _noisy(self, gain: np.ndarray) -> np.ndarray:
+        """``gain`` (B, GRID) as the in-flight model would score it (``GainNoise``)."""
+        nz = self.noise
+        z = math.sqrt(nz.persist) * self._field + math.sqrt(1.0 - nz.persist) * self.rng.standard_normal(gain.shape)
+        g = gain * np.exp(nz.sigma * z)
+        pos = gain > POSITIVE * gain.max(axis=1, keepdims=True)
+        u = self.rng.random(gain.shape)
+        g[pos & (u < nz.p_miss)] = 0.0
+        spur = ~pos & (u < nz.p_spurious)
+        top = np.maximum(g.max(axis=1, keepdims=True), 1)  # the noisy map's maximum: the fit's unit
+        g = np.where(spur, nz.spurious_mean * top * self.rng.exponential(1.0, gain.shape), g)
+        return np.rint(g).astype(np.int32)
 
     def _nudged_scores(self, gain: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per grid cell the gain and true gain of the view a step there takes: the level look or the best of
@@ -534,8 +594,8 @@ class SetCoverEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None,
-                 aim: bool = False, nudge: bool = False, snap: int = 0) -> None:
-        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge, snap)
+                 aim: bool = False, nudge: bool = False, snap: int = 0, noise: GainNoise | None = None) -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge, snap, noise)
         self.observation_space = observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 

@@ -1,4 +1,4 @@
-"""The `--set` options of the planner, refine, voxel and setcover benchmarks: what each one reads, its type and default
+"""The `--set` options of the planner, refine, voxel, setcover and gain-noise benchmarks: what each one reads, its type and default
 (the modules beside this one read them; ``uavscan bench`` checks a run's ``--set`` against these first)."""
 
 from __future__ import annotations
@@ -86,3 +86,19 @@ class SetcoverOptions(BenchOptions):
                          "`train policy --nudge` trains")
     snap: int = option(0, "a step flies the best grid cell within this many rows / columns of the action's, as "
                        "`train policy --snap` trains (0: the action's own cell)")
+    gain_noise: str | None = option(None, "a gain_noise.json (`bench gain-noise`): the actor's maps get the flown "
+                                    "model's noise, as `train policy --gain-noise` trains")
+
+
+@dataclass(frozen=True)
+class GainNoiseOptions(BenchOptions):
+    families: tuple[str, ...] | None = option(None, "training families flown (default: all 11)",
+                                              quick=("tavern", "cluster"), full=None)
+    seeds: tuple[int, ...] = option((5000,), "training-world seeds per family (5000+: never a benchmark seed)")
+    views: int | None = option(None, "views per mission (default: the envelope's budget)", quick=10, full=None)
+    weights: str = option("inspection", "the set-cover sac policy flown (planner/weights/NAME or a directory)")
+    cache_dir: str = option("out/cache/setcover", "world cache directory")
+
+    def __post_init__(self) -> None:
+        if any(s < 5000 for s in self.seeds):  # setcover_env.TRAIN_SEED0: the benchmarks' seeds are 1000+
+            raise ValueError(f"seeds must be training worlds (5000+), got {', '.join(map(str, self.seeds))}")

@@ -352,12 +352,14 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     seconds = float(o.seconds if o.seconds is not None else (1.5 if quick else 10.0))
     aim, nudge, snap = bool(o.aim), bool(o.nudge), int(o.snap)
-    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge, snap=snap)
+    noise = sc.GainNoise.from_dict(json.loads(Path(o.gain_noise).read_text())) if o.gain_noise else None
+    batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge, snap=snap, noise=noise)
     cpu_rate, wall_rate, steps = _rate(batch, seconds, 0)
-    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge, snap=snap), seconds / 3, 1)
+    single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge, snap=snap, noise=noise),
+                             seconds / 3, 1)
     covs = {}
     for rule in ("greedy", "random"):
-        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim, nudge=nudge, snap=snap)
+        b = sc.SetCoverBatch(worlds, len(worlds), 2, 0.02, aim=aim, nudge=nudge, snap=snap, noise=noise)
         for i in range(b.n):
             b.reset(i, world=i, init_az=0)
         rng = np.random.default_rng(0)
@@ -370,4 +372,5 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
             "worlds": len(worlds), "families": fams, "samples": o.samples, "words": int(worlds[0].words),
             "grid": [sc.GRID_E, sc.GRID_A, sc.GRID_R], "prepare_s": round(prep, 2),
             "coverage_greedy": round(covs["greedy"], 4), "coverage_random": round(covs["random"], 4),
-            "budget": int(worlds[0].budget), "aim": aim, "nudge": nudge, "snap": snap}
+            "budget": int(worlds[0].budget), "aim": aim, "nudge": nudge, "snap": snap,
+            "gain_noise": (noise or sc.GainNoise()).to_dict()}

@@ -131,6 +131,7 @@ class SACPlanner(Planner):
         if self.snap < 0:
             raise ValueError(f"snap must be 0 (off) or a number of grid rows, got {self.snap}")
         self.cells: list[int] = []  # the grid cells chosen so far (a snap never picks one again)
+        self.last_scores = None  # the set-cover policy's last decision's GridScores
         env_cfg = self.meta["env"]
         self.setcover = None
         if env_cfg.get("kind") == "setcover":
@@ -225,6 +226,7 @@ class SACPlanner(Planner):
         if not self.issued:
             raise RuntimeError("the SAC planner needs the initial view flown before it can propose")
         scores = nbv_grid_scores(self.setcover, self.grid, self.trained_nudge_m)
+        self.last_scores = scores  # what this decision saw (planner.benchmarks.gain_noise compares it)
         obs = self.grid.grid_observation(scores, self.issued, self.path_m, self.budget)
         if not self.deterministic:
             torch.manual_seed(int(self.rng.integers(2**31 - 1)))

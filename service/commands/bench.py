@@ -40,6 +40,8 @@ BENCHMARKS: dict[str, tuple[str, str, str]] = {
               "planner.benchmarks.options:VoxelOptions"),
     "setcover": ("planner.benchmarks.setcover:run", "set-cover training env: steps/s on one core (bar: ≥ 10⁴)",
                  "planner.benchmarks.options:SetcoverOptions"),
+    "gain-noise": ("planner.benchmarks.gain_noise:run", "flown model's gain maps vs the set-cover env's: the "
+                   "noise `train policy --gain-noise` applies", "planner.benchmarks.options:GainNoiseOptions"),
 }
 
 
@@ -55,10 +57,13 @@ def options_class(name: str) -> type[BenchOptions]:
 
 def check_options(name: str, raw: dict[str, str]) -> dict[str, str]:
     """``raw`` (the ``--set`` pairs) checked against benchmark ``name``'s options; raises OptionError."""
+    cls = options_class(name)
     try:
-        return options_class(name).normalise(raw)
-    except OptionError as e:
+        out = cls.normalise(raw)
+        cls.parse(raw)  # a class's own checks of its values (its __post_init__) refuse before the run too
+    except (OptionError, ValueError) as e:
         raise OptionError(f"bench {name}: {e}") from None
+    return out
 
 
 def _loadable(name: str) -> bool:

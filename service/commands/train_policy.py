@@ -141,6 +141,10 @@ def train_policy(
                              "(gain + box prior, as the model-based rule weighs them) within this many elevation "
                              "rows and azimuth columns of the one the action selects, never one flown before (0: "
                              "the cell itself); the flown sac snaps the same way."),
+    gain_noise: Path | None = typer.Option(None, "--gain-noise", exists=True, dir_okay=False, help="setcover only: "
+                                           "a gain_noise.json (uavscan bench gain-noise: how the flown model's "
+                                           "gain maps depart from the env's); the actor's and the rule's maps get "
+                                           "that noise, the critic's truth stays exact; policy.json records it."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
@@ -173,16 +177,17 @@ def train_policy(
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
+            gain_noise=_gain_noise(gain_noise),
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
         held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
-    if reward == Reward.auc or gamma is not None or snap:
-        raise typer.BadParameter("--reward auc, --gamma and --snap apply to --env setcover only",
+    if reward == Reward.auc or gamma is not None or snap or gain_noise is not None:
+        raise typer.BadParameter("--reward auc, --gamma, --snap and --gain-noise apply to --env setcover only",
                                  param_hint="--reward" if reward == Reward.auc else "--gamma" if gamma is not None
-                                 else "--snap")
+                                 else "--snap" if snap else "--gain-noise")
     from planner.train_policy import train
 
     spec = TrainSpec(scenes=scene_names, variants=seeds, steps=steps, seed=seed, out=out, resume=resume,
@@ -194,6 +199,19 @@ def train_policy(
                      command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     result = train(spec, progress=True, say=typer.echo)
     typer.echo(json.dumps(result, default=float))
+
+
+def _gain_noise(path: Path | None) -> dict | None:
+    """The GainNoise fields of a gain_noise.json, checked before training starts."""
+    if path is None:
+        return None
+    from planner.setcover_env import GainNoise
+
+    try:
+        return GainNoise.from_dict(json.loads(path.read_text())).to_dict()
+    except (ValueError, TypeError, AttributeError) as e:
+        raise typer.BadParameter(f"{path}: not a gain noise file ({e}); `uavscan bench gain-noise` writes one",
+                                 param_hint="--gain-noise") from e
 
 
 def register(app: typer.Typer, groups: dict[str, typer.Typer]) -> None:
