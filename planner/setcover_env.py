@@ -96,33 +96,57 @@ class GainNoise:
     - a positive gain is scaled by exp(``sigma`` · z), z a standard normal of which the share ``persist`` of the
       variance is drawn once per cell and episode (the model's bias about a patch lasts) and the rest per step;
     - a positive gain vanishes with probability ``p_miss`` (surface the model has not built);
-    - a gain of none turns into ``spurious_mean`` × the map's maximum × an exponential draw with probability
-      ``p_spurious`` (surface the model has that the targets do not: completed depth, the box's faces)."""
+    - a gain of none turns, with probability ``p_spurious``, into a share of the map's maximum drawn with the mean
+      ``spurious_mean`` (surface the model has that the targets do not, or coverage it has not credited).
+
+    The model drifts from the truth as a mission goes on (what is left to gain gets small beside its voxels'
+    errors): the plain fields are the budget's first half's mean, the ``_late`` ones its second's (None: the
+    same), and a step at any point of the budget takes the straight line through them at a quarter and three
+    quarters of it (a line's mean over each half), held to each field's range."""
 
     sigma: float = 0.0
     persist: float = 0.0
     p_spurious: float = 0.0
     spurious_mean: float = 0.0
     p_miss: float = 0.0
+    sigma_late: float | None = None
+    p_spurious_late: float | None = None
+    spurious_mean_late: float | None = None
+    p_miss_late: float | None = None
+
+    PHASED = ("sigma", "p_spurious", "spurious_mean", "p_miss")
 
     def __post_init__(self) -> None:
-        for k in ("persist", "p_spurious", "p_miss"):
-            if not 0.0 <= getattr(self, k) <= 1.0:
-                raise ValueError(f"gain noise {k} must lie in [0, 1], got {getattr(self, k)}")
-        if self.sigma < 0 or self.spurious_mean < 0:
-            raise ValueError(f"gain noise sigma and spurious_mean must be >= 0, got {self.sigma}, {self.spurious_mean}")
+        for k in ("persist", "p_spurious", "p_miss", "p_spurious_late", "p_miss_late"):
+            v = getattr(self, k)
+            if v is not None and not 0.0 <= v <= 1.0:
+                raise ValueError(f"gain noise {k} must lie in [0, 1], got {v}")
+        for k in ("sigma", "spurious_mean", "sigma_late", "spurious_mean_late"):
+            v = getattr(self, k)
+            if v is not None and v < 0:
+                raise ValueError(f"gain noise {k} must be >= 0, got {v}")
 
     @property
     def off(self) -> bool:
-        return self.sigma == 0 and self.p_spurious == 0 and self.p_miss == 0
+        return all(self.at(k, np.array([0.0, 1.0])).max() == 0 for k in ("sigma", "p_spurious", "p_miss"))
+
+    def at(self, name: str, progress: np.ndarray) -> np.ndarray:
+        """Field ``name`` at each mission's ``progress`` (views flown over the budget)."""
+        early = getattr(self, name)
+        late = getattr(self, name + "_late", None)
+        if late is None:
+            return np.full(np.shape(progress), early, np.float64)
+        w = (np.asarray(progress, np.float64) - 0.25) / 0.5
+        return np.clip(early + w * (late - early), 0.0, 1.0 if name.startswith("p_") else np.inf)
 
     @classmethod
     def from_dict(cls, d: dict | None) -> GainNoise:
         """From ``to_dict`` or a ``gain_noise.json`` (its other keys ignored)."""
-        return cls(**{k: float(v) for k, v in (d or {}).items() if k in cls.__dataclass_fields__})
+        return cls(**{k: None if v is None else float(v) for k, v in (d or {}).items()
+                      if k in cls.__dataclass_fields__})
 
-    def to_dict(self) -> dict[str, float]:
-        return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
+    def to_dict(self) -> dict[str, float | None]:
+        return {k: None if getattr(self, k) is None else float(getattr(self, k)) for k in self.__dataclass_fields__}
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------
@@ -423,6 +447,7 @@ class SetCoverBatch:
         self._field = np.zeros((self.n, GRID))  # the gain noise's lasting part, per mission and cell
         self._obs: dict[str, np.ndarray] | None = None
         self._scores: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.clean_gain: np.ndarray | None = None  # the last scores()' gain before its noise
 
     def reset(self, i: int, world: int | None = None, init_az: int | None = None) -> None:
         w = int(self.rng.integers(len(self.worlds))) if world is None else int(world)
@@ -511,6 +536,7 @@ class SetCoverBatch:
         pooled_counts(self.pool["prior_in_t"], self.wid, self.prior_live, front)
         if self.nudge:
             gain, true = self._nudged_scores(gain, true)
+        self.clean_gain = gain  # what the noise (if any) started from: bench gain-noise fits one to the other
         if self.noise is not None:
             gain = self._noisy(gain)
         self._scores = (gain, front, true)
@@ -519,14 +545,17 @@ class SetCoverBatch:
     def _noisy(self, gain: np.ndarray) -> np.ndarray:
         """``gain`` (B, GRID) as the in-flight model would score it (``GainNoise``)."""
         nz = self.noise
+        prog = (self.t / self.budget)[:, None]
         z = math.sqrt(nz.persist) * self._field + math.sqrt(1.0 - nz.persist) * self.rng.standard_normal(gain.shape)
-        g = gain * np.exp(nz.sigma * z)
+        g = gain * np.exp(nz.at("sigma", prog) * z)
         pos = gain > POSITIVE * gain.max(axis=1, keepdims=True)
         u = self.rng.random(gain.shape)
-        g[pos & (u < nz.p_miss)] = 0.0
-        spur = ~pos & (u < nz.p_spurious)
+        g[pos & (u < nz.at("p_miss", prog))] = 0.0
+        spur = ~pos & (u < nz.at("p_spurious", prog))
         top = np.maximum(g.max(axis=1, keepdims=True), 1)  # the noisy map's maximum: the fit's unit
-        g = np.where(spur, nz.spurious_mean * top * self.rng.exponential(1.0, gain.shape), g)
+        # a false gain is a share of the map's top, never above it: u^k has the mean 1 / (k + 1)
+        k = 1.0 / np.maximum(nz.at("spurious_mean", prog), 1e-3) - 1.0
+        g = np.where(spur, top * self.rng.random(gain.shape) ** np.maximum(k, 0.0), g)
         return np.rint(g).astype(np.int32)
 
     def _nudged_scores(self, gain: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -15,10 +15,17 @@ mission's state (the flown views' line of sight and coverage over the world's re
   ``sigma`` and the share of it that stays with a cell from one decision to the next (``persist``);
 - where the env's map is zero, how often the flight's is not (``p_spurious``) and how large it then is
   (``spurious_mean``, over the map's maximum);
-- where the env's map is positive, how often the flight's is zero (``p_miss``).
+- where the env's map is positive, how often the flight's is zero (``p_miss``);
 
-``uavscan bench gain-noise`` runs it on training worlds and writes the fitted noise (``gain_noise.json``), which
-``uavscan train policy --gain-noise FILE`` applies to the env's maps.
+each over the decisions of the budget's first half, and again over its second (the ``_late`` fields: the model
+drifts from the truth as the mission goes on).
+
+The fit reads a map through its own lens (a gain pushed under the positive share counts as missed, not scaled),
+so ``calibrate`` moves the injected fields until the env's noisy maps fit as the flight's did in what a decision
+reads: the map's order, its top cell, its false and missed gain. ``uavscan bench
+gain-noise`` runs both on training worlds and writes the noise (``gain_noise.json``: the calibrated fields, the
+flight's fit under ``measured``, the calibrated env's under ``simulated``), which ``uavscan train policy
+--gain-noise FILE`` applies to the env's maps.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
                   ) -> dict[str, np.ndarray]:
     """One flown mission of the set-cover ``sac`` on training world ``name``#``seed``: per decision (D, GRID)
     the flight's gain map (``flight``), the env's for the same state (``env``) and the ground truth's (``true``,
-    reference not yet covered), each in its own units."""
+    reference not yet covered), each in its own units; and (D,) the views flown over the budget (``progress``)."""
     from conventions.camera import Intrinsics
     from planner.base import Observation
     from planner.benchmarks.coverage import CoverageCriterion
@@ -63,7 +70,7 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
     sensor = Sensor(scene, Intrinsics.from_hfov(), "dense", seed, cov)
     p = SACPlanner(ctx, seed=seed, weights=weights)
     thesis = CoverageCriterion("thesis")
-    out: dict[str, list] = {"flight": [], "env": [], "true": [], "visits": []}
+    out: dict[str, list] = {"flight": [], "env": [], "true": [], "progress": []}
     covered = np.zeros(len(cov.points), bool)
     known = np.zeros(len(cov.points), bool)
 
@@ -91,6 +98,7 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
         out["flight"].append(np.asarray(p.last_scores.gain, np.float64))
         out["env"].append(gain[0].astype(np.float64))
         out["true"].append(true[0].astype(np.float64))
+        out["progress"].append((len(p.issued) - 1) / ctx.budget_views)  # views flown before this one
         take(vp)
     return {k: np.array(v) for k, v in out.items() if v}
 
@@ -100,12 +108,18 @@ def _unit(m: np.ndarray) -> np.ndarray:
     return m / np.maximum(m.max(axis=1, keepdims=True), 1e-9)
 
 
-def fit(runs: Sequence[dict[str, np.ndarray]]) -> dict:
-    """``GainNoise``'s parameters from ``measure_world`` runs, and how well each map ranks the truth."""
+def _stats(runs: Sequence[dict[str, np.ndarray]], late: bool | None) -> dict | None:
+    """The noise's fields over the decisions of ``runs`` in the budget's first half (``late`` False), its
+    second (True) or all (None); None where there are none."""
     logs, persist_pairs, spur, spur_val, miss = [], [], [], [], []
     rank_flight, rank_env, top_agree = [], [], []
     for r in runs:
-        f, e, t = _unit(r["flight"]), _unit(r["env"]), r["true"]
+        keep = np.ones(len(r["flight"]), bool)
+        if late is not None:
+            keep = (r.get("progress", np.zeros(len(keep))) >= 0.5) == late
+        if not keep.any():
+            continue
+        f, e, t = _unit(r["flight"][keep]), _unit(r["env"][keep]), r["true"][keep]
         fp, ep = f > POSITIVE, e > POSITIVE
         both = fp & ep
         lr = np.where(both, np.log(np.maximum(f, 1e-9)) - np.log(np.maximum(e, 1e-9)), np.nan)
@@ -125,22 +139,94 @@ def fit(runs: Sequence[dict[str, np.ndarray]]) -> dict:
                 rank_flight.append(_spearman(f[k], t[k]))
                 rank_env.append(_spearman(e[k], t[k]))
                 top_agree.append(float(t[k, np.argmax(f[k])] / t[k].max()))
+    if not logs:
+        return None
     lr = np.concatenate(logs)
     pp = np.concatenate(persist_pairs)
-    sigma = float(lr.std())
     steady = len(pp) > 2 and pp.std(axis=0).min() > 0
     persist = float(np.corrcoef(pp[:, 0], pp[:, 1])[0, 1]) if steady else 0.0
     sv = np.concatenate(spur_val)
     return {
-        "sigma": round(sigma, 4), "persist": round(max(0.0, persist), 4),
-        "p_spurious": round(float(np.concatenate(spur).mean()), 4),
-        "spurious_mean": round(float(sv.mean()) if len(sv) else 0.0, 4),
-        "p_miss": round(float(np.concatenate(miss).mean()), 4),
-        "rank_corr_flight_true": round(float(np.nanmean(rank_flight)), 4),
-        "rank_corr_env_true": round(float(np.nanmean(rank_env)), 4),
-        "flight_best_true_share": round(float(np.mean(top_agree)), 4),
-        "decisions": int(sum(len(r["flight"]) for r in runs)), "pairs": int(len(lr)),
+        "sigma": float(lr.std()) if len(lr) else 0.0, "persist": max(0.0, persist),
+        "p_spurious": float(np.concatenate(spur).mean()), "spurious_mean": float(sv.mean()) if len(sv) else 0.0,
+        "p_miss": float(np.concatenate(miss).mean()),
+        "rank_corr_flight_true": float(np.nanmean(rank_flight)), "rank_corr_env_true": float(np.nanmean(rank_env)),
+        "flight_best_true_share": float(np.mean(top_agree)),
+        "pairs": int(len(lr)),
     }
+
+
+def fit(runs: Sequence[dict[str, np.ndarray]]) -> dict:
+    """``GainNoise``'s fields from ``measure_world`` runs (the budget's first half, and its second as the
+    ``_late`` fields where there are such decisions), and how well each map ranks the truth (all decisions)."""
+    every, early, late = _stats(runs, None), _stats(runs, False), _stats(runs, True)
+    if every is None:
+        raise ValueError("no decisions to fit")
+    early = early or every
+    out = {k: round(early[k], 4) for k in sc.GainNoise.PHASED}
+    out["persist"] = round(every["persist"], 4)
+    out.update({f"{k}_late": None if late is None else round(late[k], 4) for k in sc.GainNoise.PHASED})
+    for k in ("rank_corr_flight_true", "rank_corr_env_true", "flight_best_true_share"):
+        out[k] = round(every[k], 4)
+        if late is not None:
+            out[k + "_late"] = round(late[k], 4)
+    out["decisions"] = int(sum(len(r["flight"]) for r in runs))
+    out["pairs"] = every["pairs"]
+    return out
+
+
+def simulate(worlds: Sequence[sc.World], noise: sc.GainNoise, seed: int = 0) -> list[dict[str, np.ndarray]]:
+    """The env's own noisy maps beside its clean ones, one mission per world flown by the model-based rule on the
+    noisy maps (``greedy_actions``, the flight's kind of choice), in ``measure_world``'s form."""
+    b = sc.SetCoverBatch(worlds, len(worlds), seed, aim=True, nudge=True, noise=noise)
+    for i in range(b.n):
+        b.reset(i, world=i, init_az=int(b.rng.integers(sc.GRID_A)))
+    out: dict[str, list] = {"flight": [], "env": [], "true": [], "progress": []}
+    while not b.done().all():
+        g, _, t = b.scores()
+        out["flight"].append(g.astype(np.float64))
+        out["env"].append(b.clean_gain.astype(np.float64))
+        out["true"].append(t.astype(np.float64))
+        out["progress"].append(b.t / b.budget)
+        b.step(sc.greedy_actions(b))
+    st = {k: np.stack(v, axis=1) for k, v in out.items()}  # (mission, decision, ...)
+    return [{k: v[i] for k, v in st.items()} for i in range(b.n)]
+
+
+# what each injected field is moved by, and how hard: (the fit's figure it matches, step per unit of its miss).
+# The spread leads by the top cell's share: a decision acts on a map's top, and a lognormal's log spread
+# under the positive share reads as misses, not as spread.
+CALIBRATION = {"sigma": ("flight_best_true_share", 2.0), "spurious_mean": ("spurious_mean", -1.0),
+               "p_spurious": ("p_spurious", -1.0), "p_miss": ("p_miss", -1.0), "persist": ("persist", -1.0)}
+
+
+def calibrate(target: dict, worlds: Sequence[sc.World], rounds: int = 12, seed: int = 0) -> tuple[sc.GainNoise, dict]:
+    """The ``GainNoise`` whose env maps ``fit`` as the flight's did (``target``, a ``fit`` result) in what a
+    decision reads: how much of the best true gain its top cell holds, how often and how much it sees gain where
+    there is none, how often it misses gain that is there (``CALIBRATION``).
+    The fields start at the fit's own and move by each simulation's miss, a few rounds (the fit reads a noisy
+    map through its own lens: a gain scaled under the positive share counts as missed). The rank correlation
+    with the truth is not matched, only reported. Returns the noise and its simulation's fit."""
+    phases = [""] + (["_late"] if target.get("sigma_late") is not None else [])
+    def of(k: str) -> list[str]:
+        return [""] if k == "persist" else phases  # the lasting share is one figure over the mission
+
+    cur = {k + ph: float(target[k + ph]) for k in CALIBRATION for ph in of(k)}
+    kept = []
+    for r in range(rounds):
+        got = fit(simulate(worlds, sc.GainNoise.from_dict(_clamped(cur)), seed + r))
+        for k, (stat, step) in CALIBRATION.items():
+            for ph in of(k):
+                cur[k + ph] += step * (float(got[stat + ph]) - float(target[stat + ph]))
+        cur = _clamped(cur)
+        if r >= rounds // 2:  # each round's figures are a draw: the later rounds' mean is the estimate
+            kept.append(dict(cur))
+    noise = sc.GainNoise.from_dict({k: float(np.mean([c[k] for c in kept])) for k in cur})
+    return noise, fit(simulate(worlds, noise, seed + rounds))
+
+
+def _clamped(d: dict) -> dict:
+    return {k: min(max(v, 0.0), 1.0 if k.startswith("p") else 10.0) for k, v in d.items()}
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
@@ -156,6 +242,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     from flightsim.scenes import ALL_SCENES
     from planner.benchmarks.options import GainNoiseOptions
+    from planner.benchmarks.setcover import load_world
 
     if meshes:
         raise ValueError("bench gain-noise measures on training worlds; it takes no --mesh")
@@ -169,9 +256,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
                 bar.update(task, description=f"{f}#{s}")
                 runs.append(measure_world(f, s, o.weights, o.views, o.cache_dir))
                 bar.advance(task)
-    noise = fit(runs)
+    measured = fit(runs)
+    worlds = [load_world(f, s, cache_dir=o.cache_dir) for s in o.seeds for f in fams]
+    noise, sim = calibrate(measured, worlds)
     out_dir.mkdir(parents=True, exist_ok=True)
     result = {"bench": "gain-noise", "worlds": [f"{f}#{s}" for s in o.seeds for f in fams], "weights": o.weights,
-              **noise, "wall_s": round(time.perf_counter() - t0, 1)}
+              **noise.to_dict(), "measured": measured,
+              "simulated": {k: sim[k] for k in measured if k in sim}, "wall_s": round(time.perf_counter() - t0, 1)}
     (out_dir / "gain_noise.json").write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -38,16 +38,9 @@ def _rollout(world, noise, steps=8, seed=3):
     for _ in range(steps):
         o = b.observe()
         obs.append({k: v.copy() for k, v in o.items()})
-        clean.append(b._nudged_scores(*_counts(b))[0])
+        clean.append(b.clean_gain.copy())
         rewards.append(b.step(rng.uniform(-1, 1, (b.n, 3)).astype(np.float32))[0])
     return obs, np.array(rewards), clean
-
-
-def _counts(b):
-    gain = np.empty((b.n, b.cover.shape[2]), np.int32)
-    true = np.empty_like(gain)
-    sc.candidate_counts(b.cover, ~b.covered, b.known, gain, true)
-    return gain, true
 
 
 def test_noise_off_is_the_clean_env(world):
@@ -65,32 +58,36 @@ def test_noise_changes_the_actors_maps_not_the_truth_nor_the_reward(world):
     assert not all(np.array_equal(x["maps"], y["maps"]) for x, y in zip(a, b, strict=True))
 
 
-def test_fit_recovers_the_noise_it_is_given(world):
-    """The env's noisy maps against its clean ones, fitted as flight-vs-env maps are: the parameters come back."""
-    runs = []
-    for seed in range(6):
-        b = sc.SetCoverBatch([world], 1, seed=seed, aim=True, nudge=True, noise=NOISE)
-        b.reset(0, world=0, init_az=6 * seed)
-        rng = np.random.default_rng(seed)
-        r = {"flight": [], "env": [], "true": []}
-        while not b.done()[0]:
-            g, _, t = b.scores()
-            r["flight"].append(g[0].astype(float))
-            r["env"].append(b._nudged_scores(*_counts(b))[0][0].astype(float))
-            r["true"].append(t[0].astype(float))
-            b.step(rng.uniform(-1, 1, (1, 3)).astype(np.float32))
-        runs.append({k: np.array(v) for k, v in r.items()})
+def test_calibration_recovers_the_noise_the_env_was_given(world):
+    """The env's noisy maps fitted as flight-vs-env maps are, then calibrated from that fit alone: the noise
+    comes back (the fit alone reads it through its own lens: rounded counts, gains under the positive share)."""
+    runs = gn.simulate([world] * 12, NOISE)
     f = gn.fit(runs)
-    # counts are rounded to whole samples and the map's maximum grows with the noise (small gains then fall
-    # under the positive share, more misses): a loose fit
-    assert abs(f["sigma"] - NOISE.sigma) < 0.1
-    assert abs(f["persist"] - NOISE.persist) < 0.15
-    assert NOISE.p_miss - 0.02 < f["p_miss"] < NOISE.p_miss + 0.12
-    assert abs(f["p_spurious"] - NOISE.p_spurious) < 0.04
-    assert abs(f["spurious_mean"] - NOISE.spurious_mean) < 0.1
+    assert 0 < f["sigma"] <= NOISE.sigma + 0.05 and f["p_miss"] >= NOISE.p_miss - 0.02
     assert f["rank_corr_env_true"] > f["rank_corr_flight_true"]
-    exact = gn.fit([{"flight": r["env"], "env": r["env"], "true": r["true"]} for r in runs])
-    assert exact["sigma"] == 0 and exact["p_miss"] == 0 and exact["p_spurious"] == 0
+    noise, sim = gn.calibrate(f, [world] * 12, rounds=10, seed=11)
+    assert abs(noise.sigma - NOISE.sigma) < 0.15 and abs(noise.persist - NOISE.persist) < 0.15
+    assert abs(noise.p_miss - NOISE.p_miss) < 0.06 and abs(noise.p_spurious - NOISE.p_spurious) < 0.04
+    assert abs(noise.spurious_mean - NOISE.spurious_mean) < 0.1
+    assert abs(sim["flight_best_true_share"] - f["flight_best_true_share"]) < 0.08
+    assert abs(sim["p_spurious"] - f["p_spurious"]) < 0.03 and abs(sim["p_miss"] - f["p_miss"]) < 0.04
+    exact = gn.fit([{**r, "flight": r["env"]} for r in runs])
+    assert exact["sigma"] == exact["p_miss"] == exact["p_spurious"] == exact["sigma_late"] == 0
+
+
+def test_noise_that_grows_over_the_mission_is_fitted_per_half(world):
+    growing = sc.GainNoise(sigma=0.3, persist=0.5, sigma_late=0.9, p_spurious=0.05, p_spurious_late=0.3,
+                           spurious_mean=0.2)
+    assert growing.at("sigma", np.array([0.25, 0.75])).tolist() == pytest.approx([0.3, 0.9])
+    assert growing.at("sigma", np.array([0.0]))[0] == pytest.approx(0.0) and growing.at("p_spurious", 5.0) == 1.0
+    f = gn.fit(gn.simulate([world] * 12, growing))
+    assert f["sigma"] < f["sigma_late"] and f["p_spurious"] < f["p_spurious_late"]
+    # calibrated from that fit alone, the env's maps fit alike in each half in what a decision reads
+    noise, sim = gn.calibrate(f, [world] * 12, rounds=10, seed=11)
+    assert noise.sigma_late is not None and noise.p_spurious < noise.p_spurious_late
+    for ph in ("", "_late"):
+        assert abs(sim["flight_best_true_share" + ph] - f["flight_best_true_share" + ph]) < 0.15
+        assert abs(sim["p_spurious" + ph] - f["p_spurious" + ph]) < 0.06
 
 
 def test_gain_noise_round_trips_and_checks_its_fields():
@@ -132,7 +129,7 @@ def test_bench_gain_noise_writes_the_noise_train_reads(tmp_path):
             "--set", "views=4", "--set", f"cache_dir={tmp_path / 'cache'}", "--artifacts", str(tmp_path / "a")]
     subprocess.run(base + ["--out", str(tmp_path / "r.json")], check=True, capture_output=True, timeout=300, cwd=root)
     r = json.loads((tmp_path / "r.json").read_text())
-    assert r["worlds"] == ["cluster#5000"] and 1 <= r["decisions"] <= 4
+    assert r["worlds"] == ["cluster#5000"] and 1 <= r["measured"]["decisions"] <= 4 and r["sigma_late"] is None
     noise = sc.GainNoise.from_dict(json.loads((tmp_path / "a" / "gain-noise" / "gain_noise.json").read_text()))
     assert noise.sigma == r["sigma"] and not noise.off
     p = subprocess.run(base + ["--set", "seeds=1007"], capture_output=True, text=True, timeout=120, cwd=root)
