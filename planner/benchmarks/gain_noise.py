@@ -48,7 +48,8 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
                   ) -> dict[str, np.ndarray]:
     """One flown mission of the set-cover ``sac`` on training world ``name``#``seed``: per decision (D, GRID)
     the flight's gain map (``flight``), the env's for the same state (``env``) and the ground truth's (``true``,
-    reference not yet covered), each in its own units; and (D,) the views flown over the budget (``progress``)."""
+    reference not yet covered), each in its own units; (D,) the views flown over the budget (``progress``); and
+    the mission's final coverage of the reference (``coverage``)."""
     from conventions.camera import Intrinsics
     from planner.base import Observation
     from planner.benchmarks.coverage import CoverageCriterion
@@ -100,7 +101,9 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
         out["true"].append(true[0].astype(np.float64))
         out["progress"].append((len(p.issued) - 1) / ctx.budget_views)  # views flown before this one
         take(vp)
-    return {k: np.array(v) for k, v in out.items() if v}
+    res = {k: np.array(v) for k, v in out.items() if v}
+    res["coverage"] = np.array(covered[cols].mean())  # the flight's final coverage of the world's reference
+    return res
 
 
 def _unit(m: np.ndarray) -> np.ndarray:
@@ -259,9 +262,19 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     measured = fit(runs)
     worlds = [load_world(f, s, cache_dir=o.cache_dir) for s in o.seeds for f in fams]
     noise, sim = calibrate(measured, worlds)
+    # the same policy on the same worlds in the env, clean and noisy, beside its flight: which one the flight is like
+    from planner.planners.sac import weights_path
+    from planner.policy.setcover_sb3 import evaluate_policy, load_setcover_actor
+
+    actor, meta = load_setcover_actor(weights_path(o.weights))
+    snap = int(meta.get("flight", {}).get("snap", meta["env"].get("snap", 0)))
+    outcome = {"flight": round(float(np.mean([r["coverage"] for r in runs])), 4)}
+    for key, nz in (("env_clean", None), ("env_noisy", noise)):
+        ev = evaluate_policy(actor, worlds, budget=o.views, aim=True, nudge=True, snap=snap, noise=nz)
+        outcome[key] = round(ev["coverage"], 4)
     out_dir.mkdir(parents=True, exist_ok=True)
     result = {"bench": "gain-noise", "worlds": [f"{f}#{s}" for s in o.seeds for f in fams], "weights": o.weights,
-              **noise.to_dict(), "measured": measured,
+              **noise.to_dict(), "final_coverage": outcome, "measured": measured,
               "simulated": {k: sim[k] for k in measured if k in sim}, "wall_s": round(time.perf_counter() - t0, 1)}
     (out_dir / "gain_noise.json").write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -130,6 +130,7 @@ def test_bench_gain_noise_writes_the_noise_train_reads(tmp_path):
     subprocess.run(base + ["--out", str(tmp_path / "r.json")], check=True, capture_output=True, timeout=300, cwd=root)
     r = json.loads((tmp_path / "r.json").read_text())
     assert r["worlds"] == ["cluster#5000"] and 1 <= r["measured"]["decisions"] <= 4 and r["sigma_late"] is None
+    assert all(0.0 < r["final_coverage"][k] <= 1.0 for k in ("flight", "env_clean", "env_noisy"))
     noise = sc.GainNoise.from_dict(json.loads((tmp_path / "a" / "gain-noise" / "gain_noise.json").read_text()))
     assert noise.sigma == r["sigma"] and not noise.off
     p = subprocess.run(base + ["--set", "seeds=1007"], capture_output=True, text=True, timeout=120, cwd=root)
