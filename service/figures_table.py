@@ -208,6 +208,18 @@ def _setcover(r: Result, _: dict) -> tuple[str, str, str]:
     return head, "≥ 10⁴ steps/s on one core", _met({"rate": None if rate is None else rate >= 10_000})
 
 
+def _gain_noise(r: Result, _: dict) -> tuple[str, str, str]:
+    m, c = r.get("measured") or {}, r.get("final_coverage") or {}
+    flight, noisy = c.get("flight"), c.get("env_noisy")
+    head = (f"flown `sac`'s model ({r.get('depth', 'dense')} depth) vs the env's maps, {len(r.get('worlds') or [])} "
+            f"training worlds: its top cell holds {_f(m.get('flight_best_true_share'))} of the best true gain "
+            f"({_f(m.get('flight_best_true_share_late'))} in the budget's second half), rank correlation with the "
+            f"truth {_f(m.get('rank_corr_flight_true'))} (env {_f(m.get('rank_corr_env_true'))}); final coverage "
+            f"flown {_f(flight)}, env {_f(c.get('env_clean'))}, env with the calibrated noise **{_f(noisy)}**")
+    ok = None if flight is None or noisy is None else abs(flight - noisy) <= 0.02
+    return head, "the noisy env's coverage within 0.02 of the flight's", _met({"coverage": ok})
+
+
 def _planner_thesis(r: Result, _: dict) -> tuple[str, str, str]:
     m, b = r.get("planners") or {}, r.get("bars") or {}
     head = (f"{r.get('budget', '—')} views, {len(r.get('scenes') or [])} families, dense depth: coverage sac "
@@ -326,6 +338,7 @@ ROWS: list[tuple[str, Callable[[Result, dict], tuple[str, str, str]], str]] = [
     ("planner_mesh", _nbv_mesh, ": `nbv`"),
     ("planner_mesh", _sac_vs_nbv, ": `sac` against `nbv`"),
     ("setcover", _setcover, ""),
+    ("gain_noise", _gain_noise, ""),
     ("planner_thesis", _planner_thesis, ""),
     ("planner_completed", _planner_completed, ""),
     ("planner_inspection_completed", _nbv_completed, ""),

@@ -44,9 +44,11 @@ POSITIVE = sc.POSITIVE
 
 
 def measure_world(name: str, seed: int, weights: str = "inspection", views: int | None = None,
-                  cache_dir: str | Path | None = sc.CACHE_DIR, n_samples: int = sc.DEFAULT_SAMPLES
-                  ) -> dict[str, np.ndarray]:
-    """One flown mission of the set-cover ``sac`` on training world ``name``#``seed``: per decision (D, GRID)
+                  cache_dir: str | Path | None = sc.CACHE_DIR, n_samples: int = sc.DEFAULT_SAMPLES,
+                  depth: str = "dense") -> dict[str, np.ndarray]:
+    """One flown mission of the set-cover ``sac`` on training world ``name``#``seed`` (its model built from
+    ``depth``: the dense sensor's, or perception's completion of the sparse one, as the planner benchmark's
+    ``depth`` option flies it): per decision (D, GRID)
     the flight's gain map (``flight``), the env's for the same state (``env``) and the ground truth's (``true``,
     reference not yet covered), each in its own units; (D,) the views flown over the budget (``progress``); and
     the mission's final coverage of the reference (``coverage``)."""
@@ -68,7 +70,7 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
     cols = np.flatnonzero(ref)
     batch = sc.SetCoverBatch([world], 1, 0, aim=True, nudge=True)
     batch.reset(0, world=0, init_az=0)
-    sensor = Sensor(scene, Intrinsics.from_hfov(), "dense", seed, cov)
+    sensor = Sensor(scene, Intrinsics.from_hfov(), depth, seed, cov)
     p = SACPlanner(ctx, seed=seed, weights=weights)
     thesis = CoverageCriterion("thesis")
     out: dict[str, list] = {"flight": [], "env": [], "true": [], "progress": []}
@@ -224,7 +226,7 @@ def calibrate(target: dict, worlds: Sequence[sc.World], rounds: int = 12, seed: 
         cur = _clamped(cur)
         if r >= rounds // 2:  # each round's figures are a draw: the later rounds' mean is the estimate
             kept.append(dict(cur))
-    noise = sc.GainNoise.from_dict({k: float(np.mean([c[k] for c in kept])) for k in cur})
+    noise = sc.GainNoise.from_dict({k: round(float(np.mean([c[k] for c in kept])), 4) for k in cur})
     return noise, fit(simulate(worlds, noise, seed + rounds))
 
 
@@ -257,7 +259,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         for s in o.seeds:
             for f in fams:
                 bar.update(task, description=f"{f}#{s}")
-                runs.append(measure_world(f, s, o.weights, o.views, o.cache_dir))
+                runs.append(measure_world(f, s, o.weights, o.views, o.cache_dir, depth=o.depth))
                 bar.advance(task)
     measured = fit(runs)
     worlds = [load_world(f, s, cache_dir=o.cache_dir) for s in o.seeds for f in fams]
@@ -274,6 +276,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         outcome[key] = round(ev["coverage"], 4)
     out_dir.mkdir(parents=True, exist_ok=True)
     result = {"bench": "gain-noise", "worlds": [f"{f}#{s}" for s in o.seeds for f in fams], "weights": o.weights,
+              "depth": o.depth,
               **noise.to_dict(), "final_coverage": outcome, "measured": measured,
               "simulated": {k: sim[k] for k in measured if k in sim}, "wall_s": round(time.perf_counter() - t0, 1)}
     (out_dir / "gain_noise.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -97,6 +97,9 @@ class GainNoiseOptions(BenchOptions):
     seeds: tuple[int, ...] = option((5000,), "training-world seeds per family (5000+: never a benchmark seed)")
     views: int | None = option(None, "views per mission (default: the envelope's budget)", quick=10, full=None)
     weights: str = option("inspection", "the set-cover sac policy flown (planner/weights/NAME or a directory)")
+    depth: str = option("dense", "the depth the flight's model is built from: the dense sensor's (as bench planner "
+                        "flies by default) or perception's completion of the sparse one (as missions fly)",
+                        choices=("dense", "completed"))
     cache_dir: str = option("out/cache/setcover", "world cache directory")
 
     def __post_init__(self) -> None:
