@@ -212,10 +212,10 @@ def _gain_noise(r: Result, _: dict) -> tuple[str, str, str]:
     m, c = r.get("measured") or {}, r.get("final_coverage") or {}
     flight, noisy = c.get("flight"), c.get("env_noisy")
     head = (f"flown `sac`'s model ({r.get('depth', 'dense')} depth) vs the env's maps, {len(r.get('worlds') or [])} "
-            f"training worlds: its top cell holds {_f(m.get('flight_best_true_share'))} of the best true gain "
-            f"({_f(m.get('flight_best_true_share_late'))} in the budget's second half), rank correlation with the "
-            f"truth {_f(m.get('rank_corr_flight_true'))} (env {_f(m.get('rank_corr_env_true'))}); final coverage "
-            f"flown {_f(flight)}, env {_f(c.get('env_clean'))}, env with the calibrated noise **{_f(noisy)}**")
+            f"training worlds: top cell {_f(m.get('flight_best_true_share'))} of the best true gain (2nd half "
+            f"{_f(m.get('flight_best_true_share_late'))}), rank corr. {_f(m.get('rank_corr_flight_true'))} (env "
+            f"{_f(m.get('rank_corr_env_true'))}); final coverage flown {_f(flight)}, env {_f(c.get('env_clean'))}, "
+            f"noisy env **{_f(noisy)}**")
     ok = None if flight is None or noisy is None else abs(flight - noisy) <= 0.02
     return head, "the noisy env's coverage within 0.02 of the flight's", _met({"coverage": ok})
 
