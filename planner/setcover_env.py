@@ -140,6 +140,14 @@ class GainNoise:
         return np.clip(early + w * (late - early), 0.0, 1.0 if name.startswith("p_") else np.inf)
 
     @classmethod
+    def load(cls, path: str | Path) -> GainNoise:
+        """From a ``gain_noise.json``; ValueError saying what is wrong with it otherwise."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (ValueError, TypeError, AttributeError) as e:
+            raise ValueError(f"{path}: not a gain noise file ({e}); `uavscan bench gain-noise` writes one") from e
+
+    @classmethod
     def from_dict(cls, d: dict | None) -> GainNoise:
         """From ``to_dict`` or a ``gain_noise.json`` (its other keys ignored)."""
         return cls(**{k: None if v is None else float(v) for k, v in (d or {}).items()
@@ -470,6 +478,14 @@ class SetCoverBatch:
         self.flown_mask[i] = False
         if self.noise is not None:
             self._field[i] = self.rng.standard_normal(GRID)
+        self._obs = self._scores = None
+
+    def set_sets(self, i: int, covered: np.ndarray, known: np.ndarray) -> None:
+        """Mission i's covered and known sets from bool arrays over its world's reference samples (a flight's
+        state put into the env: ``planner.benchmarks.gain_noise``)."""
+        words = self.worlds[int(self.wid[i])].words
+        self.covered[i] = _pack(np.asarray(covered, bool), words)[: self.W]
+        self.known[i] = _pack(np.asarray(known, bool), words)[: self.W]
         self._obs = self._scores = None
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

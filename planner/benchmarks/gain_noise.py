@@ -91,9 +91,7 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
     budget = views or ctx.budget_views
     while len(p.issued) < budget:
         # the env's maps for this state: its bits set to what the flown views have covered and seen
-        batch.covered[0] = sc._pack(covered[cols], world.words)[: batch.W]
-        batch.known[0] = sc._pack(known[cols], world.words)[: batch.W]
-        batch._scores = batch._obs = None
+        batch.set_sets(0, covered[cols], known[cols])
         gain, _, true = batch.scores()
         vp = p.next_view()
         if vp is None:
@@ -235,10 +233,11 @@ def _clamped(d: dict) -> dict:
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
     if a.std() == 0 or b.std() == 0:
         return float("nan")
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1])
+    return float(spearmanr(a, b).statistic)  # average ranks: a map's many empty cells tie
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:

@@ -352,7 +352,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     seconds = float(o.seconds if o.seconds is not None else (1.5 if quick else 10.0))
     aim, nudge, snap = bool(o.aim), bool(o.nudge), int(o.snap)
-    noise = sc.GainNoise.from_dict(json.loads(Path(o.gain_noise).read_text())) if o.gain_noise else None
+    noise = sc.GainNoise.load(o.gain_noise) if o.gain_noise else None
     batch = sc.SetCoverBatch(worlds, o.n_envs, 0, 0.02, aim=aim, nudge=nudge, snap=snap, noise=noise)
     cpu_rate, wall_rate, steps = _rate(batch, seconds, 0)
     single_cpu, _, _ = _rate(sc.SetCoverBatch(worlds, 1, 1, 0.02, aim=aim, nudge=nudge, snap=snap, noise=noise),

@@ -208,10 +208,9 @@ def _gain_noise(path: Path | None) -> dict | None:
     from planner.setcover_env import GainNoise
 
     try:
-        return GainNoise.from_dict(json.loads(path.read_text())).to_dict()
-    except (ValueError, TypeError, AttributeError) as e:
-        raise typer.BadParameter(f"{path}: not a gain noise file ({e}); `uavscan bench gain-noise` writes one",
-                                 param_hint="--gain-noise") from e
+        return GainNoise.load(path).to_dict()
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--gain-noise") from e
 
 
 def register(app: typer.Typer, groups: dict[str, typer.Typer]) -> None:

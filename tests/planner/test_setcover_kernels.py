@@ -44,4 +44,3 @@ def test_nudged_best_prefers_level_then_nearer():
     # the level view stays; cell 3: 9 beats every aimed row
     assert g.tolist() == [[5, 5, 2, 9]]
     assert t.tolist() == [[51, 51, 21, 91]]
-
