@@ -82,6 +82,8 @@ AIM_LOOKS = 6  # per grid position, looks facing the largest surface patches in 
 NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid position (sac's nudge_m)
 NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
 NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
+STARTS = ("far", "prior")  # SetCoverBatch's first views
+START_SHARE = 0.9  # a "prior" start: the cells within this share of the best prior look are its choices
 SNAP_PRIOR = 0.3  # the box prior's weight in the snap's score (greedy_actions' frontier_weight)
 POSITIVE = 0.02  # a gain at or under this share of its map's maximum counts as none (the model's voxels are coarse)
 
@@ -379,9 +381,15 @@ class SetCoverBatch:
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
                  budget: int | None = None, aim: bool = False, nudge: bool = False, snap: int = 0,
-                 noise: GainNoise | None = None) -> None:
+                 noise: GainNoise | None = None, start: str = "far") -> None:
         if not worlds:
             raise ValueError("no worlds")
+        if start not in STARTS:
+            raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+        # the mission's first view: "far", from the envelope's far radius at the lowest elevation (it sees a
+        # whole side, covers nothing in detail); "prior", the grid cell whose prior term counts the most box-face
+        # samples, as the model-based planner's own first pick is (the flown sac's ``initial`` 0): it covers
+        self.start = start
         if aim and any(w.aim_cover is None for w in worlds):
             raise ValueError("aim needs worlds built with their aimed looks (planner.benchmarks.setcover)")
         if nudge and any(w.nudge_cover is None for w in worlds):
@@ -465,20 +473,41 @@ class SetCoverBatch:
         self.cover[i], self.seen[i] = p["cover_t"][w], p["seen_t"][w]
         if self.nudge:
             self._near[i] = p["nudge_near"][w]
-        self.covered[i] = p["init_cover"][w, a]
-        self.known[i] = p["init_seen"][w, a]
-        self.prior_live[i] = ~p["init_prior_look"][w, a]
-        self.visits[i] = 0
-        self.cur[i] = p["init_vp"][w, a]
-        cell, _ = direction_cell(self.cur[i, 1], self.cur[i, 2])
-        self.visits[i, cell] += 1
-        self.path[i] = 0.0
-        self.t[i] = 1
-        self.flown[i] = []
-        self.flown_mask[i] = False
         if self.noise is not None:
             self._field[i] = self.rng.standard_normal(GRID)
         self._obs = self._scores = None
+        self.flown_mask[i] = False
+        self.path[i] = 0.0
+        self.visits[i] = 0
+        if self.start == "prior":
+            cell = self.prior_start_cell(w, a)
+            vp = p["vp"][w, cell]
+            self.covered[i], self.known[i] = self.cover[i][:, cell], self.seen[i][:, cell]
+            self.prior_live[i] = ~p["prior_look"][w, cell]
+            self.cur[i] = vp
+            self.visits[i, direction_cell(vp[1], vp[2])[0]] += 1
+            self.t[i] = 1
+            self.flown[i] = [cell]
+            self.flown_mask[i, cell] = True
+            return
+        self.covered[i] = p["init_cover"][w, a]
+        self.known[i] = p["init_seen"][w, a]
+        self.prior_live[i] = ~p["init_prior_look"][w, a]
+        self.cur[i] = p["init_vp"][w, a]
+        cell, _ = direction_cell(self.cur[i, 1], self.cur[i, 2])
+        self.visits[i, cell] += 1
+        self.t[i] = 1
+        self.flown[i] = []
+
+    def prior_start_cell(self, w: int, az_col: int) -> int:
+        """World ``w``'s "prior" first view: of the grid cells whose prior term (box-face samples in range and
+        within the incidence limit, as ``nbv`` counts them before it has seen anything) is ≥ 90 % of the best
+        cell's, the one nearest azimuth column ``az_col`` (the mission's start side)."""
+        counts = popcount(self.pool["prior_in"][w])
+        ok = np.flatnonzero(counts >= START_SHARE * counts.max())
+        col = (ok // GRID_R) % GRID_A
+        d = np.abs(col - int(az_col) % GRID_A)
+        return int(ok[np.argmin(np.minimum(d, GRID_A - d))])
 
     def set_sets(self, i: int, covered: np.ndarray, known: np.ndarray) -> None:
         """Mission i's covered and known sets from bool arrays over its world's reference samples (a flight's
@@ -639,8 +668,9 @@ class SetCoverEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, worlds: Sequence[World], path_weight: float = 0.1, budget: int | None = None,
-                 aim: bool = False, nudge: bool = False, snap: int = 0, noise: GainNoise | None = None) -> None:
-        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge, snap, noise)
+                 aim: bool = False, nudge: bool = False, snap: int = 0, noise: GainNoise | None = None,
+                 start: str = "far") -> None:
+        self.batch = SetCoverBatch(worlds, 1, 0, path_weight, budget, aim, nudge, snap, noise, start)
         self.observation_space = observation_space()
         self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 

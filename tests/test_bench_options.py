@@ -316,6 +316,9 @@ def test_train_policy_choices_are_the_librarys() -> None:
     assert [e.value for e in tp.Reward] == list(dict.fromkeys([*env.REWARDS, *SETCOVER_REWARDS]))
     assert [e.value for e in tp.Termination] == list(env.TERMINATIONS)
     assert [e.value for e in tp.ActionMode] == list(action_modes)
+    from planner.setcover_env import STARTS
+
+    assert [e.value for e in tp.Start] == list(STARTS)
 
 
 @pytest.mark.parametrize(("args", "named"), [
@@ -324,6 +327,8 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--env", "setcover", "--reward", "surface"], "--reward"),
     (["--snap", "1"], "--snap"),  # the render env has no grid to snap on
     (["--env", "setcover", "--snap", "9"], "--snap"),
+    (["--start", "prior"], "--start"),  # the render env's episode starts its own way
+    (["--env", "setcover", "--start", "near"], "--start"),
     (["--envelope", "orbit"], "--envelope"),
     (["--variants", "1-x"], "--variants"),
     (["--render-size", "160"], "--render-size"),

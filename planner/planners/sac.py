@@ -19,8 +19,10 @@ A policy trained in the set-cover env (``uavscan train policy --env setcover``: 
 "setcover") flies on the model-based planner's eyes instead of frames: the planner keeps an ``nbv`` planner's
 surface model of the mission's depth (its options pass through: ``range_m``, ``incidence_deg``, ``voxel``,
 …; ``range_m`` defaults to the criterion's range at the mission camera), observes its ``scores()`` as gain
-maps (``planner.setcover_env.nbv_grid_scores``) and flies the grid candidate its action selects, from nbv's
-initial view, for the whole budget. The policy chooses where to fly; where to look from there is the model's
+maps (``planner.setcover_env.nbv_grid_scores``) and flies the grid candidate its action selects for the whole
+budget, after the first view its training env started from (policy.json's ``env.start``; the ``initial``
+option overrides it): "far", one view from the envelope's far radius, or "prior" (``initial`` 0), the
+model-based rule's own first pick on the target box's faces. The policy chooses where to fly; where to look from there is the model's
 (``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
 more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
 also weighs the views ``nbv`` generates from its model within that distance of the policy's position
@@ -162,7 +164,9 @@ class SACPlanner(Planner):
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
                                                                    "aim", "nudge_m")}
-        nbv_opts.setdefault("initial", 1)  # the training env's episode start: one view from the far radius
+        # the training env's episode start (setcover_env.STARTS): one view from the far radius, or none before
+        # the first decision, which is then the model-based rule's own pick on the box prior
+        nbv_opts.setdefault("initial", 0 if self.meta["env"].get("start", "far") == "prior" else 1)
         # the maps are each over their own maximum: 200 samples a term draw them as well as 1 500 (flown AUC on
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
         nbv_opts.setdefault("max_samples", 200)
@@ -224,6 +228,10 @@ class SACPlanner(Planner):
         from planner.setcover_env import nbv_grid_scores
 
         if not self.issued:
+            if int(self.setcover.options.get("initial", 1)) == 0:
+                # no far view first: the model-based rule's own first pick on the box prior, which covers
+                first = self.setcover._propose()
+                return first if first is not None else Viewpoint(self.ctx.r_max, 0.0, self.ctx.el_min)
             raise RuntimeError("the SAC planner needs the initial view flown before it can propose")
         scores = nbv_grid_scores(self.setcover, self.grid, self.trained_nudge_m)
         self.last_scores = scores  # what this decision saw (planner.benchmarks.gain_noise compares it)

@@ -93,10 +93,10 @@ class SetCoverVecEnv(VecEnv):
     def __init__(self, worlds: Sequence[sc.World], n: int = 32, seed: int = 0, path_weight: float = 0.02,
                  budget: int | None = None, reward_scale: float = 10.0, aim: bool = False,
                  nudge: bool = False, reward: str = "coverage", snap: int = 0,
-                 noise: sc.GainNoise | None = None) -> None:
+                 noise: sc.GainNoise | None = None, start: str = "far") -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
-        self.batch = sc.SetCoverBatch(worlds, n, seed, path_weight, budget, aim, nudge, snap, noise)
+        self.batch = sc.SetCoverBatch(worlds, n, seed, path_weight, budget, aim, nudge, snap, noise, start)
         self.reward = reward
         self.reward_scale = float(reward_scale)  # SAC's entropy target is per step: rewards of ~0.02 drown in it
         super().__init__(n, half_observation_space(), spaces.Box(-1.0, 1.0, (3,), np.float32))
@@ -191,6 +191,7 @@ class SetCoverSpec:
     nudge: bool = False  # and its position may move to an aimed one within NUDGE_M, as the flown sac's nudge_m
     snap: int = 0  # the step flies the best cell this many rows / columns around the action's (snap_cells)
     gain_noise: dict | None = None  # setcover_env.GainNoise's fields: the actor's maps as the flown model's
+    start: str = "far"  # the episode's first view (setcover_env.STARTS): "prior" as the flown nbv's first pick
     reward: str = "coverage"  # REWARDS: "auc" weighs each view's new coverage by the views it counts in
     reward_scale: float = 10.0
     batch_size: int = 128
@@ -219,7 +220,7 @@ class SetCoverSpec:
                 "elevations_deg": list(sc.GRID_ELEVATIONS_DEG), "offsets_m": list(sc.GRID_OFFSETS_M),
                 "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
                 "nudge_m": sc.NUDGE_M if self.nudge else 0.0, "snap": int(self.snap),
-                "gain_noise": self.noise().to_dict()}
+                "gain_noise": self.noise().to_dict(), "start": self.start}
 
     def noise(self) -> sc.GainNoise:
         return sc.GainNoise.from_dict(self.gain_noise)
@@ -261,7 +262,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
     say(f"{len(worlds)} worlds")
     resumed = spec.resume and (ckpt / "model.zip").exists()
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed, spec.path_weight, spec.budget_views, spec.reward_scale,
-                         spec.aim, spec.nudge, spec.reward, spec.snap, spec.noise())
+                         spec.aim, spec.nudge, spec.reward, spec.snap, spec.noise(), spec.start)
     buffer = int(min(spec.steps + spec.n_envs, spec.buffer_bytes // _per_transition_bytes(env.observation_space)))
     if resumed:
         model = SAC.load(ckpt / "model.zip", env=env, device="cpu")
@@ -318,7 +319,8 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
                 if eval_every and eval_worlds and n - self.last_eval >= eval_every:
                     self.last_eval = n
                     r = evaluate_policy(self.model.policy, eval_worlds, spec.path_weight, spec.budget_views,
-                                        aim=spec.aim, nudge=spec.nudge, snap=spec.snap, noise=spec.noise())
+                                        aim=spec.aim, nudge=spec.nudge, snap=spec.snap, noise=spec.noise(),
+                                        start=spec.start)
                     ev, evp = round(r["coverage"], 4), round(r["path_m"], 1)
                 wall = wall0 + time.perf_counter() - t_start
                 curve.writerow([n, round(wall, 1), round(ret, 4), round(cov, 4), ev, evp])
@@ -352,7 +354,8 @@ def warm_start(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec, say: 
     SAC then starts from the rule instead of from uniform noise (100k steps of SAC from scratch on two shared
     cores had not moved its mean action)."""
     env = SetCoverVecEnv(worlds, spec.n_envs, spec.seed + 7919, spec.path_weight, spec.budget_views,
-                         spec.reward_scale, spec.aim, spec.nudge, spec.reward, spec.snap, spec.noise())
+                         spec.reward_scale, spec.aim, spec.nudge, spec.reward, spec.snap, spec.noise(),
+                         spec.start)
     obs = env.reset()
     keep: dict[str, list] = {"maps": [], "state": [], "action": []}
     episodes = 0
@@ -412,14 +415,17 @@ def actor_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 def evaluate_policy(policy: Any | None, worlds: Sequence[sc.World], path_weight: float = 0.02,
                     budget: int | None = None, rule: str = "policy", seed: int = 0, aim: bool = False,
-                    nudge: bool = False, snap: int = 0, noise: sc.GainNoise | None = None) -> dict:
+                    nudge: bool = False, snap: int = 0, noise: sc.GainNoise | None = None,
+                    start: str = "far") -> dict:
     """One mission per world and initial azimuth column 0, 12, 24 (deterministic): mean final coverage, AUC
     (mean coverage over the views) and path. ``rule``: policy, greedy (the model-based rule on the env's
     maps) or random; ``aim`` / ``nudge``: each view's look / position as the flown sac's aim / nudge_m choose it;
     ``snap``: the best cell that many rows / columns around the chosen one is flown (``snap_cells``); ``noise``:
-    the actor's and the rule's gain maps as the flown model's (``GainNoise``)."""
+    the actor's and the rule's gain maps as the flown model's (``GainNoise``); ``start``: the first view
+    (``SetCoverBatch``)."""
     starts = (0, 12, 24)
-    b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim, nudge, snap, noise)
+    b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim, nudge, snap, noise,
+                         start)
     for i in range(b.n):
         b.reset(i, world=i // len(starts), init_az=starts[i % len(starts)])
     rng = np.random.default_rng(seed)

@@ -54,6 +54,11 @@ class TrainEnv(StrEnum):
     setcover = "setcover"
 
 
+class Start(StrEnum):
+    far = "far"
+    prior = "prior"
+
+
 class Critic(StrEnum):
     asymmetric = "asymmetric"
     symmetric = "symmetric"
@@ -145,6 +150,11 @@ def train_policy(
                                            "a gain_noise.json (uavscan bench gain-noise: how the flown model's "
                                            "gain maps depart from the env's); the actor's and the rule's maps get "
                                            "that noise, the critic's truth stays exact; policy.json records it."),
+    start: Start = typer.Option(Start.far, "--start", help="setcover only: the episode's first view: far (from the "
+                                "envelope's far radius at the lowest elevation: it sees a whole side and covers "
+                                "nothing in detail) or prior (the grid cell that looks at the most of the target "
+                                "box's faces, as the model-based planner's own first pick: it covers); the flown "
+                                "sac starts the same way."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
@@ -177,17 +187,18 @@ def train_policy(
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
-            gain_noise=_gain_noise(gain_noise),
+            gain_noise=_gain_noise(gain_noise), start=start.value,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir)
         held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
-    if reward == Reward.auc or gamma is not None or snap or gain_noise is not None:
-        raise typer.BadParameter("--reward auc, --gamma, --snap and --gain-noise apply to --env setcover only",
-                                 param_hint="--reward" if reward == Reward.auc else "--gamma" if gamma is not None
-                                 else "--snap" if snap else "--gain-noise")
+    if reward == Reward.auc or gamma is not None or snap or gain_noise is not None or start != Start.far:
+        raise typer.BadParameter("--reward auc, --gamma, --snap, --gain-noise and --start apply to --env setcover "
+                                 "only", param_hint="--reward" if reward == Reward.auc else "--gamma"
+                                 if gamma is not None else "--snap" if snap else "--gain-noise"
+                                 if gain_noise is not None else "--start")
     from planner.train_policy import train
 
     spec = TrainSpec(scenes=scene_names, variants=seeds, steps=steps, seed=seed, out=out, resume=resume,

@@ -464,3 +464,63 @@ def test_a_snapped_step_flies_the_best_cell_and_the_flight_snaps_alike(world):
     for _ in range(12):  # never the same cell twice
         snapped.step(a)
     assert len(set(snapped.flown[0])) == len(snapped.flown[0])
+
+
+def test_a_prior_start_flies_the_best_prior_cell_and_covers(world, tmp_path):
+    """``start="prior"``: the first view is the grid cell nearest the start side among those whose prior term is
+    ≥ 90 % of the best cell's, already flown and counted; the far start covers nothing in detail."""
+    with pytest.raises(ValueError, match="start must be one of"):
+        sc.SetCoverBatch([world], 1, 0, start="near")
+    far = sc.SetCoverBatch([world], 2, 0)
+    prior = sc.SetCoverBatch([world], 2, 0, start="prior")
+    counts = sc.popcount(prior.pool["prior_in"][0])
+    for az in (0, 18):
+        far.reset(0, world=0, init_az=az)
+        prior.reset(0, world=0, init_az=az)
+        cell = prior.flown[0][0]
+        assert prior.t[0] == 1 and prior.flown_mask[0, cell] and prior.flown_mask[0].sum() == 1
+        assert counts[cell] >= sc.START_SHARE * counts.max()
+        np.testing.assert_allclose(prior.cur[0], prior.pool["vp"][0, cell])
+        assert prior.coverage()[0] >= far.coverage()[0]  # (the cluster's box faces are air between houses)
+        assert prior.path[0] == 0.0 and prior.visits[0].sum() == 1
+    # nearest the start side: starting from the opposite side picks a cell on that side when one qualifies
+    cols = (np.flatnonzero(counts >= sc.START_SHARE * counts.max()) // sc.GRID_R) % sc.GRID_A
+    for az in (0, 18):
+        col = (prior.prior_start_cell(0, az) // sc.GRID_R) % sc.GRID_A
+        d = min(abs(col - az), sc.GRID_A - abs(col - az))
+        assert d == min(min(abs(c - az), sc.GRID_A - abs(c - az)) for c in cols)
+    # a tower's faces are its walls: the first view covers them in detail, the far one does not
+    tower = bench.load_world("tower", 5000, n_samples=SAMPLES, cache_dir=tmp_path)
+    b = {k: sc.SetCoverBatch([tower], 1, 0, start=k) for k in sc.STARTS}
+    for v in b.values():
+        v.reset(0, world=0, init_az=0)
+    assert b["prior"].coverage()[0] > 0.02 > b["far"].coverage()[0]
+    # the rest of the episode runs as from any start: a step, a budget
+    prior.reset(1, world=0, init_az=5)
+    r, gained, _ = prior.step(sc.greedy_actions(prior))
+    assert np.all(gained >= 0) and np.all(prior.t == 2)
+
+
+def test_a_policy_trained_from_the_prior_start_flies_nbvs_first_pick(world, tmp_path):
+    import json
+    import shutil
+
+    from planner.planners.nbv import NBVPlanner
+    from planner.planners.sac import SACPlanner, weights_path
+
+    w = tmp_path / "w"
+    shutil.copytree(weights_path("inspection"), w)
+    meta = json.loads((w / "policy.json").read_text())
+    meta["env"]["start"] = "prior"
+    (w / "policy.json").write_text(json.dumps(meta))
+    _, ctx, cov = bench.scene_and_coverage("cluster", 5000, n_samples=SAMPLES)
+    ctx.budget_views = 3
+    p = SACPlanner(ctx, seed=0, weights=str(w))
+    assert p.initial_views() == []
+    views = _fly(p, ctx, cov)
+    first = NBVPlanner(ctx, 0, **{**p.setcover.options}).next_view()  # the rule's own pick, nothing seen yet
+    assert len(views) == 3 and views[0] == first
+    # the far-trained policy keeps its far first view unless the mission overrides it
+    q = SACPlanner(ctx, seed=0, weights="inspection")
+    assert len(q.initial_views()) == 1 and q.initial_views()[0].r == pytest.approx(ctx.r_max)
+    assert SACPlanner(ctx, seed=0, weights="inspection", initial=0).initial_views() == []
