@@ -83,7 +83,7 @@ NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid
 NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
 NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
 STARTS = ("far", "prior")  # SetCoverBatch's first views
-START_SHARE = 0.9  # a "prior" start: the cells within this share of the best prior look are its choices
+START_SHARE = 0.9  # a "prior" start: the cells within this share of the best prior term are its choices
 SNAP_PRIOR = 0.3  # the box prior's weight in the snap's score (greedy_actions' frontier_weight)
 POSITIVE = 0.02  # a gain at or under this share of its map's maximum counts as none (the model's voxels are coarse)
 
@@ -481,23 +481,19 @@ class SetCoverBatch:
         self.visits[i] = 0
         if self.start == "prior":
             cell = self.prior_start_cell(w, a)
-            vp = p["vp"][w, cell]
             self.covered[i], self.known[i] = self.cover[i][:, cell], self.seen[i][:, cell]
             self.prior_live[i] = ~p["prior_look"][w, cell]
-            self.cur[i] = vp
-            self.visits[i, direction_cell(vp[1], vp[2])[0]] += 1
-            self.t[i] = 1
+            self.cur[i] = p["vp"][w, cell]
             self.flown[i] = [cell]
             self.flown_mask[i, cell] = True
-            return
-        self.covered[i] = p["init_cover"][w, a]
-        self.known[i] = p["init_seen"][w, a]
-        self.prior_live[i] = ~p["init_prior_look"][w, a]
-        self.cur[i] = p["init_vp"][w, a]
-        cell, _ = direction_cell(self.cur[i, 1], self.cur[i, 2])
-        self.visits[i, cell] += 1
+        else:
+            self.covered[i] = p["init_cover"][w, a]
+            self.known[i] = p["init_seen"][w, a]
+            self.prior_live[i] = ~p["init_prior_look"][w, a]
+            self.cur[i] = p["init_vp"][w, a]
+            self.flown[i] = []
+        self.visits[i, direction_cell(self.cur[i, 1], self.cur[i, 2])[0]] += 1
         self.t[i] = 1
-        self.flown[i] = []
 
     def prior_start_cell(self, w: int, az_col: int) -> int:
         """World ``w``'s "prior" first view: of the grid cells whose prior term (box-face samples in range and

@@ -22,8 +22,8 @@ surface model of the mission's depth (its options pass through: ``range_m``, ``i
 maps (``planner.setcover_env.nbv_grid_scores``) and flies the grid candidate its action selects for the whole
 budget, after the first view its training env started from (policy.json's ``env.start``; the ``initial``
 option overrides it): "far", one view from the envelope's far radius, or "prior" (``initial`` 0), the
-model-based rule's own first pick on the target box's faces. The policy chooses where to fly; where to look from there is the model's
-(``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
+model-based rule's own first pick on the target box's faces. The policy chooses where to fly; where to look
+from there is the model's (``aim``, 1): the envelope's own look or one facing a patch of uncovered surface in range, whichever covers
 more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
 also weighs the views ``nbv`` generates from its model within that distance of the policy's position
 (docs/planner.md: 8 m helps where walls face inwards and costs on open structures); a policy trained with

@@ -152,9 +152,9 @@ def train_policy(
                                            "that noise, the critic's truth stays exact; policy.json records it."),
     start: Start = typer.Option(Start.far, "--start", help="setcover only: the episode's first view: far (from the "
                                 "envelope's far radius at the lowest elevation: it sees a whole side and covers "
-                                "nothing in detail) or prior (the grid cell that looks at the most of the target "
-                                "box's faces, as the model-based planner's own first pick: it covers); the flown "
-                                "sac starts the same way."),
+                                "nothing in detail) or prior (the grid cell whose prior term counts the most of the "
+                                "target box's faces in range, as the model-based planner's own first pick: it "
+                                "covers); the flown sac starts the same way."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
