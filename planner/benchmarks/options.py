@@ -19,10 +19,15 @@ class PlannerOptions(BenchOptions):
     budget: int | None = option(None, "views per mission (default: inspection quick 12, full 30; thesis quick 8, "
                                 "full 15)")
     planners: tuple[str, ...] | None = option(None, "planners flown (default: planner.benchmarks.planner's "
-                                              "DEFAULT_PLANNERS, THESIS_PLANNERS in thesis mode)")
+                                              "DEFAULT_PLANNERS, THESIS_PLANNERS in thesis mode); "
+                                              "NAME:KEY=VALUE:… flies a planner with options "
+                                              "(nbv:travel_weight=0.4), beside the plain one")
     scenes: tuple[str, ...] | None = option(None, "scene families (default: quick cluster, thesis tavern; full: "
                                             "every family of the mode)")
     seeds: int | None = option(None, "seeds per scene (default: 1 quick or thesis, else 3)")
+    seed_base: int = option(1000, "family i's k-th world is seed seed_base + i + 100·k: 1000 is the benchmark's; "
+                            "3000 (or any base below 5000, the training worlds) flies unseen validation worlds, "
+                            "where a planner's options can be chosen without selecting on the benchmark")
     depth: str = option("dense", "depth fused: the dense sensor or perception's completion of the sparse one",
                         choices=("dense", "completed"))
     pose_noise: float = option(0.0, "σ of the noise on the fused poses (m and degrees)")
@@ -42,6 +47,16 @@ class PlannerOptions(BenchOptions):
                         "it as it comes)")
     photo: bool = option(True, "with depth=completed: the service's multi-view photometric refinement before "
                          "fusion (perception.photo_refine)")
+
+    def __post_init__(self) -> None:
+        from planner.benchmarks.planner_scene import planner_variant
+
+        if self.seed_base < 0 or self.seed_base + 99 + 100 * ((self.seeds or 3) - 1) >= 5000:
+            # setcover_env.TRAIN_SEED0: a validation world must not be one the policies were trained on
+            raise ValueError(f"seed_base {self.seed_base} with {self.seeds or 3} seeds reaches the training worlds "
+                             "(5000+): take a base below 5000 − 100 × seeds")
+        for name in self.planners or ():
+            planner_variant(name)  # NAME:KEY=VALUE:…: a malformed option is refused before the run
 
 
 @dataclass(frozen=True)

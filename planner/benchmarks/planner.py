@@ -18,7 +18,11 @@ over the dense candidate set with ground-truth visibility (the ceiling); ``full`
 inspection mode (the 288-view hemisphere in thesis mode).
 
 Options (``--set K=V``): ``mode``; ``depth`` = dense | completed; ``pose_noise`` (m and deg σ on the fused
-poses, default 0); ``budget``; ``planners``; ``scenes``; ``seeds``; ``samples`` (surface samples, 3000);
+poses, default 0); ``budget``; ``planners`` (``NAME:KEY=VALUE:…`` flies a planner with options of its own,
+``nbv:travel_weight=0.4``, paired with the others like any planner); ``scenes``; ``seeds``; ``seed_base`` (1000:
+family i's k-th world is seed ``seed_base`` + i + 100·k; another base below the training worlds' 5000 flies
+validation worlds, where a planner's options are chosen without selecting on the benchmark's own scenes);
+``samples`` (surface samples, 3000);
 ``points`` (fusion metric points); ``workers`` (scene processes, 2 at most: this is a 2-core machine; 1 runs in
 process); ``up`` (z | y, the up axis of ``--mesh`` files); ``cache`` = 0 and ``cache_dir`` (the scenes' ground truth,
 out/cache/bench_planner by default, planner/benchmarks/scene_cache.py); with ``depth=completed``, ``gate=off`` (fuse
@@ -59,7 +63,8 @@ def scene_list(options: dict, quick: bool, mode: str, meshes: list[Path]) -> lis
     # the orbit-breaking families first: a run cut short has measured what the inspection mode is for
     default = SCENE_NAMES if mode == "thesis" else PLANNER_SCENES + SCENE_NAMES
     names = options.get("scenes", ("tavern" if mode == "thesis" else "cluster") if quick else ",".join(default))
-    return [(n, 1000 + i + 100 * k) for k in range(seeds) for i, n in enumerate(names.split(",")) if n]
+    base = int(options.get("seed_base", 1000))
+    return [(n, base + i + 100 * k) for k in range(seeds) for i, n in enumerate(names.split(",")) if n]
 
 
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:

@@ -52,6 +52,19 @@ class SceneSpec:
     photo: bool = True  # depth=completed: the service's multi-view photometric refinement before fusion
 
 
+def planner_variant(name: str) -> tuple[str, dict[str, str]]:
+    """``NAME:KEY=VALUE:…`` (``nbv:travel_weight=0.4``) → the planner and the options it flies with beyond the
+    benchmark's own: variants of one planner sit side by side in a run, each paired with the others."""
+    pname, *pairs = name.split(":")
+    opts = {}
+    for kv in pairs:
+        key, eq, value = kv.partition("=")
+        if not eq or not key:
+            raise ValueError(f"planner {name!r}: options are KEY=VALUE after the name, got {kv!r}")
+        opts[key] = value
+    return pname, opts
+
+
 def _pose_key(pose: np.ndarray) -> bytes:
     return np.round(np.asarray(pose, np.float64)[:3, :], 6).tobytes()
 
@@ -166,18 +179,19 @@ def measure_scene(spec: SceneSpec, progress: Any = None) -> dict:
     for name in spec.planners:
         say(f"{label} {name}")
         opts: dict[str, Any] = {}
-        pname = name
-        if name == "full":
+        pname, extra = planner_variant(name)
+        if pname == "full":
             opts["viewpoints"] = full_vps
-        elif name == "oracle":
+        elif pname == "oracle":
             opts = {"candidates": cands, "covers": covers}
-        elif name == "ig":
+        elif pname == "ig":
             opts = dict(spec.ig_options)
-        elif name == "nbv":  # the benchmark's own criterion, stated at the mission camera whatever is rendered
+        elif pname == "nbv":  # the benchmark's own criterion, stated at the mission camera whatever is rendered
             opts = {"range_m": cov.criterion.max_range_m, "incidence_deg": cov.criterion.incidence_max_deg}
-        elif name.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
-            pname, opts = "sac", {"weights": name[4:]}
-        fuse = not (name == "full" and mode == "inspection")  # 600+ frames: the curve says enough
+        elif pname.startswith("sac_"):  # another shipped policy: sac_mixed, sac_tavern
+            pname, opts = "sac", {"weights": pname[4:]}
+        opts.update(extra)
+        fuse = not (pname == "full" and mode == "inspection")  # 600+ frames: the curve says enough
         r = fly(pname, ctx, sensor, seed=spec.variant, options=opts, sense=fuse)
         runs[name] = r
         n = len(r["views"])

@@ -134,3 +134,39 @@ def test_the_full_scan_alone_runs_to_its_figures(tmp_path: Path) -> None:
               options={"budget": "5", "points": "800", "samples": "600", "planners": "full", "mode": "thesis"})
     assert list(res["planners"]) == ["full"] and res["planners"]["full"]["coverage"] > 0.5
     assert res["pngs"]["coverage_vs_views"] is None and res["pngs"]["trajectories"] == []
+
+
+def test_scene_list_flies_validation_worlds_from_another_seed_base() -> None:
+    from planner.benchmarks.planner import scene_list
+
+    bench = scene_list({"scenes": "tavern,grove", "seeds": "2"}, False, "inspection", [])
+    assert bench == [("tavern", 1000), ("grove", 1001), ("tavern", 1100), ("grove", 1101)]
+    val = scene_list({"scenes": "tavern,grove", "seeds": "2", "seed_base": "3000"}, False, "inspection", [])
+    assert val == [("tavern", 3000), ("grove", 3001), ("tavern", 3100), ("grove", 3101)]
+
+
+def test_planner_variants_parse_and_refuse_a_malformed_option() -> None:
+    from planner.benchmarks.options import PlannerOptions
+    from planner.benchmarks.planner_scene import planner_variant
+
+    assert planner_variant("nbv") == ("nbv", {})
+    assert planner_variant("nbv:travel_weight=0.4:initial=1") == ("nbv", {"travel_weight": "0.4", "initial": "1"})
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        planner_variant("nbv:travel_weight")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        PlannerOptions.parse({"planners": "nbv,nbv:=3"})
+    # a validation base must stay clear of the training worlds (5000+)
+    with pytest.raises(ValueError, match="training worlds"):
+        PlannerOptions.parse({"seed_base": "4900"})
+    assert PlannerOptions.parse({"seed_base": "3000"}).seed_base == 3000
+
+
+def test_a_planner_variant_flies_with_its_options_beside_the_plain_one(tmp_path: Path) -> None:
+    res = run(quick=True, meshes=[_u_building(tmp_path / "u.ply")], out_dir=tmp_path / "out",
+              options={"budget": "6", "points": "1000", "samples": "800", "planners": "nbv,nbv:travel_weight=3"})
+    scene = res["per_scene"]["u"]
+    assert set(res["planners"]) == {"nbv", "nbv:travel_weight=3"}
+    # a heavy travel cost keeps each leg short: the variant flies its own choices, not the plain planner's
+    assert scene["nbv:travel_weight=3"]["path_m"] < scene["nbv"]["path_m"]
+    d, p = res["paired_nbv"]["nbv:travel_weight=3"], res["planners"]
+    assert d["auc_diff"] == pytest.approx(p["nbv"]["auc"] - p["nbv:travel_weight=3"]["auc"])  # nbv − the variant
