@@ -329,6 +329,8 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--env", "setcover", "--snap", "9"], "--snap"),
     (["--start", "prior"], "--start"),  # the render env's episode starts its own way
     (["--env", "setcover", "--start", "near"], "--start"),
+    (["--discovery-m", "12"], "--discovery-m"),  # the render env's frames are what it knows
+    (["--env", "setcover", "--discovery-m", "0.5"], "--discovery-m"),
     (["--envelope", "orbit"], "--envelope"),
     (["--variants", "1-x"], "--variants"),
     (["--render-size", "160"], "--render-size"),

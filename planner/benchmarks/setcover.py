@@ -61,6 +61,7 @@ def _source_digest() -> str:
     h.update(inspect.getsource(prior_bits).encode())
     h.update(inspect.getsource(aimed_bits).encode())
     h.update(inspect.getsource(nudge_bits).encode())
+    h.update(inspect.getsource(resolvable).encode())
     import planner.planners.nbv
     import planner.surface_model
 
@@ -76,9 +77,11 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None) -> str:
+def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None,
+              discovery_m: float | None = None) -> str:
     h = hashlib.sha256(json.dumps([name, int(seed), mode, int(n_samples), budget, GRID_ELEVATIONS_DEG,
-                                   GRID_OFFSETS_M, GRID_A, AIM_LOOKS, NUDGE_M, NUDGE_VIEWS, NUDGE_K]).encode())
+                                   GRID_OFFSETS_M, GRID_A, AIM_LOOKS, NUDGE_M, NUDGE_VIEWS, NUDGE_K]
+                                  + ([] if discovery_m is None else [float(discovery_m)])).encode())
     h.update(_source_digest().encode())
     return h.hexdigest()[:24]
 
@@ -100,9 +103,11 @@ def scene_and_coverage(name: str, seed: int, mode: str = "inspection", n_samples
 
 
 def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
-                budget: int | None = None) -> World:
+                budget: int | None = None, discovery_m: float | None = None) -> World:
     """Ray-casts one world's bit sets (~1–2 s): the reference is what some grid view sees at any range (the
-    benchmark's full scan in inspection mode is the same candidate set)."""
+    benchmark's full scan in inspection mode is the same candidate set). ``discovery_m`` (None: any range)
+    thins what each view *sees* — the surface it makes known — to what a depth frame resolves (``resolvable``);
+    what it covers, and the reference, stay as they are."""
     from planner.benchmarks.coverage import CoverageCriterion
 
     _, ctx, cov = scene_and_coverage(name, seed, mode, n_samples, budget)
@@ -114,6 +119,7 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
     poses = [ctx.pose(v) for v in uniq] + [ctx.pose(v) for v in init]
     seen = cov.covered(poses, CoverageCriterion("thesis"))
     ref = seen[:len(uniq)].any(axis=0)
+    known = resolvable(seen, poses, cov.points, discovery_m, int(seed))
     cov.restrict_to(ref)
     cover = cov.covered(poses)
     words = (len(cov.points) + 63) // 64
@@ -123,9 +129,9 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
         p = _pack(m[:, cols], words)
         return p[rows], p[len(uniq):]
 
-    (gc, ic), (gs, is_) = bits(cover), bits(seen & ref)
-    aim_cover, aim_seen = aimed_bits(ctx, cov, uniq, rows, cols, words)
-    nudge = nudge_bits(ctx, cov, uniq, seen[:len(uniq)], rows, cols, words)
+    (gc, ic), (gs, is_) = bits(cover), bits(known & ref)
+    aim_cover, aim_seen = aimed_bits(ctx, cov, uniq, rows, cols, words, discovery_m, int(seed) + 1)
+    nudge = nudge_bits(ctx, cov, uniq, seen[:len(uniq)], rows, cols, words, discovery_m, int(seed) + 2)
     pin, plook = prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)
     prior_in, prior_look = _pack(pin, PRIOR_WORDS), _pack(plook, PRIOR_WORDS)
     r_lo = np.array([min(ctx.r_inner(float(a), math.radians(e)), ctx.r_max) for e in GRID_ELEVATIONS_DEG
@@ -140,8 +146,22 @@ def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int =
                  aim_cover=aim_cover, aim_seen=aim_seen, **nudge)
 
 
+def resolvable(seen: np.ndarray, poses: Sequence[np.ndarray], points: np.ndarray, discovery_m: float | None,
+               seed: int) -> np.ndarray:
+    """``seen`` (views, samples) as far as a depth frame puts it into the flight's model: the returns of a
+    thinned depth image fall on the surface ever more sparsely with range, so a sample ``d`` from the camera
+    is kept with probability min(1, (``discovery_m`` / d)²) — all of it within ``discovery_m``, about where
+    the stride's returns are a voxel apart. None: everything seen, at any range."""
+    if discovery_m is None:
+        return seen
+    origins = np.array([np.asarray(p, np.float64)[:3, 3] for p in poses]).reshape(-1, 3)
+    d = np.linalg.norm(np.asarray(points, np.float64)[None] - origins[:, None], axis=2)
+    p_keep = np.minimum(1.0, (float(discovery_m) / np.maximum(d, 1e-6)) ** 2)
+    return seen & (np.random.default_rng(seed).random(d.shape) < p_keep)
+
+
 def aimed_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], rows: np.ndarray, cols: np.ndarray,
-               words: int) -> tuple[np.ndarray, np.ndarray]:
+               words: int, discovery_m: float | None = None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(GRID, AIM_LOOKS, words) cover and seen bits of the looks a flown ``sac`` may take at each grid
     position (``NBVPlanner.aim_from``): facing the centre of one of the reference surface's patches (the
     planner's AIM_CELL_M grid) in range and within the incidence limit, the largest patches first. The flight
@@ -184,12 +204,13 @@ def aimed_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], rows: np.ndarray, 
     if looks:
         i, k = np.array(where).T
         ac[i, k] = _pack(cov.covered(looks)[:, cols], words)
-        as_[i, k] = _pack(cov.covered(looks, CoverageCriterion("thesis"))[:, cols], words)
+        seen = resolvable(cov.covered(looks, CoverageCriterion("thesis")), looks, cov.points, discovery_m, seed)
+        as_[i, k] = _pack(seen[:, cols], words)
     return ac[rows], as_[rows]
 
 
 def nudge_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], seen: np.ndarray, rows: np.ndarray,
-               cols: np.ndarray, words: int) -> dict[str, np.ndarray]:
+               cols: np.ndarray, words: int, discovery_m: float | None = None, seed: int = 0) -> dict[str, np.ndarray]:
     """The world's aimed positions (World.nudge_*): ``nbv``'s generator (``aimed_views_of``) on the reference
     surface's patches — the flight generates them on its model's uncovered patches, largest first — with their
     cover / seen / box-prior bits and, per grid cell, the ones within NUDGE_M of it. A reference normal is a
@@ -216,7 +237,8 @@ def nudge_bits(ctx: Any, cov: Any, uniq: Sequence[Viewpoint], seen: np.ndarray, 
     n = len(views)
     poses = [ctx.pose(v) for v in views]
     out["nudge_cover"][:n] = _pack(cov.covered(poses)[:, cols], words)
-    out["nudge_seen"][:n] = _pack(cov.covered(poses, CoverageCriterion("thesis"))[:, cols], words)
+    out["nudge_seen"][:n] = _pack(resolvable(cov.covered(poses, CoverageCriterion("thesis")), poses, cov.points,
+                                             discovery_m, seed)[:, cols], words)
     out["nudge_vp"][:n] = [v.as_array() for v in views]
     out["nudge_prior_look"][:n] = _pack(prior_bits(ctx, poses, cov.criterion.max_range_m, cov.rs)[1], PRIOR_WORDS)
     where = np.array([ctx.position(v) for v in views])
@@ -272,18 +294,19 @@ def prior_bits(ctx: Any, poses: Sequence[np.ndarray], range_m: float, rs: Any) -
 
 
 def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
-               budget: int | None = None, cache_dir: str | Path | None = CACHE_DIR) -> World:
+               budget: int | None = None, cache_dir: str | Path | None = CACHE_DIR,
+               discovery_m: float | None = None) -> World:
     """``build_world`` through the on-disk cache (None: no cache)."""
     if cache_dir is None:
-        return build_world(name, seed, mode, n_samples, budget)
-    path = Path(cache_dir) / f"{name}_{seed}_{world_key(name, seed, mode, n_samples, budget)}.npz"
+        return build_world(name, seed, mode, n_samples, budget, discovery_m)
+    path = Path(cache_dir) / f"{name}_{seed}_{world_key(name, seed, mode, n_samples, budget, discovery_m)}.npz"
     if path.is_file():
         try:
             with np.load(path) as z:
                 return World.from_arrays({k: z[k] for k in z.files})
         except (OSError, ValueError, KeyError):
             pass  # a torn file: rebuild it
-    w = build_world(name, seed, mode, n_samples, budget)
+    w = build_world(name, seed, mode, n_samples, budget, discovery_m)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.npz")
     np.savez_compressed(tmp, **w.arrays())
@@ -293,7 +316,8 @@ def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = 
 
 def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] | int = 8,
                     mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
-                    cache_dir: str | Path | None = CACHE_DIR, say: Any = None) -> list[World]:
+                    cache_dir: str | Path | None = CACHE_DIR, say: Any = None,
+                    discovery_m: float | None = None) -> list[World]:
     """Worlds of every family (default: all 11) at ``seeds`` (an int n: TRAIN_SEED0 + 0…n−1)."""
     from flightsim.scenes import ALL_SCENES
 
@@ -302,7 +326,7 @@ def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] 
     out = []
     for s in seeds:
         for f in fams:
-            out.append(load_world(f, s, mode, n_samples, budget, cache_dir))
+            out.append(load_world(f, s, mode, n_samples, budget, cache_dir, discovery_m))
             if say:
                 say(f"world {f}#{s}: {out[-1].n_ref} reference samples")
     return out
@@ -310,13 +334,13 @@ def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] 
 
 def eval_worlds(families: Sequence[str] | None = None, mode: str = "inspection",
                 n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
-                cache_dir: str | Path | None = CACHE_DIR) -> list[World]:
+                cache_dir: str | Path | None = CACHE_DIR, discovery_m: float | None = None) -> list[World]:
     """One world per family at the planner benchmark's first seed (1000 + the family's index): never trained on."""
     from flightsim.scenes import ALL_SCENES
 
     fams = list(families or ALL_SCENES)
-    return [load_world(f, 1000 + (ALL_SCENES.index(f) if f in ALL_SCENES else i), mode, n_samples, budget, cache_dir)
-            for i, f in enumerate(fams)]
+    return [load_world(f, 1000 + (ALL_SCENES.index(f) if f in ALL_SCENES else i), mode, n_samples, budget, cache_dir,
+                       discovery_m) for i, f in enumerate(fams)]
 
 
 def _rate(batch, seconds: float, seed: int) -> tuple[float, float, int]:

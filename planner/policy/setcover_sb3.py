@@ -192,6 +192,8 @@ class SetCoverSpec:
     snap: int = 0  # the step flies the best cell this many rows / columns around the action's (snap_cells)
     gain_noise: dict | None = None  # setcover_env.GainNoise's fields: the actor's maps as the flown model's
     start: str = "far"  # the episode's first view (setcover_env.STARTS): "prior" as the flown nbv's first pick
+    # what a view makes known: everything it sees (None) or as a depth frame resolves it (setcover.resolvable)
+    discovery_m: float | None = None
     reward: str = "coverage"  # REWARDS: "auc" weighs each view's new coverage by the views it counts in
     reward_scale: float = 10.0
     batch_size: int = 128
@@ -220,7 +222,8 @@ class SetCoverSpec:
                 "elevations_deg": list(sc.GRID_ELEVATIONS_DEG), "offsets_m": list(sc.GRID_OFFSETS_M),
                 "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
                 "nudge_m": sc.NUDGE_M if self.nudge else 0.0, "snap": int(self.snap),
-                "gain_noise": self.noise().to_dict(), "start": self.start}
+                "gain_noise": self.noise().to_dict(), "start": self.start,
+                **({} if self.discovery_m is None else {"discovery_m": float(self.discovery_m)})}
 
     def noise(self) -> sc.GainNoise:
         return sc.GainNoise.from_dict(self.gain_noise)

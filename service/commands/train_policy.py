@@ -155,6 +155,10 @@ def train_policy(
                                 "nothing in detail) or prior (the grid cell whose prior term counts the most of the "
                                 "target box's faces in range, as the model-based planner's own first pick: it "
                                 "covers); the flown sac starts the same way."),
+    discovery_m: float | None = typer.Option(None, "--discovery-m", min=1.0, help="setcover only: a view makes "
+                                             "known the surface it sees within this many metres, and beyond "
+                                             "it a share (m / range)² — what a thinned depth frame puts into "
+                                             "the flight's model (default: all it sees, at any range)."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
@@ -187,13 +191,16 @@ def train_policy(
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
-            gain_noise=_gain_noise(gain_noise), start=start.value,
+            gain_noise=_gain_noise(gain_noise), start=start.value, discovery_m=discovery_m,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
-                                 sc_spec.cache_dir)
-        held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir)
+                                 sc_spec.cache_dir, discovery_m=discovery_m)
+        held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir,
+                               discovery_m)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
+    if discovery_m is not None:
+        raise typer.BadParameter("--discovery-m applies to --env setcover only", param_hint="--discovery-m")
     if reward == Reward.auc or gamma is not None or snap or gain_noise is not None or start != Start.far:
         raise typer.BadParameter("--reward auc, --gamma, --snap, --gain-noise and --start apply to --env setcover "
                                  "only", param_hint="--reward" if reward == Reward.auc else "--gamma"

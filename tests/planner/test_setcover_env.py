@@ -524,3 +524,37 @@ def test_a_policy_trained_from_the_prior_start_flies_nbvs_first_pick(world, tmp_
     q = SACPlanner(ctx, seed=0, weights="inspection")
     assert len(q.initial_views()) == 1 and q.initial_views()[0].r == pytest.approx(ctx.r_max)
     assert SACPlanner(ctx, seed=0, weights="inspection", initial=0).initial_views() == []
+
+
+def test_resolvable_keeps_what_is_near_and_thins_with_range() -> None:
+    seen = np.ones((2, 400), bool)
+    pts = np.zeros((400, 3))
+    pts[:200, 0] = 5.0  # near: 5 m from the first camera
+    pts[200:, 0] = 40.0  # far: 40 m
+    poses = [np.eye(4), np.eye(4)]
+    assert bench.resolvable(seen, poses, pts, None, 0) is seen  # None: all it sees, at any range
+    kept = bench.resolvable(seen, poses, pts, 10.0, 0)
+    assert kept[:, :200].all()  # within discovery_m all of it
+    share = kept[:, 200:].mean()  # beyond it (10 / 40)² of it
+    assert 0.03 < share < 0.10
+    assert np.array_equal(kept, bench.resolvable(seen, poses, pts, 10.0, 0))  # seeded
+    assert not (bench.resolvable(~seen, poses, pts, 10.0, 0)).any()  # never more than seen
+
+
+def test_discovery_thins_what_views_make_known_and_nothing_else(world, tmp_path) -> None:
+    near = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=tmp_path, discovery_m=8.0)
+    assert bench.world_key("cluster", 5000, "inspection", SAMPLES, None, 8.0) != bench.world_key(
+        "cluster", 5000, "inspection", SAMPLES, None)
+    for k in ("cover", "init_cover", "aim_cover", "vp", "r_lo", "prior_in", "nudge_cover", "nudge_vp"):
+        assert np.array_equal(getattr(near, k), getattr(world, k)), k  # coverage and geometry unchanged
+    assert near.n_ref == world.n_ref
+    for k in ("seen", "init_seen", "aim_seen", "nudge_seen"):
+        a, b = getattr(world, k), getattr(near, k)
+        assert not (b & ~a).any(), k  # a subset of what the view sees
+    # the far views, which see a whole side, make the least of it known
+    pc = sc.popcount
+    assert pc(near.init_seen).sum() < 0.9 * pc(world.init_seen).sum()
+    from planner.policy.setcover_sb3 import SetCoverSpec
+
+    assert SetCoverSpec(discovery_m=8.0).env_config()["discovery_m"] == 8.0  # policy.json records it
+    assert "discovery_m" not in SetCoverSpec().env_config()
