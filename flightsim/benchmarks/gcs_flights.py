@@ -58,6 +58,10 @@ def mavproxy_mission(work: Path | None = None, speedup: float = 10.0, timeout_s:
                 and res["home_error_m"] <= 1.0)
         finally:
             mp.close()
+            # what MAVProxy said of the vehicle over the whole session (the transcript kept is its tail only)
+            text = "\n".join(mp.lines)
+            res["said"] = {"mode_loiter": "Mode LOITER" in text, "no_mode_mapping": "No mode mapping" in text,
+                           "fence_breach": "fence breach" in text}
             res["transcript"] = mp.lines[-60:]
     res["seconds"] = round(time.monotonic() - t0, 1)
     return res

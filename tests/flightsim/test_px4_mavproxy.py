@@ -16,4 +16,5 @@ def test_mavproxy_loads_flies_and_returns_a_mission(tmp_path):
     assert steps["mission_by"] in ("mode", "long") and steps["rtl_by"] in ("mode", "long"), out
     assert steps["second_leg"] and steps["disarmed"], out
     assert res["mavproxy_mission_ok"] and res["home_error_m"] <= 1.0, (res["home_error_m"], out)
-    assert "Mode LOITER" in out and "No mode mapping" not in out and "fence breach" not in out, out
+    said = res["said"]  # over the whole session: the transcript is its last 60 lines
+    assert said["mode_loiter"] and not said["no_mode_mapping"] and not said["fence_breach"], (said, out)
