@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from planner.policy.checkpoint import save_checkpoint, write_atomic
+
 REPLAY_MEMORY_BUDGET_BYTES = 1 << 30  # Table 4.1 asks 10⁶ transitions; SB3 preallocates, so cap to 1 GiB
 
 
@@ -82,11 +84,11 @@ def save_policy(model, spec: TrainSpec, out: Path, extra: dict | None = None) ->
     import torch
 
     state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
-    torch.save(state, out / "policy.pt")
+    write_atomic(out / "policy.pt", lambda f: torch.save(state, f))
     meta = {"env": spec.env_config(), "scenes": list(spec.scenes), "variants": list(spec.variants),
             "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
             "algorithm": "stable-baselines3 SAC", **(extra or {})}
-    (out / "policy.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    write_atomic(out / "policy.json", lambda f: f.write((json.dumps(meta, indent=2, default=str) + "\n").encode()))
 
 
 def _episode_stats(out: Path) -> dict:
@@ -160,8 +162,7 @@ def train(spec: TrainSpec, progress: bool = True, world_factory: Callable | None
                 self.bar.update(self.task, completed=self.num_timesteps, info=info)
             if self.num_timesteps - self.last_ckpt >= spec.checkpoint_every:
                 self.last_ckpt = self.num_timesteps
-                self.model.save(ckpt / "model.zip")
-                self.model.save_replay_buffer(ckpt / "replay.pkl")
+                save_checkpoint(self.model, ckpt)
                 save_policy(self.model, spec, out)
             return True
 
@@ -174,8 +175,7 @@ def train(spec: TrainSpec, progress: bool = True, world_factory: Callable | None
     if remaining:
         model.learn(remaining, callback=Callback(), reset_num_timesteps=False, log_interval=1)
     wall = time.perf_counter() - t0
-    model.save(ckpt / "model.zip")
-    model.save_replay_buffer(ckpt / "replay.pkl")
+    save_checkpoint(model, ckpt)
     stats = _episode_stats(out)
     result = {"steps": int(model.num_timesteps), "wall_s": round(wall, 1),
               "steps_per_s": round(remaining / wall, 2) if wall > 0 and remaining else None, **stats}

@@ -28,6 +28,7 @@ from stable_baselines3.sac.policies import MultiInputPolicy
 from torch import nn
 
 from planner import setcover_env as sc
+from planner.policy.checkpoint import save_checkpoint, write_atomic
 
 
 class GainMapFeatures(BaseFeaturesExtractor):
@@ -235,14 +236,14 @@ def _per_transition_bytes(space: spaces.Dict) -> int:
 
 def save_setcover_policy(model: Any, spec: SetCoverSpec, out: Path, extra: dict | None = None) -> None:
     state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
-    torch.save(state, out / "policy.pt")
+    write_atomic(out / "policy.pt", lambda f: torch.save(state, f))
     meta = {"env": spec.env_config(), "scenes": list(spec.families or []) or "all", "variants": list(spec.seeds),
             "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
             "algorithm": "stable-baselines3 SAC (set-cover env, gain-map observation, "
                          + ("asymmetric critic)" if spec.privileged_critic else "critic on the actor's observation)"),
             "privileged_critic": spec.privileged_critic,
             **(extra or {})}
-    (out / "policy.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    write_atomic(out / "policy.json", lambda f: f.write((json.dumps(meta, indent=2, default=str) + "\n").encode()))
 
 
 def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable[[str], Any] = print,
@@ -332,8 +333,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
                 say(f"step {n}: ep_return {ret:.3f} coverage {cov:.3f} {'eval ' + str(ev) if ev != '' else ''}")
             if n - self.last_ckpt >= spec.checkpoint_every:
                 self.last_ckpt = n
-                self.model.save(ckpt / "model.zip")
-                self.model.save_replay_buffer(ckpt / "replay.pkl")
+                save_checkpoint(self.model, ckpt)
                 save_setcover_policy(self.model, spec, out)
             return True
 
@@ -343,8 +343,7 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
         model.learn(remaining, callback=Callback(), reset_num_timesteps=False, log_interval=10)
     wall = time.perf_counter() - t0
     curve_f.close()
-    model.save(ckpt / "model.zip")
-    model.save_replay_buffer(ckpt / "replay.pkl")
+    save_checkpoint(model, ckpt)
     result = {"steps": int(model.num_timesteps), "wall_s": round(wall, 1),
               "steps_per_s": round(remaining / wall, 1) if wall > 0 and remaining else None}
     save_setcover_policy(model, spec, out, {"result": result})

@@ -128,8 +128,9 @@ def train_policy(
                                     "(the BoV's SIFT runs on them; the coverage reward needs only the frames)."),
     elevation_bins: int = typer.Option(_D["bov"]["elevation_bins"], "--elevation-bins", help="BoV vocabularies "
                                        "per azimuth range."),
-    checkpoint_every: int = typer.Option(_D["checkpoint_every"], "--checkpoint-every", help="Steps between "
-                                         "checkpoints."),
+    checkpoint_every: int | None = typer.Option(None, "--checkpoint-every", min=1, help="Steps between "
+                                                "checkpoints (default 500 in the rendering env; 50 000 in setcover, "
+                                                "where a checkpoint writes a ~1 GB replay buffer)."),
     threads: int = typer.Option(_D["threads"], "--threads", help="torch CPU threads."),
     critic: Critic = typer.Option(Critic.asymmetric, "--critic", help="setcover only: asymmetric (the critic "
                                   "also sees the ground-truth gain maps, the actor never) or symmetric (the "
@@ -187,7 +188,8 @@ def train_policy(
             families=None if scene_names == list(_D["scenes"]) else scene_names,
             seeds=d.seeds if seeds == list(_D["variants"]) else seeds, mode=envelope.value,
             budget_views=budget, steps=steps, seed=seed, out=d.out if out == _D["out"] else out, resume=resume,
-            path_weight=path_weight, checkpoint_every=checkpoint_every, threads=threads,
+            path_weight=path_weight, threads=threads,
+            checkpoint_every=d.checkpoint_every if checkpoint_every is None else checkpoint_every,
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
@@ -213,8 +215,8 @@ def train_policy(
                      termination=termination.value, samples=samples, render_size=size,
                      action_mode=action_mode.value, path_weight=path_weight, reward=reward.value,
                      bov={**_D["bov"], "elevation_bins": elevation_bins},
-                     checkpoint_every=checkpoint_every, threads=threads,
-                     command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+                     checkpoint_every=_D["checkpoint_every"] if checkpoint_every is None else checkpoint_every,
+                     threads=threads, command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     result = train(spec, progress=True, say=typer.echo)
     typer.echo(json.dumps(result, default=float))
 
