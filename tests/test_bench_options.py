@@ -331,6 +331,9 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--env", "setcover", "--start", "near"], "--start"),
     (["--discovery-m", "12"], "--discovery-m"),  # the render env's frames are what it knows
     (["--env", "setcover", "--discovery-m", "0.5"], "--discovery-m"),
+    (["--gradient-steps", "2"], "--gradient-steps"),  # the render env keeps the thesis's update rate
+    (["--env", "setcover", "--gradient-steps", "0"], "--gradient-steps"),
+    (["--env", "setcover", "--checkpoint-every", "0"], "--checkpoint-every"),
     (["--envelope", "orbit"], "--envelope"),
     (["--variants", "1-x"], "--variants"),
     (["--render-size", "160"], "--render-size"),

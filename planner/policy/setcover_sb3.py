@@ -273,6 +273,9 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
         if model.gamma != spec.gamma:  # a resume runs on this spec: its discount too
             say(f"discount {model.gamma} -> {spec.gamma}")
             model.gamma = spec.gamma
+        if model.gradient_steps != spec.gradient_steps:  # and its update rate
+            say(f"gradient steps {model.gradient_steps} -> {spec.gradient_steps}")
+            model.gradient_steps = spec.gradient_steps
         if (ckpt / "replay.pkl").exists():
             model.load_replay_buffer(ckpt / "replay.pkl")
         env.seed(spec.seed + int(model.num_timesteps))

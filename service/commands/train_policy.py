@@ -162,6 +162,9 @@ def train_policy(
                                              "the flight's model (default: all it sees, at any range)."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
+    gradient_steps: int | None = typer.Option(None, "--gradient-steps", min=1, help="setcover only: SAC updates "
+                                              "per step of the 32 missions (default 1: one update per 32 "
+                                              "transitions; each update costs about as much CPU as the step)."),
     demos: int | None = typer.Option(None, "--demos", min=0, help="setcover only: greedy demonstration episodes per "
                                      "mission slot, put in the replay buffer and fitted by the actor before SAC "
                                      "starts (default 30; 0 = SAC from scratch)."),
@@ -193,6 +196,7 @@ def train_policy(
             privileged_critic=critic == Critic.asymmetric, aim=aim, nudge=nudge,
             demo_episodes=d.demo_episodes if demos is None else demos,
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
+            gradient_steps=d.gradient_steps if gradient_steps is None else gradient_steps,
             gain_noise=_gain_noise(gain_noise), start=start.value, discovery_m=discovery_m,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
@@ -203,6 +207,8 @@ def train_policy(
         return
     if discovery_m is not None:
         raise typer.BadParameter("--discovery-m applies to --env setcover only", param_hint="--discovery-m")
+    if gradient_steps is not None:
+        raise typer.BadParameter("--gradient-steps applies to --env setcover only", param_hint="--gradient-steps")
     if reward == Reward.auc or gamma is not None or snap or gain_noise is not None or start != Start.far:
         raise typer.BadParameter("--reward auc, --gamma, --snap, --gain-noise and --start apply to --env setcover "
                                  "only", param_hint="--reward" if reward == Reward.auc else "--gamma"
