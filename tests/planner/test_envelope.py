@@ -56,10 +56,13 @@ def test_policy_json_carries_the_envelope_and_cli_reads_trainspec_defaults() -> 
     spec, params = TrainSpec(), inspect.signature(train_policy).parameters
     pairs = {"steps": spec.steps, "seed": spec.seed, "frame_size": spec.frame_size, "reward": spec.reward,
              "action_mode": spec.action_mode, "path_weight": spec.path_weight, "envelope": spec.envelope,
-             "checkpoint_every": spec.checkpoint_every, "budget": spec.budget_views, "threads": spec.threads,
+             "budget": spec.budget_views, "threads": spec.threads,
              "elevation_bins": spec.bov["elevation_bins"], "scenes": ",".join(spec.scenes)}
     for name, want in pairs.items():
         assert params[name].default.default == want, name
+    # unset, each env takes its own spec's interval: the rendering env's 500, the set-cover env's 50 000 (its
+    # checkpoint writes a ~1 GB replay buffer)
+    assert params["checkpoint_every"].default.default is None
 
 
 def test_envelope_round_trip_and_refuses_unknown_fields() -> None:
