@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.policy.checkpoint import save_checkpoint, write_atomic
+from planner.policy.checkpoint import save_actor, save_checkpoint
 
 REPLAY_MEMORY_BUDGET_BYTES = 1 << 30  # Table 4.1 asks 10⁶ transitions; SB3 preallocates, so cap to 1 GiB
 
@@ -81,14 +81,10 @@ def _buffer_size(env, steps: int) -> int:
 
 
 def save_policy(model, spec: TrainSpec, out: Path, extra: dict | None = None) -> None:
-    import torch
-
-    state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
-    write_atomic(out / "policy.pt", lambda f: torch.save(state, f))
     meta = {"env": spec.env_config(), "scenes": list(spec.scenes), "variants": list(spec.variants),
             "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
             "algorithm": "stable-baselines3 SAC", **(extra or {})}
-    write_atomic(out / "policy.json", lambda f: f.write((json.dumps(meta, indent=2, default=str) + "\n").encode()))
+    save_actor(model, out, meta)
 
 
 def _episode_stats(out: Path) -> dict:

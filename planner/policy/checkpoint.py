@@ -6,6 +6,7 @@ write takes, and ``--resume`` would then fail on it or load a truncated buffer."
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -35,3 +36,14 @@ def save_checkpoint(model: Any, ckpt: str | Path) -> None:
     ckpt.mkdir(parents=True, exist_ok=True)
     write_atomic(ckpt / "replay.pkl", model.save_replay_buffer)
     write_atomic(ckpt / "model.zip", model.save)
+
+
+def save_actor(model: Any, out: str | Path, meta: dict) -> None:
+    """What a flight loads: the actor's weights (``out/policy.pt``, the critic left out) and ``meta``
+    (``out/policy.json``), each written atomically."""
+    import torch
+
+    out = Path(out)
+    state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
+    write_atomic(out / "policy.pt", lambda f: torch.save(state, f))
+    write_atomic(out / "policy.json", lambda f: f.write((json.dumps(meta, indent=2, default=str) + "\n").encode()))

@@ -28,7 +28,7 @@ from stable_baselines3.sac.policies import MultiInputPolicy
 from torch import nn
 
 from planner import setcover_env as sc
-from planner.policy.checkpoint import save_checkpoint, write_atomic
+from planner.policy.checkpoint import save_actor, save_checkpoint
 
 
 class GainMapFeatures(BaseFeaturesExtractor):
@@ -235,15 +235,13 @@ def _per_transition_bytes(space: spaces.Dict) -> int:
 
 
 def save_setcover_policy(model: Any, spec: SetCoverSpec, out: Path, extra: dict | None = None) -> None:
-    state = {k: v for k, v in model.policy.state_dict().items() if k.startswith("actor.")}
-    write_atomic(out / "policy.pt", lambda f: torch.save(state, f))
     meta = {"env": spec.env_config(), "scenes": list(spec.families or []) or "all", "variants": list(spec.seeds),
             "steps": int(model.num_timesteps), "seed": spec.seed, "command": spec.command,
             "algorithm": "stable-baselines3 SAC (set-cover env, gain-map observation, "
                          + ("asymmetric critic)" if spec.privileged_critic else "critic on the actor's observation)"),
             "privileged_critic": spec.privileged_critic,
             **(extra or {})}
-    write_atomic(out / "policy.json", lambda f: f.write((json.dumps(meta, indent=2, default=str) + "\n").encode()))
+    save_actor(model, out, meta)
 
 
 def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable[[str], Any] = print,
