@@ -168,6 +168,19 @@ def safe_radius(bbox: np.ndarray, center: np.ndarray, azimuth: float, elevation:
     return float(max(t, 0.0))
 
 
+def safe_radii(bbox: np.ndarray, center: np.ndarray, azimuth: np.ndarray, elevation: np.ndarray,
+               standoff: float) -> np.ndarray:
+    """``safe_radius`` for arrays of directions."""
+    lo, hi = np.asarray(bbox, np.float64)
+    lo, hi = lo - standoff, hi + standoff
+    c = np.asarray(center, np.float64)
+    az, el = np.asarray(azimuth, np.float64), np.asarray(elevation, np.float64)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(d > 1e-12, (hi - c) / d, np.where(d < -1e-12, (lo - c) / d, np.inf))
+    return np.maximum(t.min(-1), 0.0)
+
+
 THESIS = Envelope()
 # The benchmark's default: detail needs the camera close (≤ 5 cm/px at 320×240 and 70° is within ~11 m), so
 # the camera may come down to a 3 m standoff and faces the wall; 30 views; the initial views spread round.

@@ -837,7 +837,7 @@ def nbv_grid_scores(nbv: Any, fg: FlightGrid, nudge_m: float = 0.0) -> GridScore
         where = np.array([nbv.ctx.position(v) for v in aimed]).reshape(-1, 3)
         nudged = (where, aimed_gain, float(nudge_m))
     else:
-        terms = nbv.score_terms(frontier=False)  # the observation has no frontier channel: not cast
+        terms = nbv.score_terms(terms=nbv._decision_terms())  # no frontier channel in the observation
         gain = np.asarray(terms[0], np.float64)
         prior = np.asarray(terms[2], np.float64) if len(terms) > 2 else np.zeros_like(gain)
     if nbv.prior_weight > 0:  # the prior term counts prior_weight × voxels per sample: back to samples

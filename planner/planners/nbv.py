@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from conventions.camera import Viewpoint, position_to_viewpoint
+from conventions.camera import Viewpoint
 from planner.base import Observation, PlanContext, Planner, bov_initial_views
 from planner.inspection import GSD_MAX_M, INCIDENCE_MAX_DEG, candidate_views
 from planner.surface_model import SurfaceModel, default_voxel
@@ -97,7 +97,10 @@ class NBVPlanner(Planner):
         self._misses = np.zeros(len(self.model.state), np.uint8)
         self._target_surface = self._target_covered = 0  # of the model surface on the target, as of _terms
         self._uncovered: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))  # as of _terms
-        self._aimed_cache: tuple[tuple[int, int] | None, list[Viewpoint]] = (None, [])
+        # the uncovered surface's patches and the views aimed at them, per model state (_aimed_of_uncovered)
+        self._aimed_cache: tuple[tuple[int, int] | None, list, list[Viewpoint], np.ndarray] = (
+            None, [], [], np.zeros((0, 3)))
+        self._decision_cache: tuple[int | None, list] = (None, [])  # one decision's terms (_decision_terms)
         self.candidates = candidate_views(ctx)
         self._pos = np.array([ctx.position(v) for v in self.candidates])
         self._rot = np.array([ctx.pose(v)[:3, :3] for v in self.candidates])
@@ -241,20 +244,36 @@ class NBVPlanner(Planner):
                           0.9 * self.model.voxel))
         return terms
 
-    def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray) -> list[Viewpoint]:
+    def _aimed_views(self, pts: np.ndarray, nrm: np.ndarray, patches: list | None = None) -> list[Viewpoint]:
         """Views generated from the model: each faces one patch of uncovered surface (``aimed_views_of``),
         largest patches first, at most ``aimed_views``."""
         if self.aimed_views <= 0:
             return []
-        return aimed_views_of(self.ctx, surface_patches(pts, nrm), self.max_range_m, self.aimed_views)
+        patches = surface_patches(pts, nrm) if patches is None else patches
+        return aimed_views_of(self.ctx, patches, self.max_range_m, self.aimed_views)
 
-    def _aimed_of_uncovered(self) -> list[Viewpoint]:
-        """``_aimed_views`` of all the uncovered model surface as of the last ``_terms``; the model only changes
-        with a frame, so one decision's observation and look share them."""
+    def _decision_terms(self) -> list[tuple]:
+        """``_terms(frontier=False)``, drawn once per model state: the set-cover policy's maps
+        (``gain_terms``) and the look at its pick (``aim_from``) count the same subsample."""
+        if self._decision_cache[0] != len(self.observed):
+            self._decision_cache = (len(self.observed), self._terms(frontier=False))
+        return self._decision_cache[1]
+
+    def _patches_and_aimed(self) -> tuple[list, list[Viewpoint], np.ndarray]:
+        """The patches of all the uncovered model surface as of the last ``_terms``, the ``_aimed_views`` of
+        them and their positions; the model only changes with a frame, so one decision's observation and look
+        share them."""
         key = (len(self.observed), len(self._uncovered[0]))
         if self._aimed_cache[0] != key:
-            self._aimed_cache = (key, self._aimed_views(*self._uncovered))
-        return self._aimed_cache[1]
+            patches = surface_patches(*self._uncovered)
+            aimed = self._aimed_views(*self._uncovered, patches=patches)
+            where = np.array([self.ctx.position(v) for v in aimed]).reshape(-1, 3)
+            self._aimed_cache = (key, patches, aimed, where)
+        return self._aimed_cache[1:]
+
+    def _aimed_of_uncovered(self) -> list[Viewpoint]:
+        """``_aimed_views`` of all the uncovered model surface as of the last ``_terms``."""
+        return self._patches_and_aimed()[1]
 
     def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
@@ -262,21 +281,23 @@ class NBVPlanner(Planner):
         fly (``sac``) uses to choose where to look. ``nudge_m`` > 0 also weighs the views generated from the
         model (``_aimed_views``) within that distance of ``vp``'s position. Line of sight is cast for every
         look."""
-        terms = self._terms(frontier=False)
+        terms = self._decision_terms()
+        patches, aimed, aimed_at = self._patches_and_aimed()
         q = self.ctx.position(vp)
         looks, where = [vp], [q]
-        for p, n in surface_patches(*self._uncovered):
-            ray = q - p
-            dist = float(np.linalg.norm(ray))
-            if 1.0 < dist <= self.max_range_m and float(n @ ray) >= self.min_cos * dist:
+        if patches:
+            pp = np.array([p for p, _ in patches])
+            ray = q - pp
+            dist = np.linalg.norm(ray, axis=1)
+            facing = np.einsum("ij,ij->i", np.array([n for _, n in patches]), ray)
+            for k in np.flatnonzero((dist > 1.0) & (dist <= self.max_range_m) & (facing >= self.min_cos * dist)):
+                p = pp[k]
                 looks.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
                 where.append(q)
-        if nudge_m > 0:
-            for a in self._aimed_of_uncovered():
-                qa = self.ctx.position(a)
-                if float(np.linalg.norm(qa - q)) <= nudge_m:
-                    looks.append(a)
-                    where.append(qa)
+        if nudge_m > 0 and aimed:
+            for k in np.flatnonzero(np.linalg.norm(aimed_at - q, axis=1) <= nudge_m):
+                looks.append(aimed[k])
+                where.append(aimed_at[k])
         if len(looks) == 1:
             return vp
         P = np.array(where, np.float32)
@@ -396,14 +417,14 @@ class NBVPlanner(Planner):
         """(gain, box prior) per envelope candidate as ``score_terms(frontier=False)`` gives them, the views
         aimed from the model (``_aimed_views``) and the gain of each — from one draw of the terms, so the two
         gains count the same subsample: the set-cover policy's eyes when it was trained with nudged views."""
-        terms = self._terms(frontier=False)
+        terms = self._decision_terms()
         got = self.score_terms(terms=terms)
         gain, prior = got[0], (got[2] if len(got) > 2 else np.zeros(len(self.candidates)))
-        aimed = self._aimed_of_uncovered()
+        _, aimed, aimed_at = self._patches_and_aimed()
         ag = np.zeros(len(aimed))
         if aimed and len(terms[0][0]):
             pts, nrm, w, _ = terms[0]
-            ap = np.array([self.ctx.position(v) for v in aimed], np.float32)
+            ap = aimed_at.astype(np.float32)
             ar = look_rotations(ap.astype(np.float64), np.array([v.look for v in aimed])).astype(np.float32)
             c, r = self._pairs(pts, nrm, ap, ar, np.einsum("ck,ckj->cj", ap, ar))
             vis = self._sight(ap[r].astype(np.float64), pts[c], None)
@@ -436,6 +457,8 @@ class NBVPlanner(Planner):
         self._prior_hidden = arrays["prior_hidden"].astype(np.uint8)
         self._misses[:] = 0
         self._misses[arrays["missed_idx"].astype(np.int64)] = arrays["missed_n"]
+        self._decision_cache = (None, [])  # a restored model: nothing drawn from it yet
+        self._aimed_cache = (None, [], [], np.zeros((0, 3)))
 
 
 def look_rotations(positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -456,18 +479,18 @@ def surface_patches(pts: np.ndarray, nrm: np.ndarray, min_count: int = 3) -> lis
     it faces no one view), is left out."""
     if len(pts) < max(min_count, 1):
         return []
-    _, inv, cnt = np.unique(np.floor(pts / AIM_CELL_M).astype(np.int64), axis=0, return_inverse=True,
+    cell = np.floor(pts / AIM_CELL_M).astype(np.int64)
+    cell -= cell.min(0)
+    span = cell.max(0) + 1
+    # one integer per cell, in the cells' lexicographic order: np.unique over rows is ~10x slower
+    _, inv, cnt = np.unique((cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2], return_inverse=True,
                             return_counts=True)
-    inv = inv.ravel()
-    out = []
-    for g in np.argsort(-cnt, kind="stable"):
-        if cnt[g] < min_count:
-            break
-        m = inv == g
-        n = nrm[m].sum(0)
-        if np.linalg.norm(n) >= 0.6 * cnt[g]:
-            out.append((pts[m].mean(0), n / np.linalg.norm(n)))
-    return out
+    g_n = np.stack([np.bincount(inv, nrm[:, k], len(cnt)) for k in range(3)], 1)
+    g_p = np.stack([np.bincount(inv, pts[:, k], len(cnt)) for k in range(3)], 1) / cnt[:, None]
+    norm = np.linalg.norm(g_n, axis=1)
+    order = np.argsort(-cnt, kind="stable")
+    keep = order[(cnt[order] >= min_count) & (norm[order] >= 0.6 * cnt[order])]
+    return [(g_p[g], g_n[g] / norm[g]) for g in keep]
 
 
 def aimed_views_of(ctx: PlanContext, patches: Sequence[tuple[np.ndarray, np.ndarray]], range_m: float,
@@ -477,25 +500,34 @@ def aimed_views_of(ctx: PlanContext, patches: Sequence[tuple[np.ndarray, np.ndar
     off that line only obliquely, at the edge of its frame or not at all. Only those the envelope allows are
     kept (outside the target box grown by the standoff, in the elevation band, within the far radius), in the
     patches' order, at most ``most``. The set-cover env generates its aimed positions with this too."""
-    out: list[Viewpoint] = []
-    for p, n in patches:
-        if len(out) >= most:
-            break
-        h = math.hypot(n[0], n[1])
-        if h < 0.3:  # a roof: from just off its normal, leaning away from the target's axis
-            out_az = math.atan2(p[1] - ctx.center[1], p[0] - ctx.center[0])
-            els, az = [math.radians(90.0 - AIM_ROOF_TILT_DEG)], out_az
-        else:
-            els, az = [math.atan2(n[2], h) + math.radians(t) for t in AIM_TILTS_DEG], math.atan2(n[1], n[0])
-        for el in els:
-            if el >= math.pi / 2:
-                continue
-            d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-            for f in AIM_RANGES:
-                vp = position_to_viewpoint(ctx.center, p + f * range_m * d)
-                if ctx.contains(vp):
-                    out.append(Viewpoint(vp.r, vp.azimuth, vp.elevation, (float(p[0]), float(p[1]), float(p[2]))))
-    return out[:most]
+    if not patches or most <= 0:
+        return []
+    # vectorised over patches × tilts × ranges, in that order: the loop over them cost ~13 ms a decision
+    c = np.asarray(ctx.center, np.float64)
+    pts = np.array([p for p, _ in patches], np.float64)
+    nrm = np.array([n for _, n in patches], np.float64)
+    h = np.hypot(nrm[:, 0], nrm[:, 1])
+    roof = h < 0.3  # a roof: from just off its normal, leaning away from the target's axis
+    tilts = np.radians(np.asarray(AIM_TILTS_DEG, np.float64))
+    el = np.arctan2(nrm[:, 2], h)[:, None] + tilts[None, :]
+    az = np.repeat(np.arctan2(nrm[:, 1], nrm[:, 0])[:, None], len(tilts), 1)
+    el[roof, 0] = math.radians(90.0 - AIM_ROOF_TILT_DEG)
+    az[roof, 0] = np.arctan2(pts[roof, 1] - c[1], pts[roof, 0] - c[0])
+    usable = el < math.pi / 2
+    usable[roof, 1:] = False
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)  # (P, T, 3)
+    f = np.asarray(AIM_RANGES, np.float64) * range_m
+    pos = pts[:, None, None, :] + f[None, None, :, None] * d[:, :, None, :]  # (P, T, F, 3)
+    usable = np.repeat(usable[:, :, None], len(f), 2).reshape(-1)
+    pos = pos.reshape(-1, 3)
+    rel = pos - c
+    r = np.linalg.norm(rel, axis=1)
+    v_az = np.arctan2(rel[:, 1], rel[:, 0]) % (2.0 * math.pi)
+    v_el = np.arcsin(np.clip(rel[:, 2] / np.maximum(r, 1e-12), -1.0, 1.0))
+    ok = usable & ctx.contains_many(r, v_az, v_el)
+    patch = np.repeat(np.arange(len(pts)), len(tilts) * len(f))
+    return [Viewpoint(float(r[k]), float(v_az[k]), float(v_el[k]), tuple(float(x) for x in pts[patch[k]]))
+            for k in np.flatnonzero(ok)[:most]]
 
 
 def box_faces(bbox: np.ndarray, spacing: float, voxel: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conventions.camera import Intrinsics, Viewpoint, viewpoint_position
-from conventions.envelope import DEFAULT, INSPECTION, THESIS, Envelope, envelope, safe_radius
+from conventions.envelope import DEFAULT, INSPECTION, THESIS, Envelope, envelope, safe_radii, safe_radius
 from planner.base import PlanContext
 from planner.env import ObservationBuilder, ViewPlanningEnv, box_world_factory
 
@@ -101,6 +101,22 @@ def test_inspection_reaches_the_standoff_and_stays_outside_it() -> None:
     fwd = ctx.pose(vp)[:3, 2]
     assert abs(fwd[2]) < 1e-6
     assert safe_radius(bbox, bbox.mean(0), 0.0, 0.0, 3.0) == pytest.approx(13.0)
+
+
+@pytest.mark.parametrize("env", [INSPECTION, THESIS], ids=["inspection", "thesis"])
+def test_contains_many_and_safe_radii_agree_with_their_one_view_forms(env: Envelope) -> None:
+    bbox = np.array([[-10, -8, 0], [10, 8, 12.0]])
+    ctx = PlanContext.from_bbox(bbox, envelope=env)
+    rng = np.random.default_rng(3)
+    r = rng.uniform(0.5 * ctx.r_min, 1.2 * ctx.r_max, 2000)
+    az = rng.uniform(0, 2 * math.pi, 2000)
+    el = rng.uniform(-0.2, 1.6, 2000)
+    el[:50] = [math.pi / 2] * 25 + [0.0] * 25  # axis-parallel directions: a zero component of the ray
+    many = ctx.contains_many(r, az, el)
+    one = np.array([ctx.contains(Viewpoint(*v)) for v in zip(r, az, el, strict=True)])
+    assert np.array_equal(many, one) and 0 < many.sum() < len(many)
+    radii = safe_radii(bbox, ctx.center, az, el, 3.0)
+    assert np.allclose(radii, [safe_radius(bbox, ctx.center, a, e, 3.0) for a, e in zip(az, el, strict=True)])
 
 
 def test_sac_planner_refuses_or_adapts_to_another_envelope(caplog: pytest.LogCaptureFixture) -> None:

@@ -267,3 +267,41 @@ def test_look_rotations_are_look_at_poses() -> None:
     tgt[0] = pos[0] + [0.0, 0.0, 5.0]  # straight up: the fallback axis
     want = np.array([look_at_pose(p, t)[:3, :3] for p, t in zip(pos, tgt, strict=True)])
     assert np.array_equal(look_rotations(pos, tgt), want)
+
+
+def test_surface_patches_group_a_coarse_grid_largest_first_and_drop_edges() -> None:
+    from planner.planners.nbv import AIM_CELL_M, surface_patches
+
+    rng = np.random.default_rng(0)
+    big = np.c_[np.full(40, 0.5), rng.uniform(0.1, 1.9, (40, 2))]  # a wall patch facing +x, one grid cell
+    small = np.c_[rng.uniform(4.1, 5.9, (10, 2)), np.full(10, 9.0)]  # a roof patch, another cell
+    edge = np.c_[np.full(20, 8.5), rng.uniform(8.1, 9.9, (20, 2))]  # half +x, half -x: a thin edge
+    few = np.array([[20.5, 20.5, 0.5], [20.6, 20.5, 0.5]])  # under min_count
+    pts = np.vstack([small, edge, big, few])
+    nrm = np.vstack([np.tile([0, 0, 1.0], (10, 1)), np.tile([[1.0, 0, 0], [-1.0, 0, 0]], (10, 1)),
+                     np.tile([1.0, 0, 0], (40, 1)), np.tile([1.0, 0, 0], (2, 1))])
+    got = surface_patches(pts, nrm)
+    assert AIM_CELL_M == 2.0 and len(got) == 2
+    (p0, n0), (p1, n1) = got
+    assert np.allclose(p0, big.mean(0)) and np.allclose(n0, [1, 0, 0])
+    assert np.allclose(p1, small.mean(0)) and np.allclose(n1, [0, 0, 1])
+
+
+def test_aimed_views_face_their_patch_from_inside_the_envelope() -> None:
+    from planner.planners.nbv import AIM_RANGES, aimed_views_of
+
+    bbox = np.array([[-6, -5, 0], [6, 5, 8.0]])
+    ctx = PlanContext.from_bbox(bbox, envelope=envelope("inspection"))
+    patches = [(np.array([6.0, 0.0, 4.0]), np.array([1.0, 0.0, 0.0])),  # a wall: two tilts × two ranges
+               (np.array([0.0, 0.0, 8.0]), np.array([0.0, 0.0, 1.0])),  # a roof: one look × two ranges
+               (np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))]  # faces the ground: none allowed
+    views = aimed_views_of(ctx, patches, 11.0, 100)
+    assert 1 <= len(views) <= 6
+    assert all(ctx.contains(v) for v in views)
+    for v in views:
+        look = np.array(v.look)
+        p = next(p for p, _ in patches if np.allclose(p, look))
+        dist = np.linalg.norm(ctx.position(v) - p)
+        assert any(dist == pytest.approx(f * 11.0) for f in AIM_RANGES)
+    assert [tuple(v.look) for v in views] == sorted((tuple(v.look) for v in views), key=lambda t: -t[0])
+    assert aimed_views_of(ctx, patches, 11.0, 2) == views[:2]
