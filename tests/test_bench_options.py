@@ -331,6 +331,9 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--env", "setcover", "--start", "near"], "--start"),
     (["--discovery-m", "12"], "--discovery-m"),  # the render env's frames are what it knows
     (["--env", "setcover", "--discovery-m", "0.5"], "--discovery-m"),
+    (["--start-elevation", "45"], "--start-elevation"),  # the render env starts with the BoV views
+    (["--env", "setcover", "--start-elevation", "85"], "--start-elevation"),  # above the band's 80°
+    (["--env", "setcover", "--start", "prior", "--start-elevation", "45"], "--start-elevation"),
     (["--gradient-steps", "2"], "--gradient-steps"),  # the render env keeps the thesis's update rate
     (["--env", "setcover", "--gradient-steps", "0"], "--gradient-steps"),
     (["--env", "setcover", "--checkpoint-every", "0"], "--checkpoint-every"),

@@ -78,10 +78,12 @@ def _source_digest() -> str:
 
 
 def world_key(name: str, seed: int, mode: str, n_samples: int, budget: int | None,
-              discovery_m: float | None = None) -> str:
+              discovery_m: float | None = None, start_elevation_deg: float | None = None) -> str:
     h = hashlib.sha256(json.dumps([name, int(seed), mode, int(n_samples), budget, GRID_ELEVATIONS_DEG,
                                    GRID_OFFSETS_M, GRID_A, AIM_LOOKS, NUDGE_M, NUDGE_VIEWS, NUDGE_K]
-                                  + ([] if discovery_m is None else [float(discovery_m)])).encode())
+                                  + ([] if discovery_m is None else [float(discovery_m)])
+                                  + ([] if start_elevation_deg is None else
+                                     ["start_el", float(start_elevation_deg)])).encode())
     h.update(_source_digest().encode())
     return h.hexdigest()[:24]
 
@@ -103,16 +105,19 @@ def scene_and_coverage(name: str, seed: int, mode: str = "inspection", n_samples
 
 
 def build_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
-                budget: int | None = None, discovery_m: float | None = None) -> World:
+                budget: int | None = None, discovery_m: float | None = None,
+                start_elevation_deg: float | None = None) -> World:
     """Ray-casts one world's bit sets (~1–2 s): the reference is what some grid view sees at any range (the
     benchmark's full scan in inspection mode is the same candidate set). ``discovery_m`` (None: any range)
     thins what each view *sees* — the surface it makes known — to what a depth frame resolves (``resolvable``);
-    what it covers, and the reference, stay as they are."""
+    what it covers, and the reference, stay as they are. ``start_elevation_deg`` (None: the band's lowest): the
+    elevation of the far initial view per azimuth column, as the flown planner's ``initial_elevation_deg``."""
     from planner.benchmarks.coverage import CoverageCriterion
 
     _, ctx, cov = scene_and_coverage(name, seed, mode, n_samples, budget)
     grid = grid_viewpoints(ctx)
-    init = [ctx.clamp(Viewpoint(ctx.r_max, float(a), ctx.el_min)) for a in np.arange(GRID_A) * 2 * math.pi / GRID_A]
+    el0 = ctx.el_min if start_elevation_deg is None else math.radians(float(start_elevation_deg))
+    init = [ctx.clamp(Viewpoint(ctx.r_max, float(a), el0)) for a in np.arange(GRID_A) * 2 * math.pi / GRID_A]
     uniq = list(dict.fromkeys(grid))
     row = {v: i for i, v in enumerate(uniq)}
     rows = np.array([row[v] for v in grid])
@@ -295,18 +300,19 @@ def prior_bits(ctx: Any, poses: Sequence[np.ndarray], range_m: float, rs: Any) -
 
 def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES,
                budget: int | None = None, cache_dir: str | Path | None = CACHE_DIR,
-               discovery_m: float | None = None) -> World:
+               discovery_m: float | None = None, start_elevation_deg: float | None = None) -> World:
     """``build_world`` through the on-disk cache (None: no cache)."""
     if cache_dir is None:
-        return build_world(name, seed, mode, n_samples, budget, discovery_m)
-    path = Path(cache_dir) / f"{name}_{seed}_{world_key(name, seed, mode, n_samples, budget, discovery_m)}.npz"
+        return build_world(name, seed, mode, n_samples, budget, discovery_m, start_elevation_deg)
+    key = world_key(name, seed, mode, n_samples, budget, discovery_m, start_elevation_deg)
+    path = Path(cache_dir) / f"{name}_{seed}_{key}.npz"
     if path.is_file():
         try:
             with np.load(path) as z:
                 return World.from_arrays({k: z[k] for k in z.files})
         except (OSError, ValueError, KeyError):
             pass  # a torn file: rebuild it
-    w = build_world(name, seed, mode, n_samples, budget, discovery_m)
+    w = build_world(name, seed, mode, n_samples, budget, discovery_m, start_elevation_deg)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.npz")
     np.savez_compressed(tmp, **w.arrays())
@@ -317,7 +323,7 @@ def load_world(name: str, seed: int, mode: str = "inspection", n_samples: int = 
 def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] | int = 8,
                     mode: str = "inspection", n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
                     cache_dir: str | Path | None = CACHE_DIR, say: Any = None,
-                    discovery_m: float | None = None) -> list[World]:
+                    discovery_m: float | None = None, start_elevation_deg: float | None = None) -> list[World]:
     """Worlds of every family (default: all 11) at ``seeds`` (an int n: TRAIN_SEED0 + 0…n−1)."""
     from flightsim.scenes import ALL_SCENES
 
@@ -326,7 +332,7 @@ def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] 
     out = []
     for s in seeds:
         for f in fams:
-            out.append(load_world(f, s, mode, n_samples, budget, cache_dir, discovery_m))
+            out.append(load_world(f, s, mode, n_samples, budget, cache_dir, discovery_m, start_elevation_deg))
             if say:
                 say(f"world {f}#{s}: {out[-1].n_ref} reference samples")
     return out
@@ -334,13 +340,14 @@ def training_worlds(families: Sequence[str] | None = None, seeds: Sequence[int] 
 
 def eval_worlds(families: Sequence[str] | None = None, mode: str = "inspection",
                 n_samples: int = DEFAULT_SAMPLES, budget: int | None = None,
-                cache_dir: str | Path | None = CACHE_DIR, discovery_m: float | None = None) -> list[World]:
+                cache_dir: str | Path | None = CACHE_DIR, discovery_m: float | None = None,
+                start_elevation_deg: float | None = None) -> list[World]:
     """One world per family at the planner benchmark's first seed (1000 + the family's index): never trained on."""
     from flightsim.scenes import ALL_SCENES
 
     fams = list(families or ALL_SCENES)
     return [load_world(f, 1000 + (ALL_SCENES.index(f) if f in ALL_SCENES else i), mode, n_samples, budget, cache_dir,
-                       discovery_m) for i, f in enumerate(fams)]
+                       discovery_m, start_elevation_deg) for i, f in enumerate(fams)]
 
 
 def _rate(batch, seconds: float, seed: int) -> tuple[float, float, int]:

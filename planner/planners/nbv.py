@@ -34,7 +34,8 @@ mean absolute error against the ground truth after the same views (``estimate_ma
 Options: ``gsd_m`` (0.05: covered means ≤ this many metres per pixel at the context's camera; ``range_m``
 gives the range itself instead), ``incidence_deg`` (60), ``voxel`` (m; ``surface_model.default_voxel``),
 ``frontier_weight`` (1.0), ``prior_weight`` (0.3), ``travel_weight`` (0.2), ``stop_gain`` (0.003),
-``initial`` (0 views before the first decision), ``max_samples`` (uncovered surface voxels scored per
+``initial`` (0 views before the first decision), ``initial_elevation_deg`` (their elevation; the band's lowest
+by default), ``max_samples`` (uncovered surface voxels scored per
 decision, 1500; more are subsampled with weights), ``max_frontier`` (800, the same for frontier and prior
 samples), ``depth_stride`` (4: every 4th pixel of a 320×240 depth image updates the model), ``aimed_views``
 (48 views aimed from the model per decision at most; 0: the envelope's set only; none in the thesis envelope,
@@ -85,6 +86,10 @@ class NBVPlanner(Planner):
         self.max_frontier = int(options.get("max_frontier", 800))
         self.depth_stride = int(options.get("depth_stride", 4))
         self.aimed_views = int(options.get("aimed_views", 48)) if ctx.envelope.mode == "inspection" else 0
+        self.initial_el = math.radians(float(options.get("initial_elevation_deg", math.degrees(ctx.el_min))))
+        if not ctx.el_min - 1e-9 <= self.initial_el <= ctx.el_max + 1e-9:
+            raise ValueError(f"initial_elevation_deg must lie in the envelope's band {math.degrees(ctx.el_min):.1f}.."
+                             f"{math.degrees(ctx.el_max):.1f}°, got {math.degrees(self.initial_el):.1f}")
         bbox = ctx.target_bbox
         voxel = float(options.get("voxel") or default_voxel(bbox))
         # the model spans the target box and the standoff about it: walls of the target, not the landscape
@@ -118,8 +123,9 @@ class NBVPlanner(Planner):
         """None by default: the first view is already the greedy choice on the box-face prior (the target box's
         sides nothing has looked at), so it counts. ``initial`` = n flies n views first, evenly spread in
         azimuth (the first facing the start position when the mission gives one) from the envelope's far
-        radius at its lowest elevation, where a level camera sees a whole side but covers nothing in detail.
-        The thesis envelope keeps its BoV initialisation."""
+        radius, where the camera sees a whole side but covers nothing in detail: at the lowest elevation by
+        default, or at ``initial_elevation_deg``, from where the level look falls on the roof and over low
+        walls and trees into what they hide. The thesis envelope keeps its BoV initialisation."""
         ctx = self.ctx
         if ctx.envelope.mode == "thesis":
             return bov_initial_views(ctx, self.rng)
@@ -127,7 +133,7 @@ class NBVPlanner(Planner):
         if ctx.start_position is not None:
             az0 = ctx.viewpoint_of(ctx.start_position + np.array([0, 0, 1e-3])).azimuth
         n = max(0, int(self.options.get("initial", 0)))
-        return [ctx.clamp(Viewpoint(ctx.r_max, az0 + 2 * math.pi * k / n, ctx.el_min)) for k in range(n)]
+        return [ctx.clamp(Viewpoint(ctx.r_max, az0 + 2 * math.pi * k / n, self.initial_el)) for k in range(n)]
 
     def _observe(self, obs: Observation) -> None:
         if obs.depth is None:

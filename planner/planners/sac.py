@@ -167,6 +167,8 @@ class SACPlanner(Planner):
         # the training env's episode start (setcover_env.STARTS): one view from the far radius, or none before
         # the first decision, which is then the model-based rule's own pick on the box prior
         nbv_opts.setdefault("initial", 0 if self.meta["env"].get("start", "far") == "prior" else 1)
+        if "start_elevation_deg" in self.meta["env"]:  # a far start trained at another elevation than the lowest
+            nbv_opts.setdefault("initial_elevation_deg", float(self.meta["env"]["start_elevation_deg"]))
         # the maps are each over their own maximum: 200 samples a term draw them as well as 1 500 (flown AUC on
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
         nbv_opts.setdefault("max_samples", 200)

@@ -195,6 +195,7 @@ class SetCoverSpec:
     start: str = "far"  # the episode's first view (setcover_env.STARTS): "prior" as the flown nbv's first pick
     # what a view makes known: everything it sees (None) or as a depth frame resolves it (setcover.resolvable)
     discovery_m: float | None = None
+    start_elevation_deg: float | None = None  # the far start's elevation (None: the band's lowest)
     reward: str = "coverage"  # REWARDS: "auc" weighs each view's new coverage by the views it counts in
     reward_scale: float = 10.0
     batch_size: int = 128
@@ -224,7 +225,9 @@ class SetCoverSpec:
                 "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
                 "nudge_m": sc.NUDGE_M if self.nudge else 0.0, "snap": int(self.snap),
                 "gain_noise": self.noise().to_dict(), "start": self.start,
-                **({} if self.discovery_m is None else {"discovery_m": float(self.discovery_m)})}
+                **({} if self.discovery_m is None else {"discovery_m": float(self.discovery_m)}),
+                **({} if self.start_elevation_deg is None else
+                   {"start_elevation_deg": float(self.start_elevation_deg)})}
 
     def noise(self) -> sc.GainNoise:
         return sc.GainNoise.from_dict(self.gain_noise)

@@ -156,6 +156,10 @@ def train_policy(
                                 "nothing in detail) or prior (the grid cell whose prior term counts the most of the "
                                 "target box's faces in range, as the model-based planner's own first pick: it "
                                 "covers); the flown sac starts the same way."),
+    start_elevation: float | None = typer.Option(None, "--start-elevation", min=0.0, max=90.0, help="setcover "
+                                                 "only, with --start far: the far view's elevation in degrees, "
+                                                 "within the envelope's band (default: its lowest); the flown sac "
+                                                 "starts at it (its initial_elevation_deg)."),
     discovery_m: float | None = typer.Option(None, "--discovery-m", min=1.0, help="setcover only: a view makes "
                                              "known the surface it sees within this many metres, and beyond "
                                              "it a share (m / range)² — what a thinned depth frame puts into "
@@ -183,6 +187,16 @@ def train_policy(
     if env == TrainEnv.setcover:
         if reward == Reward.surface:
             raise typer.BadParameter("the setcover env's rewards are coverage and auc", param_hint="--reward")
+        if start_elevation is not None:
+            from conventions.envelope import envelope as envelope_of
+
+            band = envelope_of(envelope.value)
+            if start != Start.far:
+                raise typer.BadParameter("--start-elevation sets the far start's elevation: it needs --start far",
+                                         param_hint="--start-elevation")
+            if not band.el_min_deg <= start_elevation <= band.el_max_deg:
+                raise typer.BadParameter(f"{start_elevation}° is outside the {envelope.value} envelope's band "
+                                         f"{band.el_min_deg}..{band.el_max_deg}°", param_hint="--start-elevation")
         from planner.benchmarks.setcover import eval_worlds, training_worlds
         from planner.policy.setcover_sb3 import SetCoverSpec, train_setcover
 
@@ -198,15 +212,18 @@ def train_policy(
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
             gradient_steps=d.gradient_steps if gradient_steps is None else gradient_steps,
             gain_noise=_gain_noise(gain_noise), start=start.value, discovery_m=discovery_m,
+            start_elevation_deg=start_elevation,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
-                                 sc_spec.cache_dir, discovery_m=discovery_m)
+                                 sc_spec.cache_dir, discovery_m=discovery_m, start_elevation_deg=start_elevation)
         held_out = eval_worlds(sc_spec.families, sc_spec.mode, sc_spec.samples, budget, sc_spec.cache_dir,
-                               discovery_m)
+                               discovery_m, start_elevation)
         typer.echo(json.dumps(train_setcover(sc_spec, worlds, say=typer.echo, eval_worlds=held_out), default=float))
         return
     if discovery_m is not None:
         raise typer.BadParameter("--discovery-m applies to --env setcover only", param_hint="--discovery-m")
+    if start_elevation is not None:
+        raise typer.BadParameter("--start-elevation applies to --env setcover only", param_hint="--start-elevation")
     if gradient_steps is not None:
         raise typer.BadParameter("--gradient-steps applies to --env setcover only", param_hint="--gradient-steps")
     if reward == Reward.auc or gamma is not None or snap or gain_noise is not None or start != Start.far:

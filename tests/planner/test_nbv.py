@@ -305,3 +305,25 @@ def test_aimed_views_face_their_patch_from_inside_the_envelope() -> None:
         assert any(dist == pytest.approx(f * 11.0) for f in AIM_RANGES)
     assert [tuple(v.look) for v in views] == sorted((tuple(v.look) for v in views), key=lambda t: -t[0])
     assert aimed_views_of(ctx, patches, 11.0, 2) == views[:2]
+
+
+def test_the_initial_far_views_fly_at_the_elevation_asked_for_and_refuse_one_outside_the_band() -> None:
+    ctx = _ctx(budget_views=12)
+    low = make_planner("nbv", ctx, seed=2, initial=2).initial_views()
+    high = make_planner("nbv", ctx, seed=2, initial=2, initial_elevation_deg=45).initial_views()
+    assert [v.elevation for v in low] == pytest.approx([ctx.el_min] * 2)
+    assert [v.elevation for v in high] == pytest.approx([math.radians(45)] * 2)
+    assert [v.azimuth for v in high] == pytest.approx([v.azimuth for v in low])
+    assert all(v.r == pytest.approx(ctx.r_max) for v in high)
+    # from above the box the level look falls on the roof: the first frame sees it
+    pose = ctx.pose(high[0])
+    depth = _box_depth(pose)
+    hit = np.isfinite(depth) & (depth > 0)
+    v, u = np.nonzero(hit)
+    K = INTR.K
+    d = depth[v, u]
+    cam = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d], 1)
+    world = cam @ pose[:3, :3].T + pose[:3, 3]
+    assert (np.abs(world[:, 2] - BBOX[1, 2]) < 0.05).mean() > 0.3
+    with pytest.raises(ValueError, match="initial_elevation_deg"):
+        make_planner("nbv", ctx, initial=1, initial_elevation_deg=89.0)

@@ -352,6 +352,15 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     q = SACPlanner(ctx, seed=0, weights=str(alt))
     assert q.nudge_m == 4.0 and q.setcover.aimed_views == 96
     assert SACPlanner(ctx, seed=0, weights=str(alt), nudge_m=6).nudge_m == 6.0
+    # the far start: at the band's lowest elevation, at the elevation it was trained from, or as the mission asks
+    assert p.initial_views()[0].elevation == pytest.approx(ctx.el_min)
+    high = tmp_path / "high"  # (load_policy caches by directory)
+    shutil.copytree(tmp_path / "n", high)
+    meta_alt["env"]["start_elevation_deg"] = 45.0
+    (high / "policy.json").write_text(json.dumps(meta_alt))
+    assert SACPlanner(ctx, seed=0, weights=str(high)).initial_views()[0].elevation == pytest.approx(math.radians(45))
+    flown = SACPlanner(ctx, seed=0, weights=str(high), initial_elevation_deg=30).initial_views()[0]
+    assert flown.elevation == pytest.approx(math.radians(30))
 
     views = _fly(p, ctx, cov)
     assert len(views) == 3 and all(ctx.contains(v) for v in views)
@@ -558,3 +567,18 @@ def test_discovery_thins_what_views_make_known_and_nothing_else(world, tmp_path)
 
     assert SetCoverSpec(discovery_m=8.0).env_config()["discovery_m"] == 8.0  # policy.json records it
     assert "discovery_m" not in SetCoverSpec().env_config()
+
+
+def test_a_far_start_at_another_elevation_changes_only_the_initial_views(world, tmp_path) -> None:
+    high = bench.load_world("cluster", 5000, n_samples=SAMPLES, cache_dir=tmp_path, start_elevation_deg=45.0)
+    assert bench.world_key("cluster", 5000, "inspection", SAMPLES, None, None, 45.0) != bench.world_key(
+        "cluster", 5000, "inspection", SAMPLES, None)
+    for k in ("cover", "seen", "aim_cover", "vp", "r_lo", "prior_in", "nudge_cover", "nudge_vp"):
+        assert np.array_equal(getattr(high, k), getattr(world, k)), k
+    assert np.allclose(high.init_vp[:, 2], np.radians(45.0)) and np.allclose(world.init_vp[:, 2], np.radians(5.0))
+    assert np.allclose(high.init_vp[:, :2], world.init_vp[:, :2])  # the same radius and azimuths
+    assert not np.array_equal(high.init_seen, world.init_seen)  # the high view sees other surface
+    from planner.policy.setcover_sb3 import SetCoverSpec
+
+    assert SetCoverSpec(start_elevation_deg=45.0).env_config()["start_elevation_deg"] == 45.0
+    assert "start_elevation_deg" not in SetCoverSpec().env_config()
