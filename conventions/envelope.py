@@ -93,6 +93,13 @@ class Envelope:
             return r_min
         return max(r_min, safe_radius(bbox, center, azimuth, elevation, self.standoff_m))
 
+    def inner_radii(self, bbox: np.ndarray, center: np.ndarray, r_min: float, azimuth: np.ndarray,
+                    elevation: np.ndarray) -> np.ndarray:
+        """``inner_radius`` for arrays of directions."""
+        if self.mode == "thesis":
+            return np.full(np.shape(azimuth), float(r_min))
+        return np.maximum(r_min, safe_radii(bbox, center, azimuth, elevation, self.standoff_m))
+
     def look_at_point(self, bbox: np.ndarray, center: np.ndarray, position: np.ndarray) -> np.ndarray:
         c = np.asarray(center, np.float64)
         if self.look_at == "center":

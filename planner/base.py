@@ -30,7 +30,7 @@ import numpy as np
 from conventions.angles import TWO_PI, wrap_angle  # noqa: F401 - planners import them from here
 from conventions.camera import Intrinsics, Viewpoint, position_to_viewpoint, viewpoint_position
 from conventions.envelope import DEFAULT as DEFAULT_ENVELOPE
-from conventions.envelope import Envelope, safe_radii
+from conventions.envelope import Envelope
 from conventions.envelope import envelope as envelope_of
 
 
@@ -92,18 +92,13 @@ class PlanContext:
         return Viewpoint(float(np.clip(vp.r, min(self.r_inner(az, el), self.r_max), self.r_max)), az, el, vp.look)
 
     def contains(self, vp: Viewpoint, tol: float = 1e-6) -> bool:
-        return (min(self.r_inner(vp.azimuth, vp.elevation), self.r_max) - tol <= vp.r <= self.r_max + tol
-                and self.el_min - tol <= vp.elevation <= self.el_max + tol)
+        return bool(self.contains_many(vp.r, vp.azimuth, vp.elevation, tol))
 
     def contains_many(self, r: np.ndarray, azimuth: np.ndarray, elevation: np.ndarray,
                       tol: float = 1e-6) -> np.ndarray:
         """``contains`` for arrays of radii, azimuths and elevations."""
         r, azimuth, elevation = (np.asarray(x, np.float64) for x in (r, azimuth, elevation))
-        if self.envelope.mode == "thesis":
-            inner = np.full(r.shape, self.r_min)
-        else:
-            inner = np.maximum(self.r_min, safe_radii(self.target_bbox, self.center, azimuth, elevation,
-                                                      self.envelope.standoff_m))
+        inner = self.envelope.inner_radii(self.target_bbox, self.center, self.r_min, azimuth, elevation)
         return ((np.minimum(inner, self.r_max) - tol <= r) & (r <= self.r_max + tol)
                 & (self.el_min - tol <= elevation) & (elevation <= self.el_max + tol))
 

@@ -102,7 +102,7 @@ class NBVPlanner(Planner):
         self._misses = np.zeros(len(self.model.state), np.uint8)
         self._target_surface = self._target_covered = 0  # of the model surface on the target, as of _terms
         self._uncovered: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 3)), np.zeros((0, 3)))  # as of _terms
-        # the uncovered surface's patches and the views aimed at them, per model state (_aimed_of_uncovered)
+        # the uncovered surface's patches and the views aimed at them, per model state (_patches_and_aimed)
         self._aimed_cache: tuple[tuple[int, int] | None, list, list[Viewpoint], np.ndarray] = (
             None, [], [], np.zeros((0, 3)))
         self._decision_cache: tuple[int | None, list] = (None, [])  # one decision's terms (_decision_terms)
@@ -276,10 +276,6 @@ class NBVPlanner(Planner):
             where = np.array([self.ctx.position(v) for v in aimed]).reshape(-1, 3)
             self._aimed_cache = (key, patches, aimed, where)
         return self._aimed_cache[1:]
-
-    def _aimed_of_uncovered(self) -> list[Viewpoint]:
-        """``_aimed_views`` of all the uncovered model surface as of the last ``_terms``."""
-        return self._patches_and_aimed()[1]
 
     def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
