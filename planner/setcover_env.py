@@ -691,13 +691,19 @@ class SetCoverEnv(gym.Env):
 def greedy_actions(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 0.3) -> np.ndarray:
     """The model-based planner's rule on the env's own maps (gain + prior − travel, no repeats): the
     reference the learned policy must beat inside the env. Returns actions that select the argmax cell."""
-    score = batch.rule_score(frontier_weight)
+    return cell_actions(batch, greedy_cells(batch, travel_weight, frontier_weight))
+
+
+def greedy_cells(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weight: float = 0.3,
+                 score: np.ndarray | None = None) -> np.ndarray:
+    """The cells ``greedy_actions`` selects (B,); ``score`` (B, GRID) replaces the rule's gain + prior."""
+    score = batch.rule_score(frontier_weight) if score is None else np.asarray(score, np.float64)
     p = batch.pool
     vp = p["vp"][batch.wid]  # (B, GRID, 3)
     legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
     score = score - travel_weight * score.max(1, keepdims=True) * legs / batch.pool_half[batch.wid][:, None]
     score[batch.flown_mask] = -np.inf
-    return cell_actions(batch, np.argmax(score, axis=1))
+    return np.argmax(score, axis=1)
 
 
 def cell_actions(batch: SetCoverBatch, cells: np.ndarray) -> np.ndarray:

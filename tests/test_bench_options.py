@@ -334,6 +334,7 @@ def test_train_policy_choices_are_the_librarys() -> None:
     (["--start-elevation", "45"], "--start-elevation"),  # the render env starts with the BoV views
     (["--env", "setcover", "--start-elevation", "85"], "--start-elevation"),  # above the band's 80°
     (["--env", "setcover", "--start", "prior", "--start-elevation", "45"], "--start-elevation"),
+    (["--gain-predictor"], "--gain-predictor"),  # the render env has no true-gain maps to fit it on
     (["--gradient-steps", "2"], "--gradient-steps"),  # the render env keeps the thesis's update rate
     (["--env", "setcover", "--gradient-steps", "0"], "--gradient-steps"),
     (["--env", "setcover", "--checkpoint-every", "0"], "--checkpoint-every"),

@@ -36,16 +36,27 @@ class GainMapFeatures(BaseFeaturesExtractor):
     FC 128. (Three 3×3 convs over the 6 × 36 maps cost ~10× the CPU time per update on this machine's one
     torch thread: mkldnn's small-image convolutions; the fully connected trunk sees the whole map at once.)"""
 
-    def __init__(self, observation_space: spaces.Dict, privileged: bool = False, width: int = 128) -> None:
+    def __init__(self, observation_space: spaces.Dict, privileged: bool = False, width: int = 128,
+                 gain_predictor: bool = False, predictor_hidden: int = 512) -> None:
+        # gain_predictor: the frozen GainPredictor's true-gain maps, computed from maps and state, are read too
         ch = sc.N_MAP_CHANNELS + (sc.N_TRUTH_CHANNELS if privileged else 0)
+        ch += sc.N_TRUTH_CHANNELS if gain_predictor else 0
         vec = sc.STATE_DIM + (sc.TRUTH_STATE_DIM if privileged else 0)
         super().__init__(observation_space, 128)
         self.privileged = privileged
+        self.predictor = None
+        if gain_predictor:
+            from planner.policy.gain_predictor import GainPredictor
+
+            self.predictor = GainPredictor(predictor_hidden).requires_grad_(False)
         self.fc = nn.Sequential(nn.Linear(ch * sc.GRID_E * sc.GRID_A + vec, width), nn.ReLU(),
                                 nn.Linear(width, 128), nn.ReLU())
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         parts = [obs["maps"].flatten(1), obs["state"]]
+        if self.predictor is not None:
+            with torch.no_grad():
+                parts.append(self.predictor.predict(obs["maps"], obs["state"]).flatten(1))
         if self.privileged:
             parts += [obs["truth"].flatten(1), obs["truth_state"]]
         return self.fc(torch.cat(parts, dim=1))
@@ -55,18 +66,24 @@ class SetCoverSACPolicy(MultiInputPolicy):
     """SB3's SAC policy with the gain-map actor and the privileged (asymmetric) critic; ``privileged_critic=False``
     gives the critic the actor's observation only (the ablation)."""
 
-    def __init__(self, *args: Any, privileged_critic: bool = True, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, privileged_critic: bool = True, gain_predictor: bool = False,
+                 **kwargs: Any) -> None:
         self.privileged_critic = bool(privileged_critic)
+        self.gain_predictor = bool(gain_predictor)
         kwargs.setdefault("net_arch", {"pi": [128], "qf": [256]})
         kwargs["share_features_extractor"] = False
         kwargs["features_extractor_class"] = GainMapFeatures
+        kwargs["features_extractor_kwargs"] = {**kwargs.get("features_extractor_kwargs", {}),
+                                               "gain_predictor": self.gain_predictor}
         super().__init__(*args, **kwargs)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None):
         from stable_baselines3.common.policies import ContinuousCritic
 
-        fe = GainMapFeatures(self.observation_space, privileged=self.privileged_critic,
-                             **self.features_extractor_kwargs)
+        # the privileged critic sees the truth itself; a symmetric one reads the prediction as the actor does
+        kw = {**self.features_extractor_kwargs,
+              "gain_predictor": self.gain_predictor and not self.privileged_critic}
+        fe = GainMapFeatures(self.observation_space, privileged=self.privileged_critic, **kw)
         kw = self._update_features_extractor(self.critic_kwargs, fe)
         return ContinuousCritic(**kw).to(self.device)
 
@@ -188,6 +205,9 @@ class SetCoverSpec:
     n_envs: int = 32
     path_weight: float = 0.02  # reward per half orbit flown, in coverage share (a half orbit = 2 % coverage)
     privileged_critic: bool = True  # the asymmetric critic: it also sees the ground-truth gain maps
+    # the actor also reads a GainPredictor's true-gain maps, fitted on the training worlds before SAC starts
+    gain_predictor: bool = False
+    predictor_epochs: int = 12
     aim: bool = False  # each view's look chosen as the flown sac's aim does (setcover_env.SetCoverBatch)
     nudge: bool = False  # and its position may move to an aimed one within NUDGE_M, as the flown sac's nudge_m
     snap: int = 0  # the step flies the best cell this many rows / columns around the action's (snap_cells)
@@ -225,6 +245,7 @@ class SetCoverSpec:
                 "action_mode": "relative", "termination": "budget", "aim": bool(self.aim),
                 "nudge_m": sc.NUDGE_M if self.nudge else 0.0, "snap": int(self.snap),
                 "gain_noise": self.noise().to_dict(), "start": self.start,
+                **({"gain_predictor": True} if self.gain_predictor else {}),
                 **({} if self.discovery_m is None else {"discovery_m": float(self.discovery_m)}),
                 **({} if self.start_elevation_deg is None else
                    {"start_elevation_deg": float(self.start_elevation_deg)})}
@@ -282,11 +303,15 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
         env.seed(spec.seed + int(model.num_timesteps))
         say(f"resumed at step {model.num_timesteps}")
     else:
-        model = SAC(SetCoverSACPolicy, env, policy_kwargs={"privileged_critic": spec.privileged_critic},
+        model = SAC(SetCoverSACPolicy, env, policy_kwargs={"privileged_critic": spec.privileged_critic,
+                                                           "gain_predictor": spec.gain_predictor},
                     learning_rate=spec.learning_rate, buffer_size=buffer,
                     learning_starts=spec.learning_starts, batch_size=spec.batch_size, tau=spec.tau,
                     gamma=spec.gamma, train_freq=1, gradient_steps=spec.gradient_steps, ent_coef=spec.ent_coef,
                     seed=spec.seed, device="cpu", verbose=0)
+    if not resumed and spec.gain_predictor:
+        info = fit_gain_predictor(model, worlds, spec, say)
+        (out / "gain_predictor.json").write_text(json.dumps(info, indent=2) + "\n")
     if not resumed and spec.demo_episodes > 0:
         info = warm_start(model, worlds, spec, say)
         (out / "warm_start.json").write_text(json.dumps(info, indent=2) + "\n")
@@ -354,6 +379,29 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
     return result
 
 
+def actor_predictor(model: Any) -> Any:
+    """The frozen GainPredictor inside the actor of an SB3 SAC model (None: the actor reads none)."""
+    return getattr(model.actor.features_extractor, "predictor", None)
+
+
+def fit_gain_predictor(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec,
+                       say: Callable[[str], Any]) -> dict:
+    """Fits a GainPredictor on greedy and ε-greedy missions over the training worlds (``gain_predictor``) and
+    puts its weights into every network of ``model`` that reads one (the actor; a symmetric critic too)."""
+    from planner.policy.gain_predictor import fit_predictor, rollout_samples
+
+    t0 = time.perf_counter()
+    samples = rollout_samples(worlds, spec.seed, spec.aim, spec.nudge, spec.start, spec.noise())
+    say(f"gain predictor: {len(samples['maps'])} decisions from {len(worlds)} worlds")
+    net, info = fit_predictor(samples, spec.predictor_epochs, spec.seed, say=say)
+    for module in (model.actor, model.critic, model.critic_target):
+        fe = getattr(module, "features_extractor", None)
+        if getattr(fe, "predictor", None) is not None:
+            fe.predictor.load_state_dict(net.state_dict())
+    info["wall_s"] = round(time.perf_counter() - t0, 1)
+    return info
+
+
 def warm_start(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec, say: Callable[[str], Any]) -> dict:
     """Demonstrations of the model-based rule (``greedy_actions``: gain + frontier − travel on the env's maps)
     into the replay buffer, and ``bc_updates`` actor steps fitting their actions (MSE of the squashed mean):
@@ -366,8 +414,14 @@ def warm_start(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec, say: 
     keep: dict[str, list] = {"maps": [], "state": [], "action": []}
     episodes = 0
     rets = []
+    predictor = actor_predictor(model)
     while episodes < spec.demo_episodes * spec.n_envs:
-        act = sc.greedy_actions(env.batch)
+        if predictor is None:
+            act = sc.greedy_actions(env.batch)
+        else:  # the rule on what the actor reads: its own scores and the predicted true gain
+            from planner.policy.gain_predictor import mixed_greedy_actions
+
+            act = mixed_greedy_actions(env.batch, predictor)
         keep["maps"].append(obs["maps"])
         keep["state"].append(obs["state"])
         keep["action"].append(act)
@@ -457,7 +511,8 @@ def load_setcover_actor(path: str | Path) -> tuple[Any, dict]:
     """The SetCoverSACPolicy with the actor's weights of ``path`` (policy.pt + policy.json), eval mode."""
     meta = json.loads((Path(path) / "policy.json").read_text())
     policy = SetCoverSACPolicy(half_observation_space(), spaces.Box(-1.0, 1.0, (3,), np.float32),
-                               lr_schedule=lambda _: 0.0, optimizer_class=_NoOptimizer)
+                               lr_schedule=lambda _: 0.0, optimizer_class=_NoOptimizer,
+                               gain_predictor=bool(meta["env"].get("gain_predictor", False)))
     state = torch.load(Path(path) / "policy.pt", map_location="cpu", weights_only=True)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     if unexpected or any(k.startswith("actor.") for k in missing):

@@ -164,6 +164,11 @@ def train_policy(
                                              "known the surface it sees within this many metres, and beyond "
                                              "it a share (m / range)² — what a thinned depth frame puts into "
                                              "the flight's model (default: all it sees, at any range)."),
+    gain_predictor: bool = typer.Option(False, "--gain-predictor", help="setcover only: before SAC starts, fit "
+                                        "a network from the actor's maps onto the true gain of every grid cell "
+                                        "(greedy and ε-greedy missions on the training worlds; OUT/"
+                                        "gain_predictor.json has its held-out R²); the actor reads its prediction "
+                                        "beside the maps, and the greedy demonstrations weigh it half."),
     gamma: float | None = typer.Option(None, "--gamma", min=0.0, max=1.0, help="setcover only: SAC's discount "
                                        "(default 0.95; 1 with --reward auc makes the return the AUC)."),
     gradient_steps: int | None = typer.Option(None, "--gradient-steps", min=1, help="setcover only: SAC updates "
@@ -212,7 +217,7 @@ def train_policy(
             reward="auc" if reward == Reward.auc else "coverage", snap=snap, gamma=d.gamma if gamma is None else gamma,
             gradient_steps=d.gradient_steps if gradient_steps is None else gradient_steps,
             gain_noise=_gain_noise(gain_noise), start=start.value, discovery_m=discovery_m,
-            start_elevation_deg=start_elevation,
+            start_elevation_deg=start_elevation, gain_predictor=gain_predictor,
             command="uavscan " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
         worlds = training_worlds(sc_spec.families, sc_spec.seeds, sc_spec.mode, sc_spec.samples, budget,
                                  sc_spec.cache_dir, discovery_m=discovery_m, start_elevation_deg=start_elevation)
@@ -224,6 +229,8 @@ def train_policy(
         raise typer.BadParameter("--discovery-m applies to --env setcover only", param_hint="--discovery-m")
     if start_elevation is not None:
         raise typer.BadParameter("--start-elevation applies to --env setcover only", param_hint="--start-elevation")
+    if gain_predictor:
+        raise typer.BadParameter("--gain-predictor applies to --env setcover only", param_hint="--gain-predictor")
     if gradient_steps is not None:
         raise typer.BadParameter("--gradient-steps applies to --env setcover only", param_hint="--gradient-steps")
     if reward == Reward.auc or gamma is not None or snap or gain_noise is not None or start != Start.far:
