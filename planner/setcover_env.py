@@ -805,11 +805,14 @@ class FlightGrid:
         return int(action_cells(np.asarray(action, np.float64).reshape(1, 3), caz, self.r_lo[None],
                                 np.array([self.ctx.r_max]), self.radii[None])[0])
 
-    def snap(self, cell: int, scores: GridScores, radius: int, flown: Sequence[int]) -> int:
-        """``snap_cells`` on the flight's maps: the best cell around ``cell`` no earlier decision chose."""
+    def snap(self, cell: int, scores: GridScores, radius: int, flown: Sequence[int],
+             score: np.ndarray | None = None) -> int:
+        """``snap_cells`` on the flight's maps: the best cell around ``cell`` no earlier decision chose, by
+        ``score`` (GRID,) or else the rule's ``scores.snap_score()``."""
         banned = np.zeros((1, GRID), bool)
         banned[0, list(flown)] = True
-        return int(snap_cells(np.array([cell]), scores.snap_score()[None], radius, banned)[0])
+        s = scores.snap_score() if score is None else np.asarray(score, np.float64)
+        return int(snap_cells(np.array([cell]), s[None], radius, banned)[0])
 
 
 @dataclass

@@ -132,6 +132,15 @@ class SACPlanner(Planner):
         self.snap = int(options.get("snap", self.meta["env"].get("snap", 0)))
         if self.snap < 0:
             raise ValueError(f"snap must be 0 (off) or a number of grid rows, got {self.snap}")
+        # the snap's score: this share of the policy's own gain predictor (its true-gain maps), the rest the
+        # rule's gain + prior (0: the rule's alone, as the env's snap weighs)
+        self.snap_mix = float(options.get("snap_mix", 0.0))
+        if not 0.0 <= self.snap_mix <= 1.0:
+            raise ValueError(f"snap_mix must be a share in [0, 1], got {self.snap_mix}")
+        if self.snap_mix > 0 and getattr(getattr(getattr(self.policy, "actor", None), "features_extractor", None),
+                                         "predictor", None) is None:
+            raise ValueError(f"snap_mix needs a policy trained with a gain predictor (--gain-predictor); "
+                             f"{self.weights!r} has none")
         self.cells: list[int] = []  # the grid cells chosen so far (a snap never picks one again)
         self.last_scores = None  # the set-cover policy's last decision's GridScores
         env_cfg = self.meta["env"]
@@ -163,7 +172,7 @@ class SACPlanner(Planner):
         from planner.setcover_env import FlightGrid
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
-                                                                   "aim", "nudge_m")}
+                                                                   "aim", "nudge_m", "snap_mix")}
         # the training env's episode start (setcover_env.STARTS): one view from the far radius, or none before
         # the first decision, which is then the model-based rule's own pick on the box prior
         nbv_opts.setdefault("initial", 0 if self.meta["env"].get("start", "far") == "prior" else 1)
@@ -244,7 +253,15 @@ class SACPlanner(Planner):
         self.last_action = np.asarray(action, dtype=np.float32).reshape(3)
         cell = self.grid.cell(self.last_action, self.issued[-1])
         if self.snap:
-            cell = self.grid.snap(cell, scores, self.snap, self.cells)
+            score = None
+            if self.snap_mix > 0:
+                from planner.policy.gain_predictor import flight_snap_score
+                from planner.setcover_env import direction_cell
+
+                _, caz = direction_cell(np.array([self.issued[-1].azimuth]), np.array([self.issued[-1].elevation]))
+                score = flight_snap_score(self.policy.actor.features_extractor.predictor, obs, scores, int(caz[0]),
+                                          self.snap_mix)
+            cell = self.grid.snap(cell, scores, self.snap, self.cells, score)
         self.cells.append(cell)
         vp = self.grid.grid[cell]
         return self.setcover.aim_from(vp, self.nudge_m) if self.aim else vp

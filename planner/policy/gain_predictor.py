@@ -109,15 +109,30 @@ def fit_predictor(samples: dict[str, np.ndarray], epochs: int = 12, seed: int = 
     return net, info
 
 
-def predicted_gain(net: GainPredictor, batch: sc.SetCoverBatch) -> np.ndarray:
+def predicted_cells(net: Any, maps: np.ndarray, state: np.ndarray, cur_az_col: np.ndarray) -> np.ndarray:
+    """(B, GRID) the predicted true gain of every grid cell as a share of the surface, from the actor's
+    ``maps`` (B, C, E, A) and ``state`` (B, STATE_DIM) and the current view's azimuth column (B,)."""
+    with torch.no_grad():
+        pred = net.predict(torch.as_tensor(np.asarray(maps, np.float32)),
+                           torch.as_tensor(np.asarray(state, np.float32))).numpy()
+    # the maps are rolled so the current view is column 0: back to the grid's own columns
+    cells = sc.roll_cells(pred.transpose(0, 2, 3, 1), (-np.asarray(cur_az_col)) % sc.GRID_A)
+    return cells.reshape(len(pred), -1) / 10.0  # the truth channels are 10 × the share
+
+
+def predicted_gain(net: Any, batch: sc.SetCoverBatch) -> np.ndarray:
     """(B, GRID) the predicted true gain of every grid cell, in the world's reference samples (the rule's units)."""
     o = batch.observe()
-    with torch.no_grad():
-        pred = net.predict(torch.as_tensor(o["maps"]), torch.as_tensor(o["state"])).numpy()
     _, caz = sc.direction_cell(batch.cur[:, 1], batch.cur[:, 2])
-    # the maps are rolled so the current view is column 0: back to the grid's own columns
-    cells = sc.roll_cells(pred.transpose(0, 2, 3, 1), (-caz) % sc.GRID_A).reshape(batch.n, -1)
-    return cells * batch.pool_nref[batch.wid][:, None] / 10.0  # the truth channels are 10 × the coverage share
+    return predicted_cells(net, o["maps"], o["state"], caz) * batch.pool_nref[batch.wid][:, None]
+
+
+def flight_snap_score(net: Any, obs: dict[str, np.ndarray], scores: sc.GridScores, cur_az_col: int,
+                      mix: float) -> np.ndarray:
+    """(GRID,) the flown snap's score with a predictor: ``mix`` × the predicted true gain + (1 − ``mix``) × the
+    rule's gain + prior, both in the surface one prior share stands for (the env's reference samples)."""
+    pred = predicted_cells(net, obs["maps"][None], obs["state"][None], np.array([cur_az_col]))[0]
+    return mix * pred * scores.prior_scale + (1.0 - mix) * scores.snap_score()
 
 
 def mixed_greedy_actions(batch: sc.SetCoverBatch, net: GainPredictor, mix: float = MIX) -> np.ndarray:

@@ -99,3 +99,29 @@ def test_a_policy_reading_the_predictor_trains_resumes_and_flies(world, tmp_path
     r = fly("sac", ctx, Sensor(scene, ctx.intrinsics, "dense", 0, cov, 0.0), seed=0,
             options={"weights": str(tmp_path / "g")})
     assert len(r["views"]) == 3 and all(ctx.contains(v) for v in r["views"])
+    # snap_mix: the snap weighs the predicted true gain; refused without a predictor or outside [0, 1]
+    mixed = fly("sac", ctx, Sensor(scene, ctx.intrinsics, "dense", 0, cov, 0.0), seed=0,
+                options={"weights": str(tmp_path / "g"), "snap": 2, "snap_mix": 0.5})
+    assert len(mixed["views"]) == 3 and all(ctx.contains(v) for v in mixed["views"])
+    with pytest.raises(ValueError, match="snap_mix"):
+        SACPlanner(ctx, seed=0, weights=str(tmp_path / "g"), snap_mix=1.5)
+    plain = tmp_path / "plain"
+    train_setcover(SetCoverSpec(steps=96, out=plain, n_envs=8, learning_starts=48, batch_size=16,
+                                checkpoint_every=96, eval_every=0, seed=0, demo_episodes=0, bc_updates=0),
+                   [world], say=lambda _s: None)
+    with pytest.raises(ValueError, match="gain predictor"):
+        SACPlanner(ctx, seed=0, weights=str(plain), snap_mix=0.5)
+
+
+def test_the_flown_snap_score_mixes_the_prediction_and_the_rule_in_one_unit():
+    class Flat(torch.nn.Module):
+        def predict(self, maps: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+            return torch.full((len(maps), sc.N_TRUTH_CHANNELS, sc.GRID_E, sc.GRID_A), 0.5)
+
+    rng = np.random.default_rng(0)
+    scores = sc.GridScores(rng.uniform(0, 50, sc.GRID), rng.uniform(0, 0.1, sc.GRID), 400.0, 0.2, 900.0)
+    obs = {"maps": np.zeros((sc.N_MAP_CHANNELS, sc.GRID_E, sc.GRID_A), np.float16),
+           "state": np.zeros(sc.STATE_DIM, np.float32)}
+    got = gp.flight_snap_score(Flat(), obs, scores, 5, 0.25)
+    # 0.5 in the truth channels is 5 % of the surface one prior share stands for (900 voxels): 45
+    assert np.allclose(got, 0.25 * 45.0 + 0.75 * scores.snap_score())
