@@ -505,6 +505,30 @@ class SetCoverBatch:
         d = np.abs(col - int(az_col) % GRID_A)
         return int(ok[np.argmin(np.minimum(d, GRID_A - d))])
 
+    # every array with a row per mission: what take_rows copies and state / set_state keep
+    _ROWS = ("wid", "cover", "_near", "seen", "covered", "known", "prior_live", "visits", "cur", "path", "t",
+             "flown_mask", "_field")
+
+    def take_rows(self, idx: np.ndarray) -> None:
+        """Mission i becomes a copy of mission ``idx[i]`` (n,): a lookahead's branches start from one state."""
+        idx = np.asarray(idx, np.int64)
+        for k in self._ROWS:
+            v = getattr(self, k)
+            if len(v) == self.n:
+                setattr(self, k, v[idx].copy())
+        self.flown = [list(self.flown[i]) for i in idx]
+        self._obs = self._scores = None
+
+    def state(self) -> dict[str, Any]:
+        """A copy of every mission's state (``set_state`` puts it back)."""
+        return {**{k: getattr(self, k).copy() for k in self._ROWS}, "flown": [list(f) for f in self.flown]}
+
+    def set_state(self, st: dict[str, Any]) -> None:
+        for k in self._ROWS:
+            setattr(self, k, st[k].copy())
+        self.flown = [list(f) for f in st["flown"]]
+        self._obs = self._scores = None
+
     def set_sets(self, i: int, covered: np.ndarray, known: np.ndarray) -> None:
         """Mission i's covered and known sets from bool arrays over its world's reference samples (a flight's
         state put into the env: ``planner.benchmarks.gain_noise``)."""
@@ -698,12 +722,48 @@ def greedy_cells(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weig
                  score: np.ndarray | None = None) -> np.ndarray:
     """The cells ``greedy_actions`` selects (B,); ``score`` (B, GRID) replaces the rule's gain + prior."""
     score = batch.rule_score(frontier_weight) if score is None else np.asarray(score, np.float64)
-    p = batch.pool
-    vp = p["vp"][batch.wid]  # (B, GRID, 3)
+    return np.argmax(travel_score(batch, score, travel_weight), axis=1)
+
+
+def travel_score(batch: SetCoverBatch, score: np.ndarray, travel_weight: float = 0.2) -> np.ndarray:
+    """``score`` (B, GRID) less the greedy rule's travel term, cells flown before at −inf."""
+    vp = batch.pool["vp"][batch.wid]  # (B, GRID, 3)
     legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
-    score = score - travel_weight * score.max(1, keepdims=True) * legs / batch.pool_half[batch.wid][:, None]
-    score[batch.flown_mask] = -np.inf
-    return np.argmax(score, axis=1)
+    out = np.asarray(score, np.float64) - travel_weight * np.max(score, axis=1, keepdims=True) * legs / \
+        batch.pool_half[batch.wid][:, None]
+    out[batch.flown_mask] = -np.inf
+    return out
+
+
+def lookahead_cells(batch: SetCoverBatch, k: int, discover: bool = True, travel_weight: float = 0.2,
+                    frontier_weight: float = 0.3) -> np.ndarray:
+    """A two-step greedy rule (B,): of the ``k`` best cells by the greedy score, the one whose score plus the
+    best greedy score after it is largest. The batch holds each mission ``k`` times (rows i·k … i·k + k − 1
+    in one state, as ``take_rows`` makes them); every row gets its group's choice. ``discover``: the second
+    step is scored on what the first would make known (the truth's line of sight: knowledge a flight does
+    not have); else on what is known now, so only the overlap of the two views counts."""
+    if batch.n % k:
+        raise ValueError(f"a lookahead batch holds each mission k = {k} times; {batch.n} rows")
+    if batch.snap:
+        raise ValueError("a lookahead steps its branches to the cells it weighs: the batch cannot snap")
+    m = batch.n // k
+    first = travel_score(batch, batch.rule_score(frontier_weight), travel_weight)
+    top = np.argsort(-first[::k], axis=1, kind="stable")[:, :k]  # (M, k), each group's rows alike
+    cand = top.reshape(-1)
+    s1 = first[np.arange(batch.n), cand]
+    s2 = np.zeros(batch.n)
+    if int(batch.t.max()) + 1 < batch.budget:
+        saved = batch.state()
+        known = batch.known.copy()
+        batch.step(cell_actions(batch, cand))
+        if not discover:
+            batch.known = known
+            batch._obs = batch._scores = None
+        s2 = travel_score(batch, batch.rule_score(frontier_weight), travel_weight).max(axis=1)
+        s2[~np.isfinite(s2)] = 0.0
+        batch.set_state(saved)
+    best = top[np.arange(m), np.argmax((s1 + s2).reshape(m, k), axis=1)]
+    return np.repeat(best, k)
 
 
 def cell_actions(batch: SetCoverBatch, cells: np.ndarray) -> np.ndarray:

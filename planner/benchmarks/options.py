@@ -103,6 +103,9 @@ class SetcoverOptions(BenchOptions):
                        "`train policy --snap` trains (0: the action's own cell)")
     gain_noise: str | None = option(None, "a gain_noise.json (`bench gain-noise`): the actor's maps get the flown "
                                     "model's noise, as `train policy --gain-noise` trains")
+    headroom: bool = option(False, "also the planning headroom on the validation worlds (seeds 3000+): the greedy "
+                            "rule against itself on the true gain and a two-step lookahead, with and without "
+                            "what its first step would discover")
 
 
 @dataclass(frozen=True)

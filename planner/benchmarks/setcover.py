@@ -366,6 +366,51 @@ def _rate(batch, seconds: float, seed: int) -> tuple[float, float, int]:
     return steps / max(cpu, 1e-9), steps / max(wall, 1e-9), steps
 
 
+HEADROOM_RULES = ("greedy", "true_gain", "lookahead", "lookahead_known")
+HEADROOM_STARTS = (0, 12, 24)  # initial azimuth columns, as evaluate_policy flies them
+
+
+def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = True) -> dict:
+    """How far above the greedy rule planning on the env's maps can go: the AUC (mean coverage over the views)
+    of one mission per world and initial column (``HEADROOM_STARTS``) under ``greedy`` (``greedy_actions``),
+    ``true_gain`` (the same rule on the truth's gain: what knowing the unseen surface is worth),
+    ``lookahead`` (``lookahead_cells``, ``k`` branches, the second step on what the first makes known) and
+    ``lookahead_known`` (the second step on what is known now: the part of a lookahead a flight could do),
+    with each rule's paired difference to greedy over the missions (mean, normal 95 % interval)."""
+    from planner import setcover_env as sc
+
+    m = len(worlds) * len(HEADROOM_STARTS)
+    curves = {}
+    paths = {}
+    for rule in HEADROOM_RULES:
+        rep = k if rule.startswith("lookahead") else 1
+        b = sc.SetCoverBatch(worlds, m * rep, 0, 0.02, None, aim, nudge, 0, None, "far")
+        for i in range(b.n):
+            j = i // rep
+            b.reset(i, world=j // len(HEADROOM_STARTS), init_az=HEADROOM_STARTS[j % len(HEADROOM_STARTS)])
+        curve = [b.coverage()[::rep]]
+        while not b.done().all():
+            if rule == "greedy":
+                cells = sc.greedy_cells(b)
+            elif rule == "true_gain":
+                cells = sc.greedy_cells(b, score=b.scores()[2])
+            else:
+                cells = sc.lookahead_cells(b, k, discover=rule == "lookahead")
+            b.step(sc.cell_actions(b, cells))
+            curve.append(b.coverage()[::rep])
+        curves[rule] = np.array(curve).mean(axis=0)  # (missions,)
+        paths[rule] = float(b.path[::rep].mean())
+    out: dict[str, Any] = {"missions": m, "k": k}
+    for rule in HEADROOM_RULES:
+        d = curves[rule] - curves["greedy"]
+        half = 1.96 * float(d.std(ddof=1)) / math.sqrt(len(d)) if len(d) > 1 else 0.0
+        out[rule] = {"auc": round(float(curves[rule].mean()), 4), "path_m": round(paths[rule], 1),
+                     **({} if rule == "greedy" else {"minus_greedy": round(float(d.mean()), 4),
+                                                     "ci95": [round(float(d.mean()) - half, 4),
+                                                              round(float(d.mean()) + half, 4)]})}
+    return out
+
+
 def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str]) -> dict:
     from flightsim.scenes import ALL_SCENES
     from planner import setcover_env as sc
@@ -397,7 +442,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
         while not b.done().all():
             b.step(sc.greedy_actions(b) if rule == "greedy" else rng.uniform(-1, 1, (b.n, 3)))
         covs[rule] = float(b.coverage().mean())
-    return {"steps_per_s": round(cpu_rate, 1), "steps_per_s_wall": round(wall_rate, 1),
+    extra = {}
+    if o.headroom:  # the validation worlds (base 3000, three seeds a family): never trained on, not the benchmark's
+        val = [load_world(f, 3000 + ALL_SCENES.index(f) + 100 * j, o.mode, o.samples, None, o.cache_dir)
+               for j in range(1 if quick else 3) for f in fams]
+        extra["headroom"] = headroom(val, 4 if quick else 8, aim, nudge)
+    return {**extra, "steps_per_s": round(cpu_rate, 1), "steps_per_s_wall": round(wall_rate, 1),
             "steps_per_s_single": round(single_cpu, 1), "target_steps_per_s": 10_000,
             "meets_target": bool(cpu_rate >= 10_000), "n_envs": o.n_envs, "steps": steps,
             "worlds": len(worlds), "families": fams, "samples": o.samples, "words": int(worlds[0].words),

@@ -582,3 +582,39 @@ def test_a_far_start_at_another_elevation_changes_only_the_initial_views(world, 
 
     assert SetCoverSpec(start_elevation_deg=45.0).env_config()["start_elevation_deg"] == 45.0
     assert "start_elevation_deg" not in SetCoverSpec().env_config()
+
+
+def test_rows_copy_and_restore_and_the_lookahead_weighs_its_branches(world):
+    b = sc.SetCoverBatch([world], 6, 0, aim=True, nudge=True)
+    for i in range(6):
+        b.reset(i, world=0, init_az=(0, 18)[i // 3])
+    b.step(sc.greedy_actions(b))
+    saved = b.state()
+    before = b.scores()[0].copy()
+    b.step(sc.greedy_actions(b))
+    b.set_state(saved)
+    assert np.array_equal(b.scores()[0], before) and b.t.tolist() == saved["t"].tolist()
+    # one branch is the greedy rule itself
+    one = sc.SetCoverBatch([world], 2, 0, aim=True, nudge=True)
+    for i in range(2):
+        one.reset(i, world=0, init_az=(0, 18)[i])
+    one.take_rows(np.array([0, 1]))
+    assert np.array_equal(sc.lookahead_cells(one, 1), sc.greedy_cells(one))
+    # three branches a mission: each group of rows gets one choice, among its three best greedy cells, none flown
+    b.take_rows(np.array([0, 0, 0, 3, 3, 3]))
+    cells = sc.lookahead_cells(b, 3)
+    assert (cells[:3] == cells[0]).all() and (cells[3:] == cells[3]).all()
+    top = np.argsort(-sc.travel_score(b, b.rule_score(0.3)), axis=1, kind="stable")[:, :3]
+    assert cells[0] in top[0] and cells[3] in top[3] and not b.flown_mask[np.arange(6), cells].any()
+    assert np.array_equal(b.state()["covered"], b.covered)  # the branches' steps were undone
+    with pytest.raises(ValueError, match="k = 4"):
+        sc.lookahead_cells(b, 4)
+
+
+def test_the_headroom_compares_each_rule_with_greedy_on_the_same_missions(world):
+    h = bench.headroom([world], k=2)
+    assert h["missions"] == len(bench.HEADROOM_STARTS)
+    for rule in bench.HEADROOM_RULES[1:]:
+        r = h[rule]
+        assert r["ci95"][0] <= r["minus_greedy"] <= r["ci95"][1]
+        assert r["auc"] == pytest.approx(h["greedy"]["auc"] + r["minus_greedy"], abs=2e-4)
