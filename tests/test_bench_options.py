@@ -152,6 +152,16 @@ def test_unknown_key_exits_non_zero_naming_the_valid_keys() -> None:
         assert key in text, key
 
 
+@pytest.mark.parametrize(("sets", "says"), [
+    (["predictor=inspection"], "set headroom=1"),
+    (["headroom=1", "predictor=inspection"], "reads no gain predictor"),  # the shipped policy reads none
+    (["headroom=1", "predictor=/no/such/policy"], "no policy.pt"),
+])
+def test_bench_setcover_refuses_a_predictor_it_cannot_weigh(sets: list[str], says: str) -> None:
+    res = _run("bench", "setcover", "--quick", *[a for kv in sets for a in ("--set", kv)])
+    assert res.exit_code != 0 and says in _flat(res.output), res.output
+
+
 def test_a_misspelt_key_gets_a_suggestion() -> None:
     res = _run("bench", "planner", "--set", "budjet=6")
     assert res.exit_code != 0 and "did you mean budget" in _flat(res.output), res.output

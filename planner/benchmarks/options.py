@@ -106,6 +106,24 @@ class SetcoverOptions(BenchOptions):
     headroom: bool = option(False, "also the planning headroom on the validation worlds (seeds 3000+): the greedy "
                             "rule against itself on the true gain and a two-step lookahead, with and without "
                             "what its first step would discover")
+    predictor: str | None = option(None, "with headroom: a policy directory trained with --gain-predictor; the "
+                                   "greedy rule on half its predicted true gain is weighed too")
+
+    def __post_init__(self) -> None:
+        if self.predictor and not self.headroom:
+            raise ValueError("predictor is weighed in the headroom: set headroom=1 with it")
+        if self.predictor:
+            import json
+
+            from planner.planners.sac import weights_path
+
+            try:
+                meta = weights_path(self.predictor) / "policy.json"
+            except FileNotFoundError as e:
+                raise ValueError(f"predictor {self.predictor!r}: {e}") from None
+            if not json.loads(meta.read_text()).get("env", {}).get("gain_predictor"):
+                raise ValueError(f"predictor {self.predictor!r}: its policy reads no gain predictor (trained "
+                                 "without --gain-predictor)")
 
 
 @dataclass(frozen=True)

@@ -370,19 +370,23 @@ HEADROOM_RULES = ("greedy", "true_gain", "lookahead", "lookahead_known")
 HEADROOM_STARTS = (0, 12, 24)  # initial azimuth columns, as evaluate_policy flies them
 
 
-def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = True) -> dict:
+def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = True,
+             predictor: Any = None) -> dict:
     """How far above the greedy rule planning on the env's maps can go: the AUC (mean coverage over the views)
     of one mission per world and initial column (``HEADROOM_STARTS``) under ``greedy`` (``greedy_actions``),
     ``true_gain`` (the same rule on the truth's gain: what knowing the unseen surface is worth),
     ``lookahead`` (``lookahead_cells``, ``k`` branches, the second step on what the first makes known) and
     ``lookahead_known`` (the second step on what is known now: the part of a lookahead a flight could do),
-    with each rule's paired difference to greedy over the missions (mean, normal 95 % interval)."""
+    with each rule's paired difference to greedy over the missions (mean, normal 95 % interval). With a
+    ``predictor`` (a GainPredictor) also ``greedy_predicted``: the rule on half its prediction of the true gain
+    and half its own score (``mixed_greedy_actions``, what a gain-predictor policy's demonstrations do)."""
     from planner import setcover_env as sc
 
     m = len(worlds) * len(HEADROOM_STARTS)
     curves = {}
     paths = {}
-    for rule in HEADROOM_RULES:
+    rules = HEADROOM_RULES + (("greedy_predicted",) if predictor is not None else ())
+    for rule in rules:
         rep = k if rule.startswith("lookahead") else 1
         b = sc.SetCoverBatch(worlds, m * rep, 0, 0.02, None, aim, nudge, 0, None, "far")
         for i in range(b.n):
@@ -394,6 +398,11 @@ def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = 
                 cells = sc.greedy_cells(b)
             elif rule == "true_gain":
                 cells = sc.greedy_cells(b, score=b.scores()[2])
+            elif rule == "greedy_predicted":
+                from planner.policy.gain_predictor import MIX, predicted_gain
+
+                cells = sc.greedy_cells(b, score=MIX * predicted_gain(predictor, b)
+                                        + (1.0 - MIX) * b.rule_score(sc.SNAP_PRIOR))
             else:
                 cells = sc.lookahead_cells(b, k, discover=rule == "lookahead")
             b.step(sc.cell_actions(b, cells))
@@ -401,7 +410,7 @@ def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = 
         curves[rule] = np.array(curve).mean(axis=0)  # (missions,)
         paths[rule] = float(b.path[::rep].mean())
     out: dict[str, Any] = {"missions": m, "k": k}
-    for rule in HEADROOM_RULES:
+    for rule in rules:
         d = curves[rule] - curves["greedy"]
         half = 1.96 * float(d.std(ddof=1)) / math.sqrt(len(d)) if len(d) > 1 else 0.0
         out[rule] = {"auc": round(float(curves[rule].mean()), 4), "path_m": round(paths[rule], 1),
@@ -421,6 +430,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     o = SetcoverOptions.parse(options, quick)
     fams = list(o.families or ALL_SCENES)
+    predictor = None
+    if o.predictor:  # SetcoverOptions checked that its policy has one
+        from planner.planners.sac import load_policy, weights_path
+
+        predictor = load_policy(str(weights_path(o.predictor)))[0].actor.features_extractor.predictor
     t0 = time.perf_counter()
     worlds = training_worlds(fams, o.seeds, o.mode, o.samples, None, o.cache_dir)
     prep = time.perf_counter() - t0
@@ -446,7 +460,7 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     if o.headroom:  # the validation worlds (base 3000, three seeds a family): never trained on, not the benchmark's
         val = [load_world(f, 3000 + ALL_SCENES.index(f) + 100 * j, o.mode, o.samples, None, o.cache_dir)
                for j in range(1 if quick else 3) for f in fams]
-        extra["headroom"] = headroom(val, 4 if quick else 8, aim, nudge)
+        extra["headroom"] = headroom(val, 4 if quick else 8, aim, nudge, predictor)
     return {**extra, "steps_per_s": round(cpu_rate, 1), "steps_per_s_wall": round(wall_rate, 1),
             "steps_per_s_single": round(single_cpu, 1), "target_steps_per_s": 10_000,
             "meets_target": bool(cpu_rate >= 10_000), "n_envs": o.n_envs, "steps": steps,

@@ -32,12 +32,16 @@ def test_samples_are_the_actors_inputs_and_the_critics_truth(world, samples):
     assert float(samples["truth"].max()) > 0.0  # some cell gains surface that is not known yet
 
 
-def test_the_fit_beats_the_mean_and_is_seeded(samples):
+def test_the_fit_beats_the_mean_and_is_seeded(world, samples):
     net, info = gp.fit_predictor(samples, epochs=80, seed=0, hidden=64, say=lambda _s: None)
     assert info["val_r2"] > 0.1 and info["samples"] == len(samples["maps"])
     assert not any(p.requires_grad for p in net.parameters())  # frozen: the actor's SAC updates leave it alone
     again, info2 = gp.fit_predictor(samples, epochs=80, seed=0, hidden=64, say=lambda _s: None)
     assert info2["val_mse"] == info["val_mse"]
+    # the headroom weighs the rule on half the prediction beside the others, on the same missions
+    h = bench.headroom([world], k=2, predictor=net)
+    assert h["greedy_predicted"]["ci95"][0] <= h["greedy_predicted"]["minus_greedy"] <= h["greedy_predicted"]["ci95"][1]
+    assert "greedy_predicted" not in bench.headroom([world], k=2)
     with pytest.raises(ValueError, match="too few"):
         gp.fit_predictor({k: v[:5] for k, v in samples.items()}, epochs=1)
 
