@@ -313,14 +313,30 @@ def _voxel(r: Result, _: dict) -> tuple[str, str, str]:
 def _demo(r: Result, _: dict) -> tuple[str, str, str]:
     o = r.get("baseline") or r.get("orbit") or {}
     beside = o.get("planner", "orbit")
+    planner = r.get("planner", "—")
+    # repeated runs (``record --repeat``): the flown loop's timing moves the views, and with them every figure
+    runs = [r, *(r.get("repeats") or [])]
+
+    def fig(get: Callable[[Result], Any], digits: int = 3) -> str:
+        vals = [v for v in map(get, runs) if isinstance(v, int | float) and not isinstance(v, bool)]
+        if len(vals) < 2:
+            return _f(vals[0] if vals else None, digits)
+        return f"{_f(min(vals), digits)}–{_f(max(vals), digits)}"
+
     finals = r.get("view_coverage") or {n: (c or [None])[-1] for n, c in (r.get("coverage_curve") or {}).items()}
-    view_cov = " vs ".join(f"{n} {_f(v, 2)}" for n, v in finals.items())
-    head = (f"{r.get('planner', '—')} on the {r.get('scene', '—')}, {r.get('frames', '—')} views flown: Chamfer "
-            f"**{_f(r.get('chamfer_m'))} m**, coverage **{_f(r.get('coverage'))}**, path {_f(r.get('path_m'), 0)} m; "
-            f"{beside} beside it {_f(o.get('chamfer_m'))} m / {_f(o.get('coverage'))}"
+    if r.get("view_coverage"):
+        view_cov = " vs ".join(f"{n} {fig(lambda x, n=n: (x.get('view_coverage') or {}).get(n), 2)}" for n in finals)
+    else:
+        view_cov = " vs ".join(f"{n} {_f(v, 2)}" for n, v in finals.items())
+    head = (f"{planner} on the {r.get('scene', '—')}, {r.get('frames', '—')} views flown"
+            + (f", {len(runs)} runs" if len(runs) > 1 else "")
+            + f": Chamfer **{fig(lambda x: x.get('chamfer_m'))} m**, coverage **{fig(lambda x: x.get('coverage'))}**, "
+            f"path {fig(lambda x: x.get('path_m'), 0)} m; {beside} beside it "
+            f"{fig(lambda x: (x.get('baseline') or {}).get('chamfer_m'))} m / "
+            f"{fig(lambda x: (x.get('baseline') or {}).get('coverage'))}"
             + (f"; view coverage at the GSD {view_cov}" if view_cov else "")
             + f"; 288-view ground-truth scan {_f(r.get('full_chamfer_m'))} m / {_f(r.get('full_coverage'))}; "
-            f"{_f(r.get('wall_s'), 0)} s")
+            f"{fig(lambda x: x.get('wall_s'), 0)} s")
     return head, "—", "—"
 
 
@@ -404,13 +420,16 @@ def last_json_object(text: str) -> dict:
 
 
 def record(name: str, raw: Path, commit: str | None, machine: str, command: str | None,
-           results: Path = RESULTS) -> Path:
-    """Wraps a raw benchmark result into ``results/NAME.json``; returns its path."""
+           results: Path = RESULTS, repeats: list[Path] | None = None) -> Path:
+    """Wraps a raw benchmark result into ``results/NAME.json`` (``repeats``: further runs of the same command,
+    kept under the result's ``repeats``); returns its path."""
     if commit is None:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                                 check=True).stdout.strip()
     doc = {"bench": name, "command": command or f"uavscan bench {name}", "commit": commit, "machine": machine,
            "result": last_json_object(raw.read_text())}
+    if repeats:
+        doc["result"]["repeats"] = [last_json_object(Path(p).read_text()) for p in repeats]
     results.mkdir(parents=True, exist_ok=True)
     path = results / f"{name}.json"
     path.write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
@@ -426,8 +445,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument("--commit", default=None, help="the commit measured (default: git rev-parse --short HEAD)")
         ap.add_argument("--machine", required=True, help="the machine and its load, e.g. '2-core CPU VM, idle'")
         ap.add_argument("--command", default=None, help="the command that made it (default: uavscan bench NAME)")
+        ap.add_argument("--repeat", type=Path, action="append", default=[],
+                        help="another run of the same command (repeatable): the table shows the spread")
         a = ap.parse_args(argv[1:])
-        sys.stdout.write(f"wrote {record(a.name, a.raw, a.commit, a.machine, a.command)}\n")
+        sys.stdout.write(f"wrote {record(a.name, a.raw, a.commit, a.machine, a.command, repeats=a.repeat)}\n")
         return 0
     ap = argparse.ArgumentParser(prog="python -m service.figures_table",
                                  description="Regenerate README.md's table of figures from docs/results/*.json.")

@@ -53,6 +53,25 @@ def test_record_wraps_a_raw_result_and_the_table_shows_it(tmp_path):
     assert "12.5 fps" in row and "✘ fps" in row and "`abc1234` · test machine" in row
 
 
+def test_the_demo_row_shows_the_spread_of_repeated_runs(tmp_path):
+    def run(i: int, chamfer: float, view: float) -> Path:
+        raw = tmp_path / f"demo{i}.log"
+        raw.write_text("flying…\n" + json.dumps({
+            "scene": "tavern", "planner": "nbv", "frames": 15, "chamfer_m": chamfer, "coverage": 0.7, "path_m": 200 + i,
+            "baseline": {"planner": "structure_scan", "chamfer_m": 0.15, "coverage": 0.9},
+            "view_coverage": {"nbv": view, "structure_scan": 0.25}}) + "\n")
+        return raw
+
+    figures_table.record("demo", run(0, 0.24, 0.57), "abc1234", "m", "uavscan demo --out out/demo",
+                         results=tmp_path / "r", repeats=[run(1, 0.17, 0.68), run(2, 0.39, 0.56)])
+    row = next(line for line in figures_table.table(tmp_path / "r").splitlines() if line.startswith("| `demo"))
+    assert "3 runs: Chamfer **0.170–0.390 m**" in row and "path 200–202 m" in row
+    assert "view coverage at the GSD nbv 0.56–0.68 vs structure_scan 0.25–0.25" in row
+    figures_table.record("demo", run(0, 0.24, 0.57), "abc1234", "m", None, results=tmp_path / "one")
+    one = figures_table.table(tmp_path / "one")
+    assert "runs" not in one and "Chamfer **0.240 m**" in one and "nbv 0.57 vs structure_scan 0.25" in one
+
+
 def test_the_completed_depth_row_compares_nbv_with_its_dense_run(tmp_path):
     results = tmp_path / "results"
     for name, auc in (("planner", 0.40), ("planner_inspection_completed", 0.36)):
