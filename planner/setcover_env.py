@@ -83,6 +83,7 @@ NUDGE_M = 8.0  # nudged views: the aimed positions this close to the chosen grid
 NUDGE_VIEWS = 384  # aimed positions per world at most (rows past a world's own are empty)
 NUDGE_K = 24  # nudged views weighed per grid position at most, nearest first
 STARTS = ("far", "prior")  # SetCoverBatch's first views
+EVAL_START_COLUMNS = (0, 12, 24)  # initial azimuth columns of the env's evaluations: one mission per world and column
 START_SHARE = 0.9  # a "prior" start: the cells within this share of the best prior term are its choices
 SNAP_PRIOR = 0.3  # the box prior's weight in the snap's score (greedy_actions' frontier_weight)
 POSITIVE = 0.02  # a gain at or under this share of its map's maximum counts as none (the model's voxels are coarse)

@@ -367,13 +367,12 @@ def _rate(batch, seconds: float, seed: int) -> tuple[float, float, int]:
 
 
 HEADROOM_RULES = ("greedy", "true_gain", "lookahead", "lookahead_known")
-HEADROOM_STARTS = (0, 12, 24)  # initial azimuth columns, as evaluate_policy flies them
 
 
 def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = True,
              predictor: Any = None) -> dict:
     """How far above the greedy rule planning on the env's maps can go: the AUC (mean coverage over the views)
-    of one mission per world and initial column (``HEADROOM_STARTS``) under ``greedy`` (``greedy_actions``),
+    of one mission per world and initial column (``setcover_env.EVAL_START_COLUMNS``) under ``greedy`` (``greedy_actions``),
     ``true_gain`` (the same rule on the truth's gain: what knowing the unseen surface is worth),
     ``lookahead`` (``lookahead_cells``, ``k`` branches, the second step on what the first makes known) and
     ``lookahead_known`` (the second step on what is known now: the part of a lookahead a flight could do),
@@ -382,7 +381,8 @@ def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = 
     and half its own score (``mixed_greedy_actions``, what a gain-predictor policy's demonstrations do)."""
     from planner import setcover_env as sc
 
-    m = len(worlds) * len(HEADROOM_STARTS)
+    starts = sc.EVAL_START_COLUMNS
+    m = len(worlds) * len(starts)
     curves = {}
     paths = {}
     rules = HEADROOM_RULES + (("greedy_predicted",) if predictor is not None else ())
@@ -391,7 +391,7 @@ def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = 
         b = sc.SetCoverBatch(worlds, m * rep, 0, 0.02, None, aim, nudge, 0, None, "far")
         for i in range(b.n):
             j = i // rep
-            b.reset(i, world=j // len(HEADROOM_STARTS), init_az=HEADROOM_STARTS[j % len(HEADROOM_STARTS)])
+            b.reset(i, world=j // len(starts), init_az=starts[j % len(starts)])
         curve = [b.coverage()[::rep]]
         while not b.done().all():
             if rule == "greedy":
@@ -399,10 +399,9 @@ def headroom(worlds: Sequence[Any], k: int = 8, aim: bool = True, nudge: bool = 
             elif rule == "true_gain":
                 cells = sc.greedy_cells(b, score=b.scores()[2])
             elif rule == "greedy_predicted":
-                from planner.policy.gain_predictor import MIX, predicted_gain
+                from planner.policy.gain_predictor import mixed_score
 
-                cells = sc.greedy_cells(b, score=MIX * predicted_gain(predictor, b)
-                                        + (1.0 - MIX) * b.rule_score(sc.SNAP_PRIOR))
+                cells = sc.greedy_cells(b, score=mixed_score(b, predictor))
             else:
                 cells = sc.lookahead_cells(b, k, discover=rule == "lookahead")
             b.step(sc.cell_actions(b, cells))
@@ -433,8 +432,9 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     predictor = None
     if o.predictor:  # SetcoverOptions checked that its policy has one
         from planner.planners.sac import load_policy, weights_path
+        from planner.policy.setcover_sb3 import actor_predictor
 
-        predictor = load_policy(str(weights_path(o.predictor)))[0].actor.features_extractor.predictor
+        predictor = actor_predictor(load_policy(str(weights_path(o.predictor)))[0])
     t0 = time.perf_counter()
     worlds = training_worlds(fams, o.seeds, o.mode, o.samples, None, o.cache_dir)
     prep = time.perf_counter() - t0

@@ -137,8 +137,12 @@ class SACPlanner(Planner):
         self.snap_mix = float(options.get("snap_mix", 0.0))
         if not 0.0 <= self.snap_mix <= 1.0:
             raise ValueError(f"snap_mix must be a share in [0, 1], got {self.snap_mix}")
-        if self.snap_mix > 0 and getattr(getattr(getattr(self.policy, "actor", None), "features_extractor", None),
-                                         "predictor", None) is None:
+        self.predictor = None  # the policy's own gain predictor, what snap_mix weighs
+        if self.snap_mix > 0:
+            from planner.policy.setcover_sb3 import actor_predictor
+
+            self.predictor = actor_predictor(self.policy)
+        if self.snap_mix > 0 and self.predictor is None:
             raise ValueError(f"snap_mix needs a policy trained with a gain predictor (--gain-predictor); "
                              f"{self.weights!r} has none")
         self.cells: list[int] = []  # the grid cells chosen so far (a snap never picks one again)
@@ -259,8 +263,7 @@ class SACPlanner(Planner):
                 from planner.setcover_env import direction_cell
 
                 _, caz = direction_cell(np.array([self.issued[-1].azimuth]), np.array([self.issued[-1].elevation]))
-                score = flight_snap_score(self.policy.actor.features_extractor.predictor, obs, scores, int(caz[0]),
-                                          self.snap_mix)
+                score = flight_snap_score(self.predictor, obs, scores, int(caz[0]), self.snap_mix)
             cell = self.grid.snap(cell, scores, self.snap, self.cells, score)
         self.cells.append(cell)
         vp = self.grid.grid[cell]

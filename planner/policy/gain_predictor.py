@@ -24,7 +24,6 @@ from planner import setcover_env as sc
 
 ROLLOUT_EPS = (0.0, 0.2, 0.5)
 MIX = 0.5  # the demonstrations' score: this share of the predicted true gain, the rest the rule's gain + prior  # greedy rollouts with this share of random cells: states off the rule's own path
-STARTS_AZ = (0, 12, 24)  # initial azimuth columns, as evaluate_policy flies them
 
 
 class GainPredictor(nn.Module):
@@ -51,13 +50,13 @@ def rollout_samples(worlds: Sequence[sc.World], seed: int = 0, aim: bool = False
                     start: str = "far", noise: sc.GainNoise | None = None,
                     eps: Sequence[float] = ROLLOUT_EPS) -> dict[str, np.ndarray]:
     """The actor's observation and the true-gain maps at every decision of greedy (``greedy_actions``' rule)
-    and ε-greedy missions, one per world and initial azimuth column (``STARTS_AZ``) for each ε."""
+    and ε-greedy missions, one per world and initial azimuth column (``setcover_env.EVAL_START_COLUMNS``) for each ε."""
     keep: dict[str, list[np.ndarray]] = {"maps": [], "state": [], "truth": []}
     for k, e in enumerate(eps):
-        b = sc.SetCoverBatch(worlds, len(worlds) * len(STARTS_AZ), seed + k, 0.02, None, aim, nudge, 0, noise,
+        b = sc.SetCoverBatch(worlds, len(worlds) * len(sc.EVAL_START_COLUMNS), seed + k, 0.02, None, aim, nudge, 0, noise,
                              start)
         for i in range(b.n):
-            b.reset(i, world=i // len(STARTS_AZ), init_az=STARTS_AZ[i % len(STARTS_AZ)])
+            b.reset(i, world=i // len(sc.EVAL_START_COLUMNS), init_az=sc.EVAL_START_COLUMNS[i % len(sc.EVAL_START_COLUMNS)])
         rng = np.random.default_rng(seed + 1000 + k)
         while not b.done().all():
             o = b.observe()
@@ -135,8 +134,12 @@ def flight_snap_score(net: Any, obs: dict[str, np.ndarray], scores: sc.GridScore
     return mix * pred * scores.prior_scale + (1.0 - mix) * scores.snap_score()
 
 
+def mixed_score(batch: sc.SetCoverBatch, net: Any, mix: float = MIX) -> np.ndarray:
+    """(B, GRID) ``mix`` × the predicted true gain + (1 − ``mix``) × the rule's own gain + prior."""
+    return mix * predicted_gain(net, batch) + (1.0 - mix) * batch.rule_score(sc.SNAP_PRIOR)
+
+
 def mixed_greedy_actions(batch: sc.SetCoverBatch, net: GainPredictor, mix: float = MIX) -> np.ndarray:
-    """The greedy rule on ``mix`` × the predicted true gain + (1 − ``mix``) × its own gain + prior: what the
-    warm start demonstrates when the actor reads a gain predictor."""
-    score = mix * predicted_gain(net, batch) + (1.0 - mix) * batch.rule_score(sc.SNAP_PRIOR)
-    return sc.cell_actions(batch, sc.greedy_cells(batch, score=score))
+    """The greedy rule on ``mixed_score``: what the warm start demonstrates when the actor reads a gain
+    predictor."""
+    return sc.cell_actions(batch, sc.greedy_cells(batch, score=mixed_score(batch, net, mix)))

@@ -380,8 +380,8 @@ def train_setcover(spec: SetCoverSpec, worlds: Sequence[sc.World], say: Callable
 
 
 def actor_predictor(model: Any) -> Any:
-    """The frozen GainPredictor inside the actor of an SB3 SAC model (None: the actor reads none)."""
-    return getattr(model.actor.features_extractor, "predictor", None)
+    """The frozen GainPredictor inside the actor of an SB3 SAC model or policy (None: the actor reads none)."""
+    return getattr(getattr(getattr(model, "actor", None), "features_extractor", None), "predictor", None)
 
 
 def fit_gain_predictor(model: Any, worlds: Sequence[sc.World], spec: SetCoverSpec,
@@ -483,7 +483,7 @@ def evaluate_policy(policy: Any | None, worlds: Sequence[sc.World], path_weight:
     ``snap``: the best cell that many rows / columns around the chosen one is flown (``snap_cells``); ``noise``:
     the actor's and the rule's gain maps as the flown model's (``GainNoise``); ``start``: the first view
     (``SetCoverBatch``)."""
-    starts = (0, 12, 24)
+    starts = sc.EVAL_START_COLUMNS
     b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim, nudge, snap, noise,
                          start)
     for i in range(b.n):

@@ -25,7 +25,7 @@ def samples(world):
 
 
 def test_samples_are_the_actors_inputs_and_the_critics_truth(world, samples):
-    n = 2 * len(gp.STARTS_AZ) * (world.budget - 1)  # two ε, three starts, a decision per view after the first
+    n = 2 * len(sc.EVAL_START_COLUMNS) * (world.budget - 1)  # two ε, three starts, a decision per view after the first
     assert samples["maps"].shape == (n, sc.N_MAP_CHANNELS, sc.GRID_E, sc.GRID_A)
     assert samples["state"].shape == (n, sc.STATE_DIM)
     assert samples["truth"].shape == (n, sc.N_TRUTH_CHANNELS, sc.GRID_E, sc.GRID_A)

@@ -613,7 +613,7 @@ def test_rows_copy_and_restore_and_the_lookahead_weighs_its_branches(world):
 
 def test_the_headroom_compares_each_rule_with_greedy_on_the_same_missions(world):
     h = bench.headroom([world], k=2)
-    assert h["missions"] == len(bench.HEADROOM_STARTS)
+    assert h["missions"] == len(sc.EVAL_START_COLUMNS)
     for rule in bench.HEADROOM_RULES[1:]:
         r = h[rule]
         assert r["ci95"][0] <= r["minus_greedy"] <= r["ci95"][1]
