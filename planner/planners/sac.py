@@ -18,7 +18,8 @@ radius rule, look-at) over this mission's target, clamping each proposed view in
 A policy trained in the set-cover env (``uavscan train policy --env setcover``: policy.json's ``env.kind`` is
 "setcover") flies on the model-based planner's eyes instead of frames: the planner keeps an ``nbv`` planner's
 surface model of the mission's depth (its options pass through: ``range_m``, ``incidence_deg``, ``voxel``,
-…; ``range_m`` defaults to the criterion's range at the mission camera), observes its ``scores()`` as gain
+…; ``range_m`` defaults to the criterion's range at the mission camera, ``depth_stride`` to 2: every other
+depth pixel, where ``nbv`` reads every 4th), observes its ``scores()`` as gain
 maps (``planner.setcover_env.nbv_grid_scores``) and flies the grid candidate its action selects for the whole
 budget, after the first view its training env started from (policy.json's ``env.start``; the ``initial``
 option overrides it): "far", one view from the envelope's far radius, or "prior" (``initial`` 0), the
@@ -186,6 +187,11 @@ class SACPlanner(Planner):
         # the 11 families' first seeds: 0.721× the oracle at 400, 0.718× at 150), at a seventh of the line of sight
         nbv_opts.setdefault("max_samples", 200)
         nbv_opts.setdefault("max_frontier", 200)
+        # the env's maps count every reference sample a view has seen; a model built from every 4th depth pixel
+        # leaves gaps between a far view's returns that the maps then show as nothing to see (flown AUC on the
+        # validation worlds, bases 3000 / 3300: 0.467 / 0.476 at stride 2 against 0.454 / 0.452 at nbv's 4;
+        # nbv itself gains little: 0.453 / 0.473 against 0.455 / 0.467, and decides slower)
+        nbv_opts.setdefault("depth_stride", 2)
         # a policy trained with nudged views met up to NUDGE_VIEWS aimed positions a world: 192 from the model
         # rather than nbv's 48 (flown on the 33 benchmark scenes, 10⁶ steps: 0.422 against 0.413 AUC)
         if self.trained_nudge_m > 0:
