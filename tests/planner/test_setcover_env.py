@@ -379,6 +379,9 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     assert len(snapped) == 3 and all(ctx.contains(v) for v in snapped)
     assert len(ps.cells) == 3 and len(set(ps.cells)) == 3
     assert SACPlanner.from_state(ps.state_bytes()).cells == ps.cells
+    # the model reads every other depth pixel unless the mission says otherwise
+    assert p.setcover.depth_stride == 2
+    assert SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), depth_stride=4).setcover.depth_stride == 4
 
 
 def test_symmetric_critic_ablation_sees_what_the_actor_sees(world, tmp_path):
