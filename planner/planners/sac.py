@@ -143,9 +143,9 @@ class SACPlanner(Planner):
             from planner.policy.setcover_sb3 import actor_predictor
 
             self.predictor = actor_predictor(self.policy)
-        if self.snap_mix > 0 and self.predictor is None:
-            raise ValueError(f"snap_mix needs a policy trained with a gain predictor (--gain-predictor); "
-                             f"{self.weights!r} has none")
+            if self.predictor is None:
+                raise ValueError(f"snap_mix needs a policy trained with a gain predictor (--gain-predictor); "
+                                 f"{self.weights!r} has none")
         self.cells: list[int] = []  # the grid cells chosen so far (a snap never picks one again)
         self.last_scores = None  # the set-cover policy's last decision's GridScores
         env_cfg = self.meta["env"]

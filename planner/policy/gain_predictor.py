@@ -52,11 +52,11 @@ def rollout_samples(worlds: Sequence[sc.World], seed: int = 0, aim: bool = False
     """The actor's observation and the true-gain maps at every decision of greedy (``greedy_actions``' rule)
     and ε-greedy missions, one per world and initial azimuth column (``setcover_env.EVAL_START_COLUMNS``) for each ε."""
     keep: dict[str, list[np.ndarray]] = {"maps": [], "state": [], "truth": []}
+    starts = sc.EVAL_START_COLUMNS
     for k, e in enumerate(eps):
-        b = sc.SetCoverBatch(worlds, len(worlds) * len(sc.EVAL_START_COLUMNS), seed + k, 0.02, None, aim, nudge, 0, noise,
-                             start)
+        b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed + k, 0.02, None, aim, nudge, 0, noise, start)
         for i in range(b.n):
-            b.reset(i, world=i // len(sc.EVAL_START_COLUMNS), init_az=sc.EVAL_START_COLUMNS[i % len(sc.EVAL_START_COLUMNS)])
+            b.reset(i, world=i // len(starts), init_az=starts[i % len(starts)])
         rng = np.random.default_rng(seed + 1000 + k)
         while not b.done().all():
             o = b.observe()
