@@ -1,10 +1,16 @@
-"""Writes the two building meshes the planner benchmark is checked on beside its scene families
-(``uavscan bench planner --mesh stepped.ply --mesh broken_ring.ply``): shapes no family resembles, made of
-Open3D boxes, z up, metres.
+"""Writes the building meshes the planner benchmark is checked on beside its scene families
+(``uavscan bench planner --mesh out/meshes/stepped.ply --mesh …`` for each file): shapes no family resembles,
+made of Open3D boxes, cylinders and a sphere, z up, metres.
 
 - ``stepped.ply``: a stepped block, three tiers set back towards one end, 20 × 12 m at the ground, 14 m tall.
 - ``broken_ring.ply``: four 8 m tall wings round a 10 m yard, one corner left open, a 12 m mast in the yard
   off its centre — walls that face inwards, seen only from above the ring or through the gap.
+- ``overhang.ply``: a 14 × 8 m, 5 m tall base under a 14 × 14 m upper storey that juts 6 m out on one side —
+  an 84 m² soffit that faces the ground, seen only from low views under its edge.
+- ``tanks.ply``: three round tanks (3 m radius; 12, 9 and 6 m tall) in a row 3 m apart, joined by a pipe
+  bridge at 7 m — curved walls and narrow gaps between them.
+- ``domed_hall.ply``: a round hall (7 m radius, 6 m wall) under a hemispherical dome, with a 6 × 4 m porch —
+  a surface whose normal turns through every elevation.
 
 Usage: ``.venv/bin/python scripts/make_meshes.py [OUT_DIR]`` (default ``out/meshes``).
 """
@@ -14,6 +20,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import open3d as o3d
 
 
@@ -41,9 +48,40 @@ def broken_ring() -> o3d.geometry.TriangleMesh:
     return m
 
 
+def cylinder(x: float, y: float, r: float, h: float) -> o3d.geometry.TriangleMesh:
+    m = o3d.geometry.TriangleMesh.create_cylinder(radius=r, height=h, resolution=48, split=max(1, round(h / 3)))
+    m.translate((x, y, h / 2))  # Open3D centres it on the origin
+    return m
+
+
+def overhang() -> o3d.geometry.TriangleMesh:
+    return box(-7, -4, 0, 7, 4, 5) + box(-7, -4, 5, 7, 10, 10)
+
+
+def tanks() -> o3d.geometry.TriangleMesh:
+    m = cylinder(-9, 0, 3, 12) + cylinder(0, 0, 3, 9) + cylinder(9, 0, 3, 6)
+    return m + box(-9, -0.5, 7, 9, 0.5, 8)
+
+
+def domed_hall() -> o3d.geometry.TriangleMesh:
+    r, wall = 7.0, 6.0
+    dome = o3d.geometry.TriangleMesh.create_sphere(radius=r, resolution=40)
+    # keep the upper half: the lower one would lie inside the hall, where no view reaches
+    z = np.asarray(dome.vertices)[:, 2]
+    dome.remove_triangles_by_mask((z[np.asarray(dome.triangles)] < -1e-6).any(axis=1))
+    dome.remove_unreferenced_vertices()
+    dome.translate((0, 0, wall))
+    return cylinder(0, 0, r, wall) + dome + box(-3, -r - 4, 0, 3, -r + 1, 4)
+
+
+MESHES = {"stepped": stepped, "broken_ring": broken_ring, "overhang": overhang, "tanks": tanks,
+          "domed_hall": domed_hall}
+
+
 def main(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    for name, mesh in (("stepped", stepped()), ("broken_ring", broken_ring())):
+    for name, make in MESHES.items():
+        mesh = make()
         mesh.compute_vertex_normals()
         path = out / f"{name}.ply"
         o3d.io.write_triangle_mesh(str(path), mesh)
