@@ -54,6 +54,7 @@ class SurfaceModel:
         self.frames = 0
         self._frontier: np.ndarray | None = None  # flat indices, cached until the next frame
         self._pad: tuple | None = None  # (frames, padded surface mask, its shape): line of sight's grid
+        self._surf: tuple | None = None  # (frames, surface()'s arrays): a decision asks for them more than once
 
     # ---- update ------------------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, stride: int = 4,
@@ -154,14 +155,20 @@ class SurfaceModel:
 
     # ---- queries -----------------------------------------------------------------------------------------
     def surface(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(flat indices, mean points, unit normals, has-a-normal) of the surface voxels."""
-        idx = np.flatnonzero(self.state == SURFACE)
-        pts = self.point_sum[idx] / np.maximum(self.hits[idx, None], 1.0)
-        ns = self.normal_sum[idx]
-        ln = np.linalg.norm(ns, axis=1)
-        has = ln > 1e-6
-        ns = np.where(has[:, None], ns / np.maximum(ln[:, None], 1e-9), 0.0)
-        return idx, pts.astype(np.float64), ns.astype(np.float64), has
+        """(flat indices, mean points, unit normals, has-a-normal) of the surface voxels; read-only arrays,
+        the same ones until the next frame."""
+        if self._surf is None or self._surf[0] != self.frames:
+            idx = np.flatnonzero(self.state == SURFACE)
+            pts = self.point_sum[idx] / np.maximum(self.hits[idx, None], 1.0)
+            ns = self.normal_sum[idx]
+            ln = np.linalg.norm(ns, axis=1)
+            has = ln > 1e-6
+            ns = np.where(has[:, None], ns / np.maximum(ln[:, None], 1e-9), 0.0)
+            arrays = (idx, pts.astype(np.float64), ns.astype(np.float64), has)
+            for a in arrays:
+                a.setflags(write=False)
+            self._surf = (self.frames, arrays)
+        return self._surf[1]
 
     def frontier(self) -> np.ndarray:
         """Centres of the frontier voxels: unknown, with a free face-neighbour and a surface voxel among its
@@ -265,7 +272,7 @@ class SurfaceModel:
         self.normal_sum[:] = 0
         self.hits[idx], self.point_sum[idx], self.normal_sum[idx] = a["surf_hits"], a["surf_points"], a["surf_normals"]
         self.frames = int(a["frames"][0])
-        self._frontier = self._pad = None
+        self._frontier = self._pad = self._surf = None
 
 
 def _dilate(mask: np.ndarray, faces_only: bool) -> np.ndarray:

@@ -181,8 +181,8 @@ def _nbv(r: Result, _: dict) -> tuple[str, str, str]:
 
 def _nbv_mesh(r: Result, others: dict) -> tuple[str, str, str]:
     head, _, met = _nbv(r, others)
-    what = (f"meshes of `scripts/make_meshes.py` (stepped block, broken ring with a mast), {len(r.get('scenes') or [])}"
-            " scenes: ")
+    names = ", ".join(dict.fromkeys(m.split("#")[0].replace("_", " ") for m in r.get("meshes") or {}))
+    what = f"meshes of `scripts/make_meshes.py` ({names or '—'}), {len(r.get('scenes') or [])} scenes: "
     return what + head, "the `nbv` bars above", met
 
 
