@@ -805,10 +805,16 @@ class FlightGrid:
         if not len(where):
             return gain
         d = np.linalg.norm(self.positions[:, None] - np.asarray(where)[None], axis=2)  # (GRID, A)
-        k = min(NUDGE_K, d.shape[1])
-        order = np.argsort(d, axis=1, kind="stable")[:, :k]
-        near = np.take_along_axis(d, order, 1) <= nudge_m
-        best = np.where(near, np.asarray(aimed_gain, np.float64)[order], 0.0).max(axis=1)
+        ag = np.asarray(aimed_gain, np.float64)
+        within = d <= nudge_m
+        best = np.where(within, ag[None], 0.0).max(axis=1)
+        # a cell with more than NUDGE_K in reach weighs its NUDGE_K nearest only; every other cell's K nearest
+        # hold all those in reach, so it needs no sort
+        crowded = np.flatnonzero(within.sum(axis=1) > NUDGE_K)
+        if len(crowded):
+            order = np.argsort(d[crowded], axis=1, kind="stable")[:, :NUDGE_K]
+            near = np.take_along_axis(d[crowded], order, 1) <= nudge_m
+            best[crowded] = np.where(near, ag[order], 0.0).max(axis=1)
         return np.maximum(gain, best)
 
     def observation(self, gain: np.ndarray, frontier: np.ndarray, n_surface: float, estimate: float,

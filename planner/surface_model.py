@@ -28,8 +28,27 @@ import math
 
 import numpy as np
 
+from planner.surface_kernels import carve_block, march_blocked
+
 FREE, SURFACE = 1, 2  # voxel states; 0 is unknown
 GROUND_Z = 0.15  # returns below this (ENU, target ground at 0) are the ground, not the target
+
+
+_WARM = False
+
+
+def _warm_kernels() -> None:
+    """Loads (or compiles, the first time on a machine) the compiled loops when a model is made, not inside a
+    mission's first frame or decision."""
+    global _WARM
+    if not _WARM:
+        march_blocked(np.zeros(1, bool), 1, 1, np.zeros(3, np.int32), np.zeros((1, 3), np.float32),
+                      np.zeros((1, 3), np.float32), np.zeros(1, np.float32), np.ones(1, np.int64), np.float32(1.0), 1)
+        for depth in (np.ones((1, 1), np.float32), np.ones((1, 1), np.float64)):  # both depths a frame may bring
+            carve_block(np.zeros(1, np.uint8), np.zeros(1, bool), 1, 1, np.zeros(3, np.int64), np.ones(3, np.int64),
+                        np.zeros(3), 1.0, np.eye(3, dtype=np.float32), np.zeros(3, np.float32), 1.0, 1.0, 0.0, 0.0,
+                        depth, np.float32(0.1), np.float32(80.0))
+        _WARM = True
 
 
 class SurfaceModel:
@@ -55,6 +74,7 @@ class SurfaceModel:
         self._frontier: np.ndarray | None = None  # flat indices, cached until the next frame
         self._pad: tuple | None = None  # (frames, padded surface mask, its shape): line of sight's grid
         self._surf: tuple | None = None  # (frames, surface()'s arrays): a decision asks for them more than once
+        _warm_kernels()
 
     # ---- update ------------------------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, stride: int = 4,
@@ -125,27 +145,10 @@ class SurfaceModel:
         ends = np.vstack([rays @ pose[:3, :3].T + pose[:3, 3], pose[:3, 3]])
         i0 = np.clip(np.floor((ends.min(0) - self.lo) / self.voxel).astype(int), 0, self.shape)
         i1 = np.clip(np.ceil((ends.max(0) - self.lo) / self.voxel).astype(int) + 1, 0, self.shape)
-        block = self.state.reshape(self.shape)[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]]
-        # an examined voxel stays unknown whatever a later frame shows of it: not worth projecting again
-        ijk = np.argwhere((block == 0) & ~self.examined.reshape(self.shape)[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]])
-        if not len(ijk):
-            return
-        ijk += i0
-        unknown = np.ravel_multi_index(ijk.T, self.shape)
-        c = (self.lo + (ijk + 0.5) * self.voxel).astype(np.float32)
-        cam = (c - pose[:3, 3].astype(np.float32)) @ pose[:3, :3].astype(np.float32)
-        z = cam[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.floor(K[0, 0] * cam[:, 0] / z + K[0, 2])
-            v = np.floor(K[1, 1] * cam[:, 1] / z + K[1, 2])
-        inside = (z > 0.1) & (z < depth_max) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        k = np.flatnonzero(inside)
-        d = depth[v[k].astype(np.int64), u[k].astype(np.int64)].astype(np.float64)
-        d = np.where(np.isfinite(d), d, 0.0)
-        zk = z[k]
-        free = (d > 0) & (zk < d - self.voxel)
-        self.state[unknown[k[free]]] = FREE
-        self.examined[unknown[k[~free & ((d <= 0) | (zk <= d + 3.0 * self.voxel))]]] = True
+        # a voxel examined before stays unknown whatever a later frame shows of it: the kernel skips it
+        carve_block(self.state, self.examined, self.shape[1], self.shape[2], i0, i1, self.lo, self.voxel,
+                    pose[:3, :3].astype(np.float32), pose[:3, 3].astype(np.float32), float(K[0, 0]),
+                    float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), depth, np.float32(0.1), np.float32(depth_max))
 
     def _flat(self, p: np.ndarray) -> np.ndarray:
         ijk = np.floor((p - self.lo) / self.voxel).astype(np.int64)
@@ -193,12 +196,11 @@ class SurfaceModel:
     def line_of_sight(self, origins: np.ndarray, targets: np.ndarray, slack: float | None = None) -> np.ndarray:
         """For each (origin, target) pair: True when no surface voxel of the model lies between them (the
         target's own voxel, within ``slack`` of it, does not count). Marched through the grid at 0.7-voxel
-        steps: a few million lookups cost less than building a ray-casting structure over a changing model
-        after every frame."""
+        steps, each ray to its first surface voxel (``planner.surface_kernels``): cheaper than building a
+        ray-casting structure over a changing model after every frame."""
         n = len(targets)
-        out = np.ones(n, bool)
         if not n:
-            return out
+            return np.ones(0, bool)
         slack = 1.5 * self.voxel if slack is None else slack
         step = 0.7 * self.voxel
         o = np.asarray(origins, np.float32).reshape(-1, 3)
@@ -221,23 +223,9 @@ class SurfaceModel:
         g0 = ((o - self.lo.astype(np.float32)) / np.float32(self.voxel) + 1.0).astype(np.float32)
         start = (t_in / self.voxel).astype(np.float32)
         gstep = np.float32(step / self.voxel)
+        # the samples are numbered in blocks of rays, as the numpy march this replaced numbered them
         chunk = max(1, 4_000_000 // max(int(steps.max(initial=1)), 1))
-        for s0 in range(0, n, chunk):
-            sl = slice(s0, s0 + chunk)
-            k = steps[sl]
-            total = int(k.sum())
-            if not total:
-                continue
-            ray = np.repeat(np.arange(len(k)), k)
-            # distance along the ray of every sample, in voxels: its ray's entry + (its index in the ray + ½) steps
-            t = np.repeat(start[sl] - gstep * (np.cumsum(k) - k - 0.5), k) + gstep * np.arange(total, dtype=np.float32)
-            ijk = (g0[sl][ray] + d[sl][ray] * t[:, None]).astype(np.int32)
-            np.clip(ijk, 0, top, out=ijk)
-            hit = pad[(ijk[:, 0] * s1 + ijk[:, 1]) * s2 + ijk[:, 2]]
-            blocked = np.zeros(len(k), bool)
-            blocked[ray[hit]] = True
-            out[sl] = ~blocked
-        return out
+        return ~march_blocked(pad, s1, s2, top, g0, d, start, steps, gstep, chunk)
 
     def _padded_surface(self) -> tuple[np.ndarray, tuple[int, int, int]]:
         """The surface mask with one empty voxel of padding on every side (flat, and its shape); cached until

@@ -97,6 +97,22 @@ def test_aimed_looks_face_surface_and_the_step_takes_the_best_known_one(world):
         sc.SetCoverBatch([bare], 1, aim=True)
 
 
+def test_nudged_gain_weighs_the_k_nearest_in_reach():
+    """Cells with more than NUDGE_K aimed views in reach take the best of the NUDGE_K nearest (a sort), the
+    others the best of all in reach: the same as sorting every cell."""
+    rng = np.random.default_rng(2)
+    fg = object.__new__(sc.FlightGrid)  # only its grid positions take part
+    fg.positions = rng.uniform(-20, 20, (200, 3))
+    where = np.vstack([rng.uniform(-20, 20, (60, 3)), rng.normal(0, 2, (40, 3))])  # a crowd at the origin
+    ag, level = rng.uniform(0, 50, len(where)), rng.uniform(0, 30, 200)
+    d = np.linalg.norm(fg.positions[:, None] - where[None], axis=2)
+    order = np.argsort(d, axis=1, kind="stable")[:, :sc.NUDGE_K]
+    near = np.take_along_axis(d, order, 1) <= sc.NUDGE_M
+    want = np.maximum(level, np.where(near, ag[order], 0.0).max(axis=1))
+    assert ((d <= sc.NUDGE_M).sum(axis=1) > sc.NUDGE_K).any()
+    assert np.array_equal(fg.nudged_gain(level, where, ag, sc.NUDGE_M), want)
+
+
 def test_nudged_positions_are_aimed_views_and_the_step_takes_the_best_near_one(world):
     """The world's aimed positions are real views of the reference, in the envelope, listed per grid cell
     only within NUDGE_M of it; with ``nudge`` a step takes the level look or the near aimed view covering the
