@@ -9,6 +9,7 @@ import ast
 import dataclasses
 import importlib
 import re
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -42,7 +43,10 @@ HELPER_KEYS: dict[str, set[str]] = {"scene_list": {"scenes"}, "gate_from_options
 def _run(*args: str):
     from service.cli import app
 
-    return CliRunner().invoke(app, list(args))
+    if args[:1] != ("bench",):
+        return CliRunner().invoke(app, list(args))
+    with tempfile.TemporaryDirectory() as art:  # a refused run may have made its artifacts folder: not the repo's
+        return CliRunner().invoke(app, [*args, "--artifacts", art])
 
 
 def _flat(text: str) -> str:

@@ -108,13 +108,33 @@ def _list_options(names: list[str]) -> None:
             typer.echo(f"  {line}")
 
 
+def mesh_files(paths: list[Path]) -> list[Path]:
+    """``--mesh`` arguments as mesh files: a file as it is, a folder as the mesh files in it in name order.
+    FileNotFoundError names a path that is neither, or a folder with no mesh file."""
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            from flightsim.scenes.loader import MESH_SUFFIXES
+
+            found = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES)
+            if not found:
+                raise FileNotFoundError(f"no mesh file ({', '.join(MESH_SUFFIXES)}) in the folder {p}")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"mesh file not found: {p}")
+    return files
+
+
 def bench(
     name: str | None = typer.Argument(None, metavar="NAME", show_default=False,
                                      help="Benchmark name: " + ", ".join(BENCHMARKS)),
     quick: bool = typer.Option(False, "--quick", help="Small version (tests; under a minute)."),
     out: Path | None = typer.Option(None, "--out", help="Also write the JSON result to this file."),
-    mesh: list[Path] = typer.Option([], "--mesh", help="Run on this mesh file instead of the built-in scenes "
-                                    "(repeatable; planner/fusion/render benchmarks)."),
+    mesh: list[Path] = typer.Option([], "--mesh", help="Run on this mesh file instead of the built-in scenes, "
+                                    "or on every mesh file in this folder, by name (repeatable; "
+                                    "planner/fusion/render benchmarks)."),
     up: str | None = typer.Option(None, "--up", help="Up axis of the --mesh files: z (default) or y (glTF and "
                                   "most OBJ exporters)."),
     artifacts: Path = typer.Option(Path("out/bench"), "--artifacts", help="Directory for plots and meshes."),
@@ -137,9 +157,10 @@ def bench(
     if importlib.util.find_spec(mod_name) is None:
         raise typer.BadParameter(f"benchmark {name!r} is not available in this build; available: "
                                  f"{', '.join(_available())}", param_hint="NAME")
-    for m in mesh:
-        if not m.is_file():
-            raise typer.BadParameter(f"mesh file not found: {m}", param_hint="--mesh")
+    try:
+        mesh = mesh_files(mesh)
+    except FileNotFoundError as e:
+        raise typer.BadParameter(str(e), param_hint="--mesh") from None
     raw: dict[str, str] = {}
     for kv in option:
         if "=" not in kv:

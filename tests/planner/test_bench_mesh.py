@@ -61,3 +61,20 @@ def test_up_is_checked(mesh: Path) -> None:
 
     res = CliRunner().invoke(app, ["bench", "planner", "--quick", "--mesh", str(mesh), "--up", "x"])
     assert res.exit_code != 0 and "--up" in res.output
+
+
+def test_a_mesh_folder_is_its_mesh_files_in_name_order(tmp_path: Path) -> None:
+    """``--mesh DIR`` flies every mesh file in DIR by name; a folder without one, or a path that is not there,
+    is refused before the run, naming it."""
+    from service.cli import app
+    from service.commands.bench import mesh_files
+
+    for name in ("b.ply", "a.obj", "notes.txt"):
+        (tmp_path / name).write_text("")
+    (tmp_path / "sub").mkdir()
+    assert mesh_files([tmp_path]) == [tmp_path / "a.obj", tmp_path / "b.ply"]
+    assert mesh_files([tmp_path / "b.ply", tmp_path]) == [tmp_path / "b.ply", tmp_path / "a.obj", tmp_path / "b.ply"]
+    for bad, says in ((tmp_path / "sub", "no mesh file"), (tmp_path / "gone.ply", "not found")):
+        res = CliRunner().invoke(app, ["bench", "planner", "--quick", "--mesh", str(bad),
+                                       "--artifacts", str(tmp_path / "art")])
+        assert res.exit_code != 0 and says in res.output and bad.name in res.output

@@ -11,7 +11,7 @@ def test_bench_setcover_measures_the_env_it_names(tmp_path):
     options it is given and says so; the greedy rule beats random actions in it."""
     out = tmp_path / "r.json"
     cmd = [sys.executable, "-m", "service.cli", "bench", "setcover", "--quick", "--set", "seconds=0.2",
-           "--set", f"cache_dir={tmp_path / 'cache'}", "--set", "snap=1", "--set", "aim=1", "--out", str(out)]
+           "--set", f"cache_dir={tmp_path / 'cache'}", "--set", "snap=1", "--set", "aim=1", "--out", str(out), "--artifacts", str(tmp_path / "art")]
     subprocess.run(cmd, check=True, capture_output=True, timeout=300, cwd=Path(__file__).resolve().parents[2])
     r = json.loads(out.read_text())
     assert r["snap"] == 1 and r["aim"] and not r["nudge"] and r["worlds"] == 2
