@@ -75,6 +75,9 @@ def test_a_mesh_folder_is_its_mesh_files_in_name_order(tmp_path: Path) -> None:
     assert mesh_files([tmp_path]) == [tmp_path / "a.obj", tmp_path / "b.ply"]
     assert mesh_files([tmp_path / "b.ply", tmp_path]) == [tmp_path / "b.ply", tmp_path / "a.obj", tmp_path / "b.ply"]
     for bad, says in ((tmp_path / "sub", "no mesh file"), (tmp_path / "gone.ply", "not found")):
+        with pytest.raises(FileNotFoundError, match=f"{says}.*{bad.name}"):
+            mesh_files([bad])
+        # the CLI's error panel elides a long path: its exit code says it was refused as a usage error
         res = CliRunner().invoke(app, ["bench", "planner", "--quick", "--mesh", str(bad),
                                        "--artifacts", str(tmp_path / "art")])
-        assert res.exit_code != 0 and says in res.output and bad.name in res.output
+        assert res.exit_code == 2 and not (tmp_path / "art").exists()
