@@ -1,9 +1,10 @@
-"""The surface model's line-of-sight march, compiled (numba).
+"""The surface model's line-of-sight march and space carving, compiled (numba).
 
 numpy marches every sample of every ray (a few million lookups a decision) before it can ask whether one hit;
-one loop per ray stops at its first surface voxel. The sample positions are computed with the same float32 /
-float64 steps as the numpy expression kept beside it as its reference
-(``tests/planner/test_surface_kernels.py``), so a flight is bit-identical to one marched with numpy.
+one loop per ray stops at its first surface voxel. Carving projects the frustum's unknown voxels in one pass
+instead of through a chain of temporaries. Both compute with the same float32 / float64 steps as the numpy
+expressions kept beside them as their reference (``tests/planner/test_surface_kernels.py``), so a flight is
+bit-identical to one run with numpy.
 """
 
 from __future__ import annotations

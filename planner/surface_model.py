@@ -24,6 +24,7 @@ state persists compactly (packed bit masks + the surface voxels' sums).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -34,21 +35,16 @@ FREE, SURFACE = 1, 2  # voxel states; 0 is unknown
 GROUND_Z = 0.15  # returns below this (ENU, target ground at 0) are the ground, not the target
 
 
-_WARM = False
-
-
+@functools.cache
 def _warm_kernels() -> None:
     """Loads (or compiles, the first time on a machine) the compiled loops when a model is made, not inside a
-    mission's first frame or decision."""
-    global _WARM
-    if not _WARM:
-        march_blocked(np.zeros(1, bool), 1, 1, np.zeros(3, np.int32), np.zeros((1, 3), np.float32),
-                      np.zeros((1, 3), np.float32), np.zeros(1, np.float32), np.ones(1, np.int64), np.float32(1.0), 1)
-        for depth in (np.ones((1, 1), np.float32), np.ones((1, 1), np.float64)):  # both depths a frame may bring
-            carve_block(np.zeros(1, np.uint8), np.zeros(1, bool), 1, 1, np.zeros(3, np.int64), np.ones(3, np.int64),
-                        np.zeros(3), 1.0, np.eye(3, dtype=np.float32), np.zeros(3, np.float32), 1.0, 1.0, 0.0, 0.0,
-                        depth, np.float32(0.1), np.float32(80.0))
-        _WARM = True
+    mission's first frame or decision; once a process."""
+    march_blocked(np.zeros(1, bool), 1, 1, np.zeros(3, np.int32), np.zeros((1, 3), np.float32),
+                  np.zeros((1, 3), np.float32), np.zeros(1, np.float32), np.ones(1, np.int64), np.float32(1.0), 1)
+    for depth in (np.ones((1, 1), np.float32), np.ones((1, 1), np.float64)):  # both depths a frame may bring
+        carve_block(np.zeros(1, np.uint8), np.zeros(1, bool), 1, 1, np.zeros(3, np.int64), np.ones(3, np.int64),
+                    np.zeros(3), 1.0, np.eye(3, dtype=np.float32), np.zeros(3, np.float32), 1.0, 1.0, 0.0, 0.0,
+                    depth, np.float32(0.1), np.float32(80.0))
 
 
 class SurfaceModel:

@@ -1,5 +1,5 @@
 """Writes the building meshes the planner benchmark is checked on beside its scene families
-(``uavscan bench planner --mesh out/meshes/stepped.ply --mesh …`` for each file): shapes no family resembles,
+(``uavscan bench planner --mesh out/meshes``, every file of the folder): shapes no family resembles,
 made of Open3D boxes, cylinders and a sphere, z up, metres.
 
 - ``stepped.ply``: a stepped block, three tiers set back towards one end, 20 × 12 m at the ground, 14 m tall.
