@@ -350,11 +350,13 @@ def action_cells(action: np.ndarray, cur_az_idx: np.ndarray, r_lo: np.ndarray, r
     return d * GRID_R + k
 
 
-def snap_cells(cells: np.ndarray, score: np.ndarray, radius: int, banned: np.ndarray) -> np.ndarray:
+def snap_cells(cells: np.ndarray, score: np.ndarray, radius: int, banned: np.ndarray,
+               legs: np.ndarray | None = None, tolerance: float = 0.0) -> np.ndarray:
     """The cell (B,) of best ``score`` (B, GRID) within ``radius`` elevation rows and azimuth columns of each
     of ``cells`` (B,), at any of the grid's radii, skipping ``banned`` (B, GRID) cells (those flown): the
     policy says where, the maps pick the view there. Ties, and nothing allowed: the chosen cell first, then
-    the nearer directions."""
+    the nearer directions. With ``legs`` (B, GRID), the flight to each cell, and ``tolerance`` > 0: the
+    shortest leg among the cells scoring within that share of the best."""
     d = cells // GRID_R
     e, a = d // GRID_A, d % GRID_A
     offs = sorted(((de, da) for de in range(-radius, radius + 1) for da in range(-radius, radius + 1)),
@@ -366,7 +368,13 @@ def snap_cells(cells: np.ndarray, score: np.ndarray, radius: int, banned: np.nda
     c = np.stack(cand, axis=1)  # (B, M), the chosen cell first (and again among its radii)
     sc = np.take_along_axis(np.asarray(score, np.float64), c, 1)
     sc[np.take_along_axis(banned, c, 1)] = -np.inf
-    return c[np.arange(len(c)), np.argmax(sc, axis=1)]
+    if legs is None or tolerance <= 0:
+        return c[np.arange(len(c)), np.argmax(sc, axis=1)]
+    best = sc.max(axis=1, keepdims=True)
+    near = np.isfinite(sc) & (sc >= best - tolerance * np.abs(best))
+    lg = np.where(near, np.take_along_axis(np.asarray(legs, np.float64), c, 1), np.inf)
+    pick = np.where(np.isfinite(best[:, 0]), np.argmin(lg, axis=1), np.argmax(sc, axis=1))
+    return c[np.arange(len(c)), pick]
 
 
 def travel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -873,13 +881,18 @@ class FlightGrid:
                                 np.array([self.ctx.r_max]), self.radii[None])[0])
 
     def snap(self, cell: int, scores: GridScores, radius: int, flown: Sequence[int],
-             score: np.ndarray | None = None) -> int:
+             score: np.ndarray | None = None, cur: Viewpoint | None = None, tolerance: float = 0.0) -> int:
         """``snap_cells`` on the flight's maps: the best cell around ``cell`` no earlier decision chose, by
-        ``score`` (GRID,) or else the rule's ``scores.snap_score()``."""
+        ``score`` (GRID,) or else the rule's ``scores.snap_score()``; with ``cur`` and ``tolerance`` > 0 the
+        nearest to ``cur`` of those within that share of the best."""
         banned = np.zeros((1, GRID), bool)
         banned[0, list(flown)] = True
         s = scores.snap_score() if score is None else np.asarray(score, np.float64)
-        return int(snap_cells(np.array([cell]), s[None], radius, banned)[0])
+        legs = None
+        if cur is not None and tolerance > 0:
+            legs = travel(np.array([[cur.r, cur.azimuth, cur.elevation]]), np.array(
+                [[v.r, v.azimuth, v.elevation] for v in self.grid]))[None]
+        return int(snap_cells(np.array([cell]), s[None], radius, banned, legs, tolerance)[0])
 
 
 @dataclass

@@ -138,6 +138,10 @@ class SACPlanner(Planner):
         self.snap_mix = float(options.get("snap_mix", 0.0))
         if not 0.0 <= self.snap_mix <= 1.0:
             raise ValueError(f"snap_mix must be a share in [0, 1], got {self.snap_mix}")
+        # among the snap's cells scoring within this share of its best, the one the shortest leg away (0: off)
+        self.snap_travel = float(options.get("snap_travel", 0.0))
+        if not 0.0 <= self.snap_travel < 1.0:
+            raise ValueError(f"snap_travel must be a share in [0, 1), got {self.snap_travel}")
         self.predictor = None  # the policy's own gain predictor, what snap_mix weighs
         if self.snap_mix > 0:
             from planner.policy.setcover_sb3 import actor_predictor
@@ -177,7 +181,7 @@ class SACPlanner(Planner):
         from planner.setcover_env import FlightGrid
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
-                                                                   "aim", "nudge_m", "snap_mix")}
+                                                                   "aim", "nudge_m", "snap_mix", "snap_travel")}
         # the training env's episode start (setcover_env.STARTS): one view from the far radius, or none before
         # the first decision, which is then the model-based rule's own pick on the box prior
         nbv_opts.setdefault("initial", 0 if self.meta["env"].get("start", "far") == "prior" else 1)
@@ -270,7 +274,7 @@ class SACPlanner(Planner):
 
                 _, caz = direction_cell(np.array([self.issued[-1].azimuth]), np.array([self.issued[-1].elevation]))
                 score = flight_snap_score(self.predictor, obs, scores, int(caz[0]), self.snap_mix)
-            cell = self.grid.snap(cell, scores, self.snap, self.cells, score)
+            cell = self.grid.snap(cell, scores, self.snap, self.cells, score, self.issued[-1], self.snap_travel)
         self.cells.append(cell)
         vp = self.grid.grid[cell]
         return self.setcover.aim_from(vp, self.nudge_m) if self.aim else vp

@@ -395,6 +395,12 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     assert len(snapped) == 3 and all(ctx.contains(v) for v in snapped)
     assert len(ps.cells) == 3 and len(set(ps.cells)) == 3
     assert SACPlanner.from_state(ps.state_bytes()).cells == ps.cells
+    # snap_travel: a share in [0, 1); the flight still flies distinct cells inside the envelope
+    with pytest.raises(ValueError, match="snap_travel"):
+        SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), snap=1, snap_travel=1.0)
+    pt = SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), snap=1, snap_travel=0.5)
+    near = _fly(pt, ctx, cov)
+    assert len(near) == 3 and all(ctx.contains(v) for v in near) and len(set(pt.cells)) == 3
     # the model reads every other depth pixel unless the mission says otherwise
     assert p.setcover.depth_stride == 2
     assert SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), depth_stride=4).setcover.depth_stride == 4
@@ -467,6 +473,28 @@ def test_snap_cells_take_the_best_cell_around_the_chosen_one():
     assert sc.snap_cells(chosen, score, 3, banned)[0] == cell(2, 3, 0)
     banned[2] = True  # nothing allowed: the chosen cell
     assert sc.snap_cells(chosen, score, 1, banned)[2] == chosen[2]
+
+
+def test_a_travel_tolerant_snap_takes_the_nearest_cell_among_near_best():
+    """``tolerance``: among the cells scoring within that share of the best, the one the shortest leg away;
+    a cell below the share, or flown, never wins on its leg."""
+    cell = lambda e, a, k: (e * sc.GRID_A + a % sc.GRID_A) * sc.GRID_R + k  # noqa: E731
+    score = np.zeros((1, sc.GRID))
+    legs = np.full((1, sc.GRID), 50.0)
+    chosen = np.array([cell(2, 0, 0)])
+    score[0, cell(2, 1, 0)] = 10.0  # the best, far
+    legs[0, cell(2, 1, 0)] = 40.0
+    score[0, cell(3, 0, 1)] = 9.5  # within 10 % of it, nearer
+    legs[0, cell(3, 0, 1)] = 10.0
+    score[0, cell(1, 0, 0)] = 8.0  # nearest of all, but 20 % below the best
+    legs[0, cell(1, 0, 0)] = 1.0
+    banned = np.zeros((1, sc.GRID), bool)
+    assert sc.snap_cells(chosen, score, 1, banned)[0] == cell(2, 1, 0)  # no tolerance: the best
+    assert sc.snap_cells(chosen, score, 1, banned, legs, 0.1)[0] == cell(3, 0, 1)
+    assert sc.snap_cells(chosen, score, 1, banned, legs, 0.25)[0] == cell(1, 0, 0)
+    banned[0, cell(3, 0, 1)] = True
+    assert sc.snap_cells(chosen, score, 1, banned, legs, 0.1)[0] == cell(2, 1, 0)
+    assert sc.snap_cells(chosen, score, 1, banned, legs, 0.0)[0] == cell(2, 1, 0)
 
 
 def test_a_snapped_step_flies_the_best_cell_and_the_flight_snaps_alike(world):
