@@ -118,11 +118,13 @@ def test_policy_decisions_reproduced(path):
 
 
 def test_the_inspection_policy_flies_with_its_snap():
-    """policy.json's ``flight`` options are the flown defaults: the inspection policy snaps by one row."""
+    """policy.json's ``flight`` options are the flown defaults: the inspection policy snaps by one row and takes
+    the nearest of the cells there within 10 % of the best."""
     import json
 
     meta = json.loads((ROOT / "planner" / "weights" / "inspection" / "policy.json").read_text())
-    assert meta["flight"] == {"snap": 1} and meta["env"].get("snap", 0) == 0  # trained without, flown with
+    assert meta["flight"] == {"snap": 1, "snap_travel": 0.1}
+    assert meta["env"].get("snap", 0) == 0  # trained without, flown with
 
 
 def test_voxel_weights_reconstruct_unseen_objects():
