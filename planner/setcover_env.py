@@ -390,7 +390,7 @@ class SetCoverBatch:
 
     def __init__(self, worlds: Sequence[World], n: int = 1, seed: int = 0, path_weight: float = 0.1,
                  budget: int | None = None, aim: bool = False, nudge: bool = False, snap: int = 0,
-                 noise: GainNoise | None = None, start: str = "far") -> None:
+                 noise: GainNoise | None = None, start: str = "far", snap_travel: float = 0.0) -> None:
         if not worlds:
             raise ValueError("no worlds")
         if start not in STARTS:
@@ -443,6 +443,9 @@ class SetCoverBatch:
         # snap: the step flies the best cell (gain + prior, as greedy_actions weighs them) within this many rows
         # and columns of the one the action selects (snap_cells), never one flown before
         self.snap = int(snap)
+        # snap_travel > 0: of the snap's cells scoring within that share of its best, the one the shortest leg
+        # away (the flown sac's snap_travel)
+        self.snap_travel = float(snap_travel)
         self.noise = None if noise is None or noise.off else noise
         self.pool = stack
         stack["prior_in_t"] = np.ascontiguousarray(stack["prior_in"].transpose(0, 2, 1))
@@ -553,7 +556,12 @@ class SetCoverBatch:
         p = self.pool
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
         if self.snap:
-            cells = snap_cells(cells, self.rule_score(SNAP_PRIOR), self.snap, self.flown_mask)
+            legs = None
+            if self.snap_travel > 0:
+                vps = p["vp"][self.wid]  # (B, GRID, 3)
+                legs = travel(np.repeat(self.cur, vps.shape[1], axis=0), vps.reshape(-1, 3)).reshape(self.n, -1)
+            cells = snap_cells(cells, self.rule_score(SNAP_PRIOR), self.snap, self.flown_mask, legs,
+                               self.snap_travel)
         vp = p["vp"][self.wid, cells]
         cv, sv = self.cover[ar, :, cells], self.seen[ar, :, cells]
         plook = p["prior_look"][self.wid, cells]

@@ -269,9 +269,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
 
     actor, meta = load_setcover_actor(weights_path(o.weights))
     snap = int(meta.get("flight", {}).get("snap", meta["env"].get("snap", 0)))
+    snap_travel = float(meta.get("flight", {}).get("snap_travel", 0.0))
     outcome = {"flight": round(float(np.mean([r["coverage"] for r in runs])), 4)}
     for key, nz in (("env_clean", None), ("env_noisy", noise)):
-        ev = evaluate_policy(actor, worlds, budget=o.views, aim=True, nudge=True, snap=snap, noise=nz)
+        ev = evaluate_policy(actor, worlds, budget=o.views, aim=True, nudge=True, snap=snap, noise=nz,
+                             snap_travel=snap_travel)
         outcome[key] = round(ev["coverage"], 4)
     out_dir.mkdir(parents=True, exist_ok=True)
     result = {"bench": "gain-noise", "worlds": [f"{f}#{s}" for s in o.seeds for f in fams], "weights": o.weights,

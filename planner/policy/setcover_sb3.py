@@ -476,16 +476,17 @@ def actor_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def evaluate_policy(policy: Any | None, worlds: Sequence[sc.World], path_weight: float = 0.02,
                     budget: int | None = None, rule: str = "policy", seed: int = 0, aim: bool = False,
                     nudge: bool = False, snap: int = 0, noise: sc.GainNoise | None = None,
-                    start: str = "far") -> dict:
+                    start: str = "far", snap_travel: float = 0.0) -> dict:
     """One mission per world and initial azimuth column 0, 12, 24 (deterministic): mean final coverage, AUC
     (mean coverage over the views) and path. ``rule``: policy, greedy (the model-based rule on the env's
     maps) or random; ``aim`` / ``nudge``: each view's look / position as the flown sac's aim / nudge_m choose it;
-    ``snap``: the best cell that many rows / columns around the chosen one is flown (``snap_cells``); ``noise``:
+    ``snap``: the best cell that many rows / columns around the chosen one is flown (``snap_cells``; with
+    ``snap_travel``, the nearest of those within that share of the best); ``noise``:
     the actor's and the rule's gain maps as the flown model's (``GainNoise``); ``start``: the first view
     (``SetCoverBatch``)."""
     starts = sc.EVAL_START_COLUMNS
     b = sc.SetCoverBatch(worlds, len(worlds) * len(starts), seed, path_weight, budget, aim, nudge, snap, noise,
-                         start)
+                         start, snap_travel)
     for i in range(b.n):
         b.reset(i, world=i // len(starts), init_az=starts[i % len(starts)])
     rng = np.random.default_rng(seed)

@@ -516,6 +516,12 @@ def test_a_snapped_step_flies_the_best_cell_and_the_flight_snaps_alike(world):
     snapped.step(a)
     assert plain.flown[0] == [raw] and snapped.flown[0] == [want]
     assert score[0, want] >= score[0, raw] and want != raw  # a better cell was within two rows / columns
+    # snap_travel: the env and the flight take the same nearer cell among the near-best
+    near = sc.SetCoverBatch([world], 1, seed=3, path_weight=0.0, snap=2, snap_travel=0.5)
+    near.reset(0, init_az=4)
+    want_near = fg.snap(raw, gs, 2, [], None, cur, 0.5)
+    near.step(a)
+    assert near.flown[0] == [want_near] and score[0, want_near] >= 0.5 * score[0, want]
     assert snapped.coverage()[0] >= plain.coverage()[0]
     for _ in range(12):  # never the same cell twice
         snapped.step(a)
