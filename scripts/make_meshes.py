@@ -12,7 +12,14 @@ made of Open3D boxes, cylinders and a sphere, z up, metres.
 - ``domed_hall.ply``: a round hall (7 m radius, 6 m wall) under a hemispherical dome, with a 6 × 4 m porch —
   a surface whose normal turns through every elevation.
 
-Usage: ``.venv/bin/python scripts/make_meshes.py [OUT_DIR]`` (default ``out/meshes``).
+``--undersides`` writes a second set instead, of surfaces that face the ground, to check a change made for the
+overhang on shapes it was not made on (``out/meshes_undersides`` by default):
+
+- ``canopy.ply``: a 12 × 8 m, 6 m tall block with a 0.4 m canopy slab jutting 5 m from one long side at 3.6 m.
+- ``deck_bridge.ply``: a 20 × 5 m deck, 1 m thick, 5 m up on two 2 × 4 m piers 12 m apart.
+- ``tee.ply``: a 6 × 6 m, 9 m tall core under an 18 × 6 m, 4 m deep block that juts 6 m out on both sides.
+
+Usage: ``.venv/bin/python scripts/make_meshes.py [--undersides] [OUT_DIR]`` (default ``out/meshes``).
 """
 
 from __future__ import annotations
@@ -78,9 +85,24 @@ MESHES = {"stepped": stepped, "broken_ring": broken_ring, "overhang": overhang, 
           "domed_hall": domed_hall}
 
 
-def main(out: Path) -> None:
+def canopy() -> o3d.geometry.TriangleMesh:
+    return box(-6, -4, 0, 6, 4, 6) + box(-6, 4, 3.6, 6, 9, 4.0)
+
+
+def deck_bridge() -> o3d.geometry.TriangleMesh:
+    return box(-10, -2.5, 5, 10, 2.5, 6) + box(-7, -2, 0, -5, 2, 5) + box(5, -2, 0, 7, 2, 5)
+
+
+def tee() -> o3d.geometry.TriangleMesh:
+    return box(-3, -3, 0, 3, 3, 9) + box(-9, -3, 9, 9, 3, 13)
+
+
+UNDERSIDE_MESHES = {"canopy": canopy, "deck_bridge": deck_bridge, "tee": tee}
+
+
+def main(out: Path, meshes: dict = MESHES) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    for name, make in MESHES.items():
+    for name, make in meshes.items():
         mesh = make()
         mesh.compute_vertex_normals()
         path = out / f"{name}.ply"
@@ -89,4 +111,8 @@ def main(out: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else "out/meshes"))
+    args = sys.argv[1:]
+    undersides = "--undersides" in args
+    args = [a for a in args if a != "--undersides"]
+    default = "out/meshes_undersides" if undersides else "out/meshes"
+    main(Path(args[0] if args else default), UNDERSIDE_MESHES if undersides else MESHES)
