@@ -28,13 +28,15 @@ from there is the model's (``aim``, 1): the envelope's own look or one facing a 
 more (``NBVPlanner.aim_from``); ``aim=0`` keeps the envelope's look, as in training. ``nudge_m`` (0: off)
 also weighs the views ``nbv`` generates from its model within that distance of the policy's position
 (docs/planner.md: 8 m helps where walls face inwards and costs on open structures); a policy trained with
-nudged views (``train policy --nudge``: policy.json's ``env.nudge_m``) defaults to its training radius and
-observes each grid cell's gain as the best of its own and the aimed views near it, as in training. ``snap``
+nudged views (``train policy --nudge``: policy.json's ``env.nudge_m``) defaults to its training radius, or its
+``flight`` options' (11 m for the inspection policy, trained at 8), and observes each grid cell's gain as the
+best of its own and the aimed views within the training radius, as in training. ``snap``
 (default: what the policy was trained with, or its ``policy.json`` ``flight`` options — 1 for the inspection
 policy; 0: off): the cell flown is the best grid cell (the model's gain + its box prior, as the model-based
 rule weighs them) within that many elevation rows and azimuth columns of the one the action selects, never one
 chosen before (``planner.setcover_env.snap_cells``): one output of an MLP lands near a good cell of 648 more
-often than on it.
+often than on it. ``snap_travel`` (0.1 for the inspection policy): of the snap's cells scoring within that share
+of the best, the one the shortest leg away.
 """
 
 from __future__ import annotations
