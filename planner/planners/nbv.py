@@ -277,12 +277,13 @@ class NBVPlanner(Planner):
             self._aimed_cache = (key, patches, aimed, where)
         return self._aimed_cache[1:]
 
-    def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0) -> Viewpoint:
+    def aim_from(self, vp: Viewpoint, nudge_m: float = 0.0, avoid: Sequence[Viewpoint] = ()) -> Viewpoint:
         """``vp``'s position with the look that covers the most: the envelope's own, or facing one of the
         uncovered patches in range of it within the incidence limit — what a planner that chooses only where to
         fly (``sac``) uses to choose where to look. ``nudge_m`` > 0 also weighs the views generated from the
         model (``_aimed_views``) within that distance of ``vp``'s position. Line of sight is cast for every
-        look."""
+        look. A look that repeats one of ``avoid`` (the views flown: within 0.5 m, facing within 2°) is never
+        taken while another is left: the model still credits a view it has flown with what its depth missed."""
         terms = self._decision_terms()
         patches, aimed, aimed_at = self._patches_and_aimed()
         q = self.ctx.position(vp)
@@ -311,6 +312,14 @@ class NBVPlanner(Planner):
                 c, r = self._pairs(pts, nrm, P, R, off)
                 vis = self._sight(P[r].astype(np.float64), pts[c], slack)
                 got += w * np.bincount(r[vis], minlength=len(looks))
+        if len(avoid):
+            fp = np.array([self.ctx.position(v) for v in avoid])
+            fz = np.array([self.ctx.pose(v)[:3, 2] for v in avoid])
+            near = np.linalg.norm(P.astype(np.float64)[:, None] - fp[None], axis=2) < 0.5
+            facing = np.einsum("ci,fi->cf", R[:, :, 2].astype(np.float64), fz) > math.cos(math.radians(2.0))
+            flown = (near & facing).any(axis=1)
+            if not flown.all():
+                got[flown] = -np.inf
         return looks[int(np.argmax(got))]
 
     def _legs(self, extra: list[Viewpoint] = ()) -> np.ndarray:

@@ -144,6 +144,8 @@ class SACPlanner(Planner):
         self.snap_travel = float(options.get("snap_travel", 0.0))
         if not 0.0 <= self.snap_travel < 1.0:
             raise ValueError(f"snap_travel must be a share in [0, 1), got {self.snap_travel}")
+        # never fly a look again while the aim has another (NBVPlanner.aim_from's avoid; 0: the model may repeat one)
+        self.avoid_repeats = bool(int(options.get("avoid_repeats", 1)))
         self.predictor = None  # the policy's own gain predictor, what snap_mix weighs
         if self.snap_mix > 0:
             from planner.policy.setcover_sb3 import actor_predictor
@@ -183,7 +185,8 @@ class SACPlanner(Planner):
         from planner.setcover_env import FlightGrid
 
         nbv_opts = {k: v for k, v in options.items() if k not in ("weights", "deterministic", "envelope_mismatch",
-                                                                   "aim", "nudge_m", "snap_mix", "snap_travel")}
+                                                                   "aim", "nudge_m", "snap_mix", "snap_travel",
+                                                                   "avoid_repeats")}
         # the training env's episode start (setcover_env.STARTS): one view from the far radius, or none before
         # the first decision, which is then the model-based rule's own pick on the box prior
         nbv_opts.setdefault("initial", 0 if self.meta["env"].get("start", "far") == "prior" else 1)
@@ -279,7 +282,9 @@ class SACPlanner(Planner):
             cell = self.grid.snap(cell, scores, self.snap, self.cells, score, self.issued[-1], self.snap_travel)
         self.cells.append(cell)
         vp = self.grid.grid[cell]
-        return self.setcover.aim_from(vp, self.nudge_m) if self.aim else vp
+        if not self.aim:
+            return vp
+        return self.setcover.aim_from(vp, self.nudge_m, self.issued if self.avoid_repeats else ())
 
     def _propose(self) -> Viewpoint | None:
         import torch

@@ -256,6 +256,11 @@ def test_aim_from_keeps_the_position_and_faces_uncovered_surface_in_range() -> N
     shift = np.linalg.norm(ctx.position(moved) - ctx.position(beside))
     assert 12.0 < shift <= 30.0 and ctx.contains(moved)
     assert moved.look is not None and abs(moved.look[0] - BBOX[1, 0]) < 0.5
+    # ``avoid``: a look that repeats a flown view is not taken again while another is left
+    again = p.aim_from(beside, nudge_m=30.0, avoid=[moved])
+    assert not (np.allclose(ctx.position(again), ctx.position(moved)) and again.look == moved.look)
+    assert p.aim_from(oblique, avoid=[beside]) == got  # a flown view elsewhere changes nothing
+    assert p.aim_from(beside, avoid=[beside]) == beside  # nothing else to take: the only look stays
 
 
 def test_look_rotations_are_look_at_poses() -> None:

@@ -401,6 +401,10 @@ def test_a_policy_trained_with_nudged_views_flies_them(world, tmp_path):
     pt = SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), snap=1, snap_travel=0.5)
     near = _fly(pt, ctx, cov)
     assert len(near) == 3 and all(ctx.contains(v) for v in near) and len(set(pt.cells)) == 3
+    # avoid_repeats (on unless asked): no view is flown twice
+    assert pt.avoid_repeats and not SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), avoid_repeats=0).avoid_repeats
+    keys = [(tuple(np.round(ctx.position(v), 1)), v.look) for v in pt.issued]
+    assert len(set(keys)) == len(keys)
     # the model reads every other depth pixel unless the mission says otherwise
     assert p.setcover.depth_stride == 2
     assert SACPlanner(ctx, seed=0, weights=str(tmp_path / "n"), depth_stride=4).setcover.depth_stride == 4
