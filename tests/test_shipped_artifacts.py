@@ -119,11 +119,12 @@ def test_policy_decisions_reproduced(path):
 
 def test_the_inspection_policy_flies_with_its_snap():
     """policy.json's ``flight`` options are the flown defaults: the inspection policy snaps by one row and takes
-    the nearest of the cells there within 10 % of the best, and flies to aimed views up to 11 m from its cell."""
+    the nearest of the cells there within 10 % of the best, flies to aimed views up to 11 m from its cell, and
+    starts from the model-based rule's first pick."""
     import json
 
     meta = json.loads((ROOT / "planner" / "weights" / "inspection" / "policy.json").read_text())
-    assert meta["flight"] == {"snap": 1, "snap_travel": 0.1, "nudge_m": 11.0}
+    assert meta["flight"] == {"snap": 1, "snap_travel": 0.1, "nudge_m": 11.0, "initial": 0}
     assert meta["env"]["nudge_m"] == 8.0  # the maps' radius; the flight weighs aimed views a little further
     assert meta["env"].get("snap", 0) == 0  # trained without, flown with
 
