@@ -96,6 +96,9 @@ def measure_world(name: str, seed: int, weights: str = "inspection", views: int 
         vp = p.next_view()
         if vp is None:
             break
+        if p.last_scores is None:  # a first view the model-based rule picked (``initial`` 0): no maps to compare
+            take(vp)
+            continue
         out["flight"].append(np.asarray(p.last_scores.gain, np.float64))
         out["env"].append(gain[0].astype(np.float64))
         out["true"].append(true[0].astype(np.float64))
@@ -270,10 +273,12 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     actor, meta = load_setcover_actor(weights_path(o.weights))
     snap = int(meta.get("flight", {}).get("snap", meta["env"].get("snap", 0)))
     snap_travel = float(meta.get("flight", {}).get("snap_travel", 0.0))
+    # a flight that starts from the rule's own pick (``initial`` 0) is the env's "prior" start
+    start = "prior" if int(meta.get("flight", {}).get("initial", 1)) == 0 else meta["env"].get("start", "far")
     outcome = {"flight": round(float(np.mean([r["coverage"] for r in runs])), 4)}
     for key, nz in (("env_clean", None), ("env_noisy", noise)):
         ev = evaluate_policy(actor, worlds, budget=o.views, aim=True, nudge=True, snap=snap, noise=nz,
-                             snap_travel=snap_travel)
+                             snap_travel=snap_travel, start=start)
         outcome[key] = round(ev["coverage"], 4)
     out_dir.mkdir(parents=True, exist_ok=True)
     result = {"bench": "gain-noise", "worlds": [f"{f}#{s}" for s in o.seeds for f in fams], "weights": o.weights,

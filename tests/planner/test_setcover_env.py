@@ -586,10 +586,18 @@ def test_a_policy_trained_from_the_prior_start_flies_nbvs_first_pick(world, tmp_
     views = _fly(p, ctx, cov)
     first = NBVPlanner(ctx, 0, **{**p.setcover.options}).next_view()  # the rule's own pick, nothing seen yet
     assert len(views) == 3 and views[0] == first
-    # the far-trained policy keeps its far first view unless the mission overrides it
-    q = SACPlanner(ctx, seed=0, weights="inspection")
+    # the far-trained shipped policy flies the rule's first pick (its policy.json flight options: initial 0);
+    # a mission that asks for initial 1 gets the far view it was trained after
+    assert SACPlanner(ctx, seed=0, weights="inspection").initial_views() == []
+    q = SACPlanner(ctx, seed=0, weights="inspection", initial=1)
     assert len(q.initial_views()) == 1 and q.initial_views()[0].r == pytest.approx(ctx.r_max)
-    assert SACPlanner(ctx, seed=0, weights="inspection", initial=0).initial_views() == []
+    far_trained = tmp_path / "far"
+    shutil.copytree(weights_path("inspection"), far_trained)
+    meta_far = json.loads((far_trained / "policy.json").read_text())
+    meta_far.pop("flight", None)  # without flight options: the far view it was trained after
+    (far_trained / "policy.json").write_text(json.dumps(meta_far))
+    r = SACPlanner(ctx, seed=0, weights=str(far_trained))
+    assert len(r.initial_views()) == 1 and r.initial_views()[0].r == pytest.approx(ctx.r_max)
 
 
 def test_resolvable_keeps_what_is_near_and_thins_with_range() -> None:
