@@ -556,10 +556,7 @@ class SetCoverBatch:
         p = self.pool
         cells = action_cells(actions, caz, p["r_lo"][self.wid], self.pool_rmax[self.wid], p["vp"][self.wid, :, 0])
         if self.snap:
-            legs = None
-            if self.snap_travel > 0:
-                vps = p["vp"][self.wid]  # (B, GRID, 3)
-                legs = travel(np.repeat(self.cur, vps.shape[1], axis=0), vps.reshape(-1, 3)).reshape(self.n, -1)
+            legs = self.grid_legs() if self.snap_travel > 0 else None
             cells = snap_cells(cells, self.rule_score(SNAP_PRIOR), self.snap, self.flown_mask, legs,
                                self.snap_travel)
         vp = p["vp"][self.wid, cells]
@@ -598,6 +595,11 @@ class SetCoverBatch:
         self.flown_mask[ar, cells] = True
         self._obs = self._scores = None
         return gained - self.path_weight * leg / self.pool_half[self.wid], gained, leg
+
+    def grid_legs(self) -> np.ndarray:
+        """The flight (B, GRID) from each mission's current view to every grid cell (``travel``)."""
+        vp = self.pool["vp"][self.wid]  # (B, GRID, 3)
+        return travel(np.repeat(self.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(self.n, GRID)
 
     def done(self) -> np.ndarray:
         return self.t >= self.budget
@@ -744,8 +746,7 @@ def greedy_cells(batch: SetCoverBatch, travel_weight: float = 0.2, frontier_weig
 
 def travel_score(batch: SetCoverBatch, score: np.ndarray, travel_weight: float = 0.2) -> np.ndarray:
     """``score`` (B, GRID) less the greedy rule's travel term, cells flown before at −inf."""
-    vp = batch.pool["vp"][batch.wid]  # (B, GRID, 3)
-    legs = travel(np.repeat(batch.cur, GRID, axis=0), vp.reshape(-1, 3)).reshape(batch.n, GRID)
+    legs = batch.grid_legs()
     out = np.asarray(score, np.float64) - travel_weight * np.max(score, axis=1, keepdims=True) * legs / \
         batch.pool_half[batch.wid][:, None]
     out[batch.flown_mask] = -np.inf
@@ -807,6 +808,7 @@ class FlightGrid:
         self.grid = grid_viewpoints(ctx)
         self.cand_index = grid_index_of(candidates, self.grid)
         self.radii = np.array([v.r for v in self.grid])
+        self.rae = np.array([[v.r, v.azimuth, v.elevation] for v in self.grid])  # travel()'s rows
         if ctx.envelope.mode == "thesis":
             self.r_lo = np.full(GRID_E * GRID_A, float(ctx.r_min))
         else:
@@ -898,8 +900,7 @@ class FlightGrid:
         s = scores.snap_score() if score is None else np.asarray(score, np.float64)
         legs = None
         if cur is not None and tolerance > 0:
-            legs = travel(np.array([[cur.r, cur.azimuth, cur.elevation]]), np.array(
-                [[v.r, v.azimuth, v.elevation] for v in self.grid]))[None]
+            legs = travel(np.array([[cur.r, cur.azimuth, cur.elevation]]), self.rae)[None]
         return int(snap_cells(np.array([cell]), s[None], radius, banned, legs, tolerance)[0])
 
 

@@ -271,10 +271,11 @@ def run(quick: bool, meshes: list[Path], out_dir: Path, options: dict[str, str])
     from planner.policy.setcover_sb3 import evaluate_policy, load_setcover_actor
 
     actor, meta = load_setcover_actor(weights_path(o.weights))
-    snap = int(meta.get("flight", {}).get("snap", meta["env"].get("snap", 0)))
-    snap_travel = float(meta.get("flight", {}).get("snap_travel", 0.0))
+    flight = meta.get("flight", {})
+    snap = int(flight.get("snap", meta["env"].get("snap", 0)))
+    snap_travel = float(flight.get("snap_travel", 0.0))
     # a flight that starts from the rule's own pick (``initial`` 0) is the env's "prior" start
-    start = "prior" if int(meta.get("flight", {}).get("initial", 1)) == 0 else meta["env"].get("start", "far")
+    start = "prior" if int(flight.get("initial", 1)) == 0 else meta["env"].get("start", "far")
     outcome = {"flight": round(float(np.mean([r["coverage"] for r in runs])), 4)}
     for key, nz in (("env_clean", None), ("env_noisy", noise)):
         ev = evaluate_policy(actor, worlds, budget=o.views, aim=True, nudge=True, snap=snap, noise=nz,
